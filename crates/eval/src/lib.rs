@@ -1,0 +1,2 @@
+//! This crate provides evaluation metrics and reports (filled in by the model issue).
+#![deny(missing_docs)]

@@ -1,0 +1,378 @@
+//! Loading any skinned glTF (binary or JSON with external buffers) into a [`Character`].
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use glam::{Mat4, Vec3};
+use makehuman::{vertex_normals, Character, Joint, Skeleton, SkinnedMesh, MAX_INFLUENCES};
+
+use crate::Error;
+
+/// A second set of joint indices and weights (JOINTS_1/WEIGHTS_1).
+type InfluenceSets = (Vec<[u16; 4]>, Vec<[f32; 4]>);
+
+/// Options of [`load_character`].
+#[derive(Clone, Debug, Default)]
+pub struct LoadConfig {
+    /// Which skin to use when the file has several.
+    pub skin: Option<usize>,
+}
+
+/// What loading noticed without failing.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LoadReport {
+    /// Vertices whose weights did not sum to 1 and were normalised.
+    pub weights_normalised: usize,
+    /// Vertices that had more than four influences (only the four largest are kept).
+    pub influences_dropped: usize,
+}
+
+fn err(path: &Path, problem: impl Into<String>) -> Error {
+    Error::Gltf {
+        path: path.to_path_buf(),
+        problem: problem.into(),
+    }
+}
+
+/// Loads a skinned character from a glTF file: skeleton (from the skin's joints and inverse bind
+/// matrices), bind-pose mesh and skin weights of every mesh bound to that skin.
+pub fn load_character(path: &Path, config: &LoadConfig) -> Result<(Character, LoadReport), Error> {
+    let bytes = std::fs::read(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
+    let document = gltf::Gltf::from_slice(&bytes)
+        .map_err(|e| err(path, format!("not a valid glTF file: {e}")))?;
+    let mut buffers = Vec::new();
+    for buffer in document.buffers() {
+        let data = match buffer.source() {
+            gltf::buffer::Source::Bin => document
+                .blob
+                .clone()
+                .ok_or_else(|| err(path, "buffer refers to the binary chunk, but the file has none"))?,
+            gltf::buffer::Source::Uri(uri) if uri.starts_with("data:") => {
+                return Err(err(path, "embedded data: URIs are not supported; export as .glb or with a separate .bin file"))
+            }
+            gltf::buffer::Source::Uri(uri) => {
+                let bin_path = path.parent().unwrap_or(Path::new(".")).join(uri);
+                std::fs::read(&bin_path).map_err(|e| err(path, format!("cannot read its buffer {}: {e}", bin_path.display())))?
+            }
+        };
+        if data.len() < buffer.length() {
+            return Err(err(
+                path,
+                format!(
+                    "buffer {} is shorter ({} bytes) than declared ({})",
+                    buffer.index(),
+                    data.len(),
+                    buffer.length()
+                ),
+            ));
+        }
+        buffers.push(data);
+    }
+
+    let skins: Vec<gltf::Skin> = document.skins().collect();
+    let skin = match (skins.len(), config.skin) {
+        (0, _) => {
+            return Err(Error::NoSkin {
+                path: path.to_path_buf(),
+            })
+        }
+        (n, Some(choice)) if choice >= n => {
+            return Err(err(
+                path,
+                format!(
+                    "--skin {choice} is out of range: the file has {n} skins (0..{})",
+                    n - 1
+                ),
+            ))
+        }
+        (_, Some(choice)) => skins[choice].clone(),
+        (1, None) => skins[0].clone(),
+        (_, None) => {
+            let listing = skins
+                .iter()
+                .map(|s| {
+                    format!(
+                        "{}: '{}' ({} joints)",
+                        s.index(),
+                        s.name().unwrap_or("unnamed"),
+                        s.joints().count()
+                    )
+                })
+                .collect::<Vec<_>>()
+                .join(", ");
+            return Err(Error::SeveralSkins {
+                path: path.to_path_buf(),
+                listing,
+            });
+        }
+    };
+
+    // Joint hierarchy: each joint's parent is its nearest ancestor node that is also a joint.
+    let joint_nodes: Vec<usize> = skin.joints().map(|node| node.index()).collect();
+    let mut node_parent: BTreeMap<usize, usize> = BTreeMap::new();
+    for node in document.nodes() {
+        for child in node.children() {
+            node_parent.insert(child.index(), node.index());
+        }
+    }
+    let skin_index_of_node: BTreeMap<usize, usize> = joint_nodes
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (*n, i))
+        .collect();
+    let parent_of: Vec<Option<usize>> = joint_nodes
+        .iter()
+        .map(|node| {
+            let mut current = node_parent.get(node).copied();
+            while let Some(ancestor) = current {
+                if let Some(&skin_idx) = skin_index_of_node.get(&ancestor) {
+                    return Some(skin_idx);
+                }
+                current = node_parent.get(&ancestor).copied();
+            }
+            None
+        })
+        .collect();
+    let roots: Vec<usize> = (0..joint_nodes.len())
+        .filter(|&i| parent_of[i].is_none())
+        .collect();
+    if roots.len() != 1 {
+        return Err(err(
+            path,
+            format!(
+                "the skin's joints must form one tree, found {} roots",
+                roots.len()
+            ),
+        ));
+    }
+
+    // Bind pose of each joint: the inverse of its inverse bind matrix (identity when absent).
+    let reader = skin.reader(|buffer| buffers.get(buffer.index()).map(|d| &d[..]));
+    let inverse_binds: Vec<Mat4> = match reader.read_inverse_bind_matrices() {
+        Some(iter) => iter.map(|m| Mat4::from_cols_array_2d(&m)).collect(),
+        None => vec![Mat4::IDENTITY; joint_nodes.len()],
+    };
+    if inverse_binds.len() != joint_nodes.len() {
+        return Err(err(
+            path,
+            "the skin has a different number of inverse bind matrices than joints",
+        ));
+    }
+    let names: Vec<String> = skin
+        .joints()
+        .map(|node| {
+            node.name()
+                .map(str::to_string)
+                .unwrap_or_else(|| format!("joint{}", node.index()))
+        })
+        .collect();
+
+    // Order joints parents-first (depth-first from the root, children in skin order).
+    let mut order = Vec::with_capacity(joint_nodes.len());
+    let mut stack = vec![roots[0]];
+    while let Some(skin_idx) = stack.pop() {
+        order.push(skin_idx);
+        let mut children: Vec<usize> = (0..joint_nodes.len())
+            .filter(|&c| parent_of[c] == Some(skin_idx))
+            .collect();
+        children.reverse();
+        stack.extend(children);
+    }
+    let mut new_of_skin = vec![0usize; joint_nodes.len()];
+    for (new, &skin_idx) in order.iter().enumerate() {
+        new_of_skin[skin_idx] = new;
+    }
+    let mut joints = Vec::with_capacity(order.len());
+    for &skin_idx in &order {
+        let bind = inverse_binds[skin_idx].inverse();
+        let position = bind.w_axis.truncate();
+        if !bind.is_finite() || !position.is_finite() {
+            return Err(err(
+                path,
+                format!(
+                    "joint '{}' has a non-finite or singular inverse bind matrix",
+                    names[skin_idx]
+                ),
+            ));
+        }
+        joints.push(Joint {
+            name: names[skin_idx].clone(),
+            parent: parent_of[skin_idx].map(|p| new_of_skin[p]),
+            rest_position: position,
+        });
+    }
+    let skeleton = Skeleton::new(joints).map_err(|e| err(path, e.to_string()))?;
+
+    // Meshes bound to this skin.
+    let mut report = LoadReport::default();
+    let mut mesh = SkinnedMesh {
+        positions: vec![],
+        normals: vec![],
+        indices: vec![],
+        joints: vec![],
+        weights: vec![],
+    };
+    let mut warned = false;
+    for node in document.nodes() {
+        let (Some(node_mesh), Some(node_skin)) = (node.mesh(), node.skin()) else {
+            continue;
+        };
+        if node_skin.index() != skin.index() {
+            continue;
+        }
+        for primitive in node_mesh.primitives() {
+            if primitive.mode() != gltf::mesh::Mode::Triangles {
+                continue;
+            }
+            let reader = primitive.reader(|buffer| buffers.get(buffer.index()).map(|d| &d[..]));
+            let positions: Vec<Vec3> = reader
+                .read_positions()
+                .ok_or_else(|| {
+                    err(
+                        path,
+                        format!(
+                            "mesh '{}' has no POSITION",
+                            node_mesh.name().unwrap_or("unnamed")
+                        ),
+                    )
+                })?
+                .map(Vec3::from)
+                .collect();
+            let joint_sets: Vec<[u16; 4]> = reader
+                .read_joints(0)
+                .ok_or_else(|| {
+                    err(
+                        path,
+                        format!(
+                            "skinned mesh '{}' has no JOINTS_0",
+                            node_mesh.name().unwrap_or("unnamed")
+                        ),
+                    )
+                })?
+                .into_u16()
+                .collect();
+            let weight_sets: Vec<[f32; 4]> = reader
+                .read_weights(0)
+                .ok_or_else(|| {
+                    err(
+                        path,
+                        format!(
+                            "skinned mesh '{}' has no WEIGHTS_0",
+                            node_mesh.name().unwrap_or("unnamed")
+                        ),
+                    )
+                })?
+                .into_f32()
+                .collect();
+            let extra_sets: Option<InfluenceSets> =
+                match (reader.read_joints(1), reader.read_weights(1)) {
+                    (Some(j), Some(w)) => Some((j.into_u16().collect(), w.into_f32().collect())),
+                    _ => None,
+                };
+            if joint_sets.len() != positions.len() || weight_sets.len() != positions.len() {
+                return Err(err(
+                    path,
+                    "JOINTS_0/WEIGHTS_0 and POSITION have different counts",
+                ));
+            }
+            let base = mesh.positions.len() as u32;
+            for (vertex, position) in positions.iter().enumerate() {
+                if !position.is_finite() {
+                    return Err(err(
+                        path,
+                        format!("vertex {vertex} has a non-finite position {position:?}"),
+                    ));
+                }
+                let mut influences: Vec<(usize, f32)> = Vec::with_capacity(8);
+                let mut add = |joint_set: &[u16; 4], weight_set: &[f32; 4]| -> Result<(), Error> {
+                    for slot in 0..4 {
+                        let weight = weight_set[slot];
+                        if !weight.is_finite() || weight < 0.0 {
+                            return Err(err(
+                                path,
+                                format!("vertex {vertex} has an invalid weight {weight}"),
+                            ));
+                        }
+                        if weight > 0.0 {
+                            let skin_idx = joint_set[slot] as usize;
+                            if skin_idx >= joint_nodes.len() {
+                                return Err(err(path, format!("vertex {vertex} refers to joint {skin_idx}, but the skin has {}", joint_nodes.len())));
+                            }
+                            influences.push((new_of_skin[skin_idx], weight));
+                        }
+                    }
+                    Ok(())
+                };
+                add(&joint_sets[vertex], &weight_sets[vertex])?;
+                if let Some((j1, w1)) = &extra_sets {
+                    add(&j1[vertex], &w1[vertex])?;
+                }
+                let total: f32 = influences.iter().map(|(_, w)| w).sum();
+                if total <= 0.0 {
+                    return Err(err(
+                        path,
+                        format!("vertex {vertex} has no skin weight (all weights are 0)"),
+                    ));
+                }
+                if (total - 1.0).abs() > 1e-3 {
+                    report.weights_normalised += 1;
+                    if !warned {
+                        tracing::warn!("{}: skin weights do not sum to 1 (vertex {vertex} sums to {total}); normalising", path.display());
+                        warned = true;
+                    }
+                }
+                influences.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+                if influences.len() > MAX_INFLUENCES {
+                    report.influences_dropped += 1;
+                    influences.truncate(MAX_INFLUENCES);
+                }
+                let kept: f32 = influences.iter().map(|(_, w)| w).sum();
+                let mut js = [0u16; 4];
+                let mut ws = [0f32; 4];
+                for (slot, (j, w)) in influences.iter().enumerate() {
+                    js[slot] = *j as u16;
+                    ws[slot] = w / kept;
+                }
+                mesh.positions.push(*position);
+                mesh.joints.push(js);
+                mesh.weights.push(ws);
+            }
+            match reader.read_indices() {
+                Some(indices) => {
+                    for index in indices.into_u32() {
+                        if index as usize >= positions.len() {
+                            return Err(err(
+                                path,
+                                format!(
+                                    "index {index} past the {} vertices of its primitive",
+                                    positions.len()
+                                ),
+                            ));
+                        }
+                        mesh.indices.push(base + index);
+                    }
+                }
+                None => mesh.indices.extend(base..base + positions.len() as u32),
+            }
+        }
+    }
+    if mesh.positions.is_empty() {
+        return Err(err(
+            path,
+            format!("no triangle mesh is bound to skin {}", skin.index()),
+        ));
+    }
+    mesh.normals = vertex_normals(&mesh.positions, &mesh.indices);
+    let name = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    Ok((
+        Character {
+            name,
+            skeleton,
+            mesh,
+        },
+        report,
+    ))
+}

@@ -1,0 +1,44 @@
+//! Project commands, reached with `cargo xtask <command>` (see `.cargo/config.toml`).
+
+mod characters;
+mod proxies;
+mod results;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "cargo xtask",
+    about = "Morphology-aware motion learning: project commands"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Generate the characters of a TOML spec file from the CC0 MakeHuman assets.
+    Characters(characters::Args),
+    /// Fit proxy cylinders to a skinned glTF character and print them.
+    Proxies(proxies::Args),
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .without_time()
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Characters(args) => characters::run(args),
+        Command::Proxies(args) => proxies::run(args),
+    };
+    if let Err(err) = result {
+        eprintln!("error: {err:#}");
+        std::process::exit(1);
+    }
+}
