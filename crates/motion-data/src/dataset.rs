@@ -1,0 +1,340 @@
+//! The windowed dataset on disk: `dataset.safetensors` plus `manifest.json`.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::Error;
+
+/// Frames per window.
+pub const WINDOW: usize = 40;
+
+/// The Euler convention of `euler`: `q = Ry(e[0]) * Rx(e[1]) * Rz(e[2])` (glam `EulerRot::YXZ`),
+/// radians, relative to the character's rest pose, unwrapped along time.
+pub const EULER_ORDER: &str = "YXZ";
+
+/// A joint of the dataset's skeleton.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct JointInfo {
+    /// Canonical joint name.
+    pub name: String,
+    /// Parent index (`null` for the root).
+    pub parent: Option<usize>,
+    /// Edges from the root.
+    pub depth: usize,
+}
+
+/// A character's morphology and rest skeleton.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CharacterInfo {
+    /// Character name.
+    pub name: String,
+    /// Bone (proxy segment) lengths per joint, metres.
+    pub bone_lengths_m: Vec<f32>,
+    /// Proxy cylinder radii per joint (the paper's max distance), metres.
+    pub radii_m: Vec<f32>,
+    /// Robust p95 radii per joint, metres.
+    pub radii_p95_m: Vec<f32>,
+    /// Rest offset of each joint from its parent (the root's: its rest position), metres.
+    pub rest_offsets_m: Vec<[f32; 3]>,
+}
+
+/// Which side of the split a take is on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    /// Training takes.
+    Train,
+    /// Test takes.
+    Test,
+}
+
+/// One source take.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TakeInfo {
+    /// File name of the take (e.g. `005_02.bvh.gz`).
+    pub file: String,
+    /// Take id (e.g. `005_02`).
+    pub id: String,
+    /// Description from the source index.
+    pub description: String,
+    /// Its side of the split.
+    pub split: Split,
+    /// Frames after resampling.
+    pub frames: usize,
+}
+
+/// Self-collision correction statistics of one character.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CorrectionStats {
+    /// Character name.
+    pub character: String,
+    /// Frames examined.
+    pub frames: usize,
+    /// Share of frames where a correction was applied.
+    pub share_corrected: f32,
+    /// Mean correction angle over corrected joint-frames, degrees.
+    pub mean_angle_deg: f32,
+    /// Largest correction angle, degrees.
+    pub max_angle_deg: f32,
+    /// Largest penetration before correction, metres.
+    pub max_penetration_before_m: f32,
+    /// Largest penetration remaining after correction, metres.
+    pub max_penetration_after_m: f32,
+}
+
+/// `manifest.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Dataset variant (`plain` or `morph`).
+    pub variant: String,
+    /// The skeleton shared by all characters.
+    pub joints: Vec<JointInfo>,
+    /// The characters, indexed by the `character` tensor.
+    pub characters: Vec<CharacterInfo>,
+    /// The takes, indexed by the `take` tensor.
+    pub takes: Vec<TakeInfo>,
+    /// Frames per second.
+    pub fps: f32,
+    /// Frames per window.
+    pub window: usize,
+    /// Stride between training windows (frames; they overlap).
+    pub train_stride: usize,
+    /// Stride between test windows (frames; equal to the window, no overlap).
+    pub test_stride: usize,
+    /// Euler convention, see [`EULER_ORDER`].
+    pub euler_order: String,
+    /// Seed of the take split.
+    pub seed: u64,
+    /// Correction statistics per character (empty for `plain`).
+    pub correction: Vec<CorrectionStats>,
+}
+
+/// A dataset in memory. Tensors are row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Dataset {
+    /// The manifest.
+    pub manifest: Manifest,
+    /// `[N, 40, J, 3]` Euler angles, radians (see [`EULER_ORDER`]).
+    pub euler: Vec<f32>,
+    /// `[N, 40, 3]` root position, metres.
+    pub root: Vec<f32>,
+    /// `[N]` character index.
+    pub character: Vec<u32>,
+    /// `[N]` take index.
+    pub take: Vec<u32>,
+    /// `[N]` first frame of the window in the take.
+    pub start: Vec<u32>,
+}
+
+impl Dataset {
+    /// Number of windows.
+    pub fn n_windows(&self) -> usize {
+        self.character.len()
+    }
+
+    /// Number of joints.
+    pub fn n_joints(&self) -> usize {
+        self.manifest.joints.len()
+    }
+
+    /// The split side of a window.
+    pub fn split_of(&self, window_idx: usize) -> Split {
+        self.manifest.takes[self.take[window_idx] as usize].split
+    }
+
+    /// Euler angles of one window, `[40, J, 3]`.
+    pub fn window_euler(&self, window_idx: usize) -> &[f32] {
+        let size = WINDOW * self.n_joints() * 3;
+        &self.euler[window_idx * size..(window_idx + 1) * size]
+    }
+
+    /// Root positions of one window, `[40, 3]`.
+    pub fn window_root(&self, window_idx: usize) -> &[f32] {
+        &self.root[window_idx * WINDOW * 3..(window_idx + 1) * WINDOW * 3]
+    }
+
+    /// Checks that tensor sizes agree with the manifest.
+    pub fn validate(&self, origin: &Path) -> Result<(), Error> {
+        let n = self.n_windows();
+        let j = self.n_joints();
+        let bad = |problem: String| Error::Dataset {
+            path: origin.to_path_buf(),
+            problem,
+        };
+        if self.euler.len() != n * WINDOW * j * 3
+            || self.root.len() != n * WINDOW * 3
+            || self.take.len() != n
+            || self.start.len() != n
+        {
+            return Err(bad(format!(
+                "tensor sizes do not match {n} windows of {WINDOW} frames and {j} joints"
+            )));
+        }
+        if let Some(c) = self
+            .character
+            .iter()
+            .find(|&&c| c as usize >= self.manifest.characters.len())
+        {
+            return Err(bad(format!(
+                "character index {c} but the manifest lists {}",
+                self.manifest.characters.len()
+            )));
+        }
+        if let Some(t) = self
+            .take
+            .iter()
+            .find(|&&t| t as usize >= self.manifest.takes.len())
+        {
+            return Err(bad(format!(
+                "take index {t} but the manifest lists {}",
+                self.manifest.takes.len()
+            )));
+        }
+        for character in &self.manifest.characters {
+            if character.bone_lengths_m.len() != j
+                || character.radii_m.len() != j
+                || character.rest_offsets_m.len() != j
+            {
+                return Err(bad(format!(
+                    "character '{}' does not have one value per joint",
+                    character.name
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes `dataset.safetensors` and `manifest.json` into `dir` (each atomically).
+    pub fn write(&self, dir: &Path) -> Result<(), Error> {
+        self.validate(dir)?;
+        let n = self.n_windows();
+        let j = self.n_joints();
+        let f32_bytes = |v: &[f32]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
+        let u32_bytes = |v: &[u32]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
+        let tensors: Vec<(&str, safetensors::Dtype, Vec<usize>, Vec<u8>)> = vec![
+            (
+                "character",
+                safetensors::Dtype::U32,
+                vec![n],
+                u32_bytes(&self.character),
+            ),
+            (
+                "euler",
+                safetensors::Dtype::F32,
+                vec![n, WINDOW, j, 3],
+                f32_bytes(&self.euler),
+            ),
+            (
+                "root",
+                safetensors::Dtype::F32,
+                vec![n, WINDOW, 3],
+                f32_bytes(&self.root),
+            ),
+            (
+                "start",
+                safetensors::Dtype::U32,
+                vec![n],
+                u32_bytes(&self.start),
+            ),
+            (
+                "take",
+                safetensors::Dtype::U32,
+                vec![n],
+                u32_bytes(&self.take),
+            ),
+        ];
+        let views: Vec<(String, safetensors::tensor::TensorView)> = tensors
+            .iter()
+            .map(|(name, dtype, shape, bytes)| {
+                (
+                    name.to_string(),
+                    safetensors::tensor::TensorView::new(*dtype, shape.clone(), bytes)
+                        .expect("consistent tensor"),
+                )
+            })
+            .collect();
+        let mut metadata = HashMap::new();
+        metadata.insert("euler_order".to_string(), EULER_ORDER.to_string());
+        let bytes =
+            safetensors::serialize(views, Some(metadata)).map_err(|err| Error::Dataset {
+                path: dir.to_path_buf(),
+                problem: format!("cannot serialise tensors: {err}"),
+            })?;
+        let manifest = serde_json::to_vec_pretty(&self.manifest).expect("serialisable manifest");
+        makehuman::write_atomically(&dir.join("dataset.safetensors"), &bytes)?;
+        makehuman::write_atomically(&dir.join("manifest.json"), &manifest)?;
+        Ok(())
+    }
+
+    /// Reads a dataset folder written by [`Dataset::write`].
+    pub fn read(dir: &Path) -> Result<Self, Error> {
+        let manifest_path = dir.join("manifest.json");
+        let tensors_path = dir.join("dataset.safetensors");
+        let hint = "build it with `cargo xtask dataset`";
+        let manifest_text =
+            std::fs::read_to_string(&manifest_path).map_err(|err| Error::Dataset {
+                path: manifest_path.clone(),
+                problem: format!("cannot read ({err}); {hint}"),
+            })?;
+        let manifest: Manifest =
+            serde_json::from_str(&manifest_text).map_err(|err| Error::Dataset {
+                path: manifest_path.clone(),
+                problem: format!("not a dataset manifest: {err}"),
+            })?;
+        let bytes = std::fs::read(&tensors_path).map_err(|err| Error::Dataset {
+            path: tensors_path.clone(),
+            problem: format!("cannot read ({err}); {hint}"),
+        })?;
+        let tensors =
+            safetensors::SafeTensors::deserialize(&bytes).map_err(|err| Error::Dataset {
+                path: tensors_path.clone(),
+                problem: format!("not a safetensors file: {err}"),
+            })?;
+        let get_f32 = |name: &str| -> Result<Vec<f32>, Error> {
+            let view = tensors.tensor(name).map_err(|_| Error::Dataset {
+                path: tensors_path.clone(),
+                problem: format!("no tensor '{name}'"),
+            })?;
+            if view.dtype() != safetensors::Dtype::F32 {
+                return Err(Error::Dataset {
+                    path: tensors_path.clone(),
+                    problem: format!("tensor '{name}' is not f32"),
+                });
+            }
+            Ok(view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect())
+        };
+        let get_u32 = |name: &str| -> Result<Vec<u32>, Error> {
+            let view = tensors.tensor(name).map_err(|_| Error::Dataset {
+                path: tensors_path.clone(),
+                problem: format!("no tensor '{name}'"),
+            })?;
+            if view.dtype() != safetensors::Dtype::U32 {
+                return Err(Error::Dataset {
+                    path: tensors_path.clone(),
+                    problem: format!("tensor '{name}' is not u32"),
+                });
+            }
+            Ok(view
+                .data()
+                .chunks_exact(4)
+                .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect())
+        };
+        let dataset = Dataset {
+            euler: get_f32("euler")?,
+            root: get_f32("root")?,
+            character: get_u32("character")?,
+            take: get_u32("take")?,
+            start: get_u32("start")?,
+            manifest,
+        };
+        dataset.validate(&tensors_path)?;
+        Ok(dataset)
+    }
+}
