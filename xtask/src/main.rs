@@ -1,6 +1,7 @@
 //! Project commands, reached with `cargo xtask <command>` (see `.cargo/config.toml`).
 
 mod characters;
+mod dataset;
 mod proxies;
 mod results;
 
@@ -22,6 +23,10 @@ enum Command {
     Characters(characters::Args),
     /// Fit proxy cylinders to a skinned glTF character and print them.
     Proxies(proxies::Args),
+    /// Retarget and adapt the motion capture to every character; write the plain and morph datasets.
+    Dataset(dataset::Args),
+    /// Write one take of a dataset as an animated character (glTF), optionally beside another variant.
+    ExportClip(dataset::ExportArgs),
 }
 
 fn main() {
@@ -36,6 +41,8 @@ fn main() {
     let result = match cli.command {
         Command::Characters(args) => characters::run(args),
         Command::Proxies(args) => proxies::run(args),
+        Command::Dataset(args) => dataset::run(args),
+        Command::ExportClip(args) => dataset::export_clip(args),
     };
     if let Err(err) = result {
         eprintln!("error: {err:#}");

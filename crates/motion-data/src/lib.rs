@@ -5,9 +5,29 @@
 //! It knows nothing of tokens, candle or learning: the dataset is plain tensors plus a manifest.
 #![deny(missing_docs)]
 
+mod build;
+mod bvh;
+mod collide;
 mod dataset;
+mod gltf_anim;
+mod retarget;
 
 use std::path::PathBuf;
+
+pub use build::{
+    build, character_info, list_takes, process_take, split_takes, window_starts, BuildConfig,
+    BuildReport, Built, TakeSource,
+};
+pub use bvh::{Bvh, BvhJoint, Channel, Pose};
+pub use collide::{BodyHulls, CollisionConfig};
+pub use gltf_anim::read_gltf_animation;
+pub use retarget::{
+    forward_kinematics, frame_align, from_euler, primary_children, resample, retarget,
+    source_positions, to_euler_unwrapped, JointMap, CMU_MAPPING, LAFAN1_MAPPING, MIXAMO_MAPPING,
+};
+
+/// A motion on a canonical skeleton: local rotations relative to the rest pose and root positions.
+pub type Clip = makehuman::Animation;
 
 pub use dataset::{
     CharacterInfo, CorrectionStats, Dataset, JointInfo, Manifest, Split, TakeInfo, EULER_ORDER,
@@ -20,6 +40,34 @@ pub enum Error {
     /// A dataset folder or file is missing or malformed.
     #[error("dataset {path}: {problem}")]
     Dataset {
+        /// The file or folder.
+        path: PathBuf,
+        /// What is wrong.
+        problem: String,
+    },
+    /// A BVH file is malformed.
+    #[error("{path}:{line}: {problem}")]
+    Bvh {
+        /// The file.
+        path: PathBuf,
+        /// Line number (1-based; 0 when not about one line).
+        line: usize,
+        /// What is wrong.
+        problem: String,
+    },
+    /// A joint mapping is malformed or does not fit a file.
+    #[error("mapping {path}:{line}: {problem}")]
+    Mapping {
+        /// The mapping file.
+        path: PathBuf,
+        /// Line number (0 when not about one line).
+        line: usize,
+        /// What is wrong.
+        problem: String,
+    },
+    /// Motion input is missing or unusable.
+    #[error("{path}: {problem}")]
+    Motion {
         /// The file or folder.
         path: PathBuf,
         /// What is wrong.

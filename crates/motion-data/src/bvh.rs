@@ -1,0 +1,548 @@
+//! BVH import (plain or gzip) with forward kinematics, and export.
+
+use std::io::Read;
+use std::path::Path;
+
+use glam::{DQuat, DVec3, Quat, Vec3};
+
+use crate::Error;
+
+/// One channel of a BVH joint.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Channel {
+    /// Translation along X.
+    Xposition,
+    /// Translation along Y.
+    Yposition,
+    /// Translation along Z.
+    Zposition,
+    /// Rotation about X, degrees.
+    Xrotation,
+    /// Rotation about Y, degrees.
+    Yrotation,
+    /// Rotation about Z, degrees.
+    Zrotation,
+}
+
+impl Channel {
+    fn parse(text: &str) -> Option<Self> {
+        Some(match text {
+            "Xposition" => Self::Xposition,
+            "Yposition" => Self::Yposition,
+            "Zposition" => Self::Zposition,
+            "Xrotation" => Self::Xrotation,
+            "Yrotation" => Self::Yrotation,
+            "Zrotation" => Self::Zrotation,
+            _ => return None,
+        })
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Self::Xposition => "Xposition",
+            Self::Yposition => "Yposition",
+            Self::Zposition => "Zposition",
+            Self::Xrotation => "Xrotation",
+            Self::Yrotation => "Yrotation",
+            Self::Zrotation => "Zrotation",
+        }
+    }
+}
+
+/// One joint of a BVH hierarchy.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BvhJoint {
+    /// Joint name.
+    pub name: String,
+    /// Parent index, `None` for the root.
+    pub parent: Option<usize>,
+    /// Offset from the parent, in the parent's frame (file units).
+    pub offset: DVec3,
+    /// Channels in file order.
+    pub channels: Vec<Channel>,
+    /// Offset of the end site, if the joint has one.
+    pub end_site: Option<DVec3>,
+}
+
+/// A parsed BVH file: hierarchy (parents first) and motion.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Bvh {
+    /// Joints in file order (parents first).
+    pub joints: Vec<BvhJoint>,
+    /// Seconds per frame.
+    pub frame_time: f64,
+    /// One row of channel values per frame, in joint and channel order.
+    pub frames: Vec<Vec<f64>>,
+}
+
+/// World transforms of every joint in one frame.
+#[derive(Clone, Debug)]
+pub struct Pose {
+    /// World positions (file units).
+    pub positions: Vec<DVec3>,
+    /// World rotations.
+    pub rotations: Vec<DQuat>,
+}
+
+fn axis_rotation(channel: Channel, degrees: f64) -> DQuat {
+    let angle = degrees.to_radians();
+    match channel {
+        Channel::Xrotation => DQuat::from_rotation_x(angle),
+        Channel::Yrotation => DQuat::from_rotation_y(angle),
+        Channel::Zrotation => DQuat::from_rotation_z(angle),
+        _ => DQuat::IDENTITY,
+    }
+}
+
+struct Lines<'a> {
+    path: &'a Path,
+    lines: Vec<(usize, Vec<&'a str>)>,
+    cursor: usize,
+}
+
+impl<'a> Lines<'a> {
+    fn next(&mut self, expected: &str) -> Result<(usize, Vec<&'a str>), Error> {
+        let line = self
+            .lines
+            .get(self.cursor)
+            .cloned()
+            .ok_or_else(|| Error::Bvh {
+                path: self.path.to_path_buf(),
+                line: self.lines.last().map(|l| l.0).unwrap_or(0),
+                problem: format!("file ends early: expected {expected}"),
+            })?;
+        self.cursor += 1;
+        Ok(line)
+    }
+
+    fn err(&self, line: usize, problem: impl Into<String>) -> Error {
+        Error::Bvh {
+            path: self.path.to_path_buf(),
+            line,
+            problem: problem.into(),
+        }
+    }
+}
+
+fn parse_vec3(lines: &Lines<'_>, line: usize, fields: &[&str]) -> Result<DVec3, Error> {
+    if fields.len() != 4 {
+        return Err(lines.err(
+            line,
+            format!("expected 'OFFSET x y z', found '{}'", fields.join(" ")),
+        ));
+    }
+    let mut values = [0.0; 3];
+    for (slot, text) in fields[1..].iter().enumerate() {
+        values[slot] = text
+            .parse()
+            .map_err(|_| lines.err(line, format!("offset value '{text}' is not a number")))?;
+    }
+    Ok(DVec3::from_array(values))
+}
+
+impl Bvh {
+    /// Reads a BVH file; `.gz` files are decompressed on the fly.
+    pub fn read(path: &Path) -> Result<Self, Error> {
+        let bytes = std::fs::read(path).map_err(|err| Error::Bvh {
+            path: path.to_path_buf(),
+            line: 0,
+            problem: format!("cannot read: {err}"),
+        })?;
+        let text = if path.extension().is_some_and(|e| e == "gz") {
+            let mut text = String::new();
+            flate2::read::GzDecoder::new(&bytes[..])
+                .read_to_string(&mut text)
+                .map_err(|err| Error::Bvh {
+                    path: path.to_path_buf(),
+                    line: 0,
+                    problem: format!("cannot decompress (truncated or not gzip?): {err}"),
+                })?;
+            text
+        } else {
+            String::from_utf8(bytes).map_err(|_| Error::Bvh {
+                path: path.to_path_buf(),
+                line: 0,
+                problem: "not UTF-8 text".into(),
+            })?
+        };
+        Self::parse(&text, path)
+    }
+
+    /// Parses BVH text; `path` names the source in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, Error> {
+        let mut lines = Lines {
+            path,
+            lines: text
+                .lines()
+                .enumerate()
+                .map(|(i, l)| (i + 1, l.split_whitespace().collect::<Vec<_>>()))
+                .filter(|(_, f)| !f.is_empty())
+                .collect(),
+            cursor: 0,
+        };
+        let (line, fields) = lines.next("HIERARCHY")?;
+        if fields != ["HIERARCHY"] {
+            return Err(lines.err(line, "expected 'HIERARCHY' at the start of the file"));
+        }
+        let mut joints: Vec<BvhJoint> = Vec::new();
+        let mut stack: Vec<Option<usize>> = Vec::new(); // joint index per open brace, None for End Site
+        loop {
+            let (line, fields) = lines.next("a joint, '}' or MOTION")?;
+            match fields[0] {
+                "ROOT" | "JOINT" => {
+                    if fields.len() != 2 {
+                        return Err(lines.err(line, format!("expected '{} NAME'", fields[0])));
+                    }
+                    if (fields[0] == "ROOT") != stack.is_empty() {
+                        return Err(lines.err(
+                            line,
+                            "ROOT must be the outermost joint and JOINT must be inside one",
+                        ));
+                    }
+                    let parent = stack.last().copied().flatten();
+                    let (brace_line, brace) = lines.next("'{'")?;
+                    if brace != ["{"] {
+                        return Err(lines.err(brace_line, "expected '{'"));
+                    }
+                    let (offset_line, offset) = lines.next("OFFSET")?;
+                    if offset[0] != "OFFSET" {
+                        return Err(lines.err(offset_line, "expected OFFSET"));
+                    }
+                    let offset = parse_vec3(&lines, offset_line, &offset)?;
+                    let (channel_line, channel_fields) = lines.next("CHANNELS")?;
+                    if channel_fields[0] != "CHANNELS" || channel_fields.len() < 2 {
+                        return Err(lines.err(channel_line, "expected 'CHANNELS n ...'"));
+                    }
+                    let count: usize = channel_fields[1]
+                        .parse()
+                        .map_err(|_| lines.err(channel_line, "channel count is not a number"))?;
+                    if channel_fields.len() != count + 2 {
+                        return Err(lines.err(
+                            channel_line,
+                            format!(
+                                "CHANNELS says {count} channels but lists {}",
+                                channel_fields.len() - 2
+                            ),
+                        ));
+                    }
+                    let channels = channel_fields[2..]
+                        .iter()
+                        .map(|c| {
+                            Channel::parse(c).ok_or_else(|| {
+                                lines.err(channel_line, format!("unknown channel '{c}'"))
+                            })
+                        })
+                        .collect::<Result<Vec<_>, _>>()?;
+                    joints.push(BvhJoint {
+                        name: fields[1].to_string(),
+                        parent,
+                        offset,
+                        channels,
+                        end_site: None,
+                    });
+                    stack.push(Some(joints.len() - 1));
+                }
+                "End" => {
+                    let owner = stack
+                        .last()
+                        .copied()
+                        .flatten()
+                        .ok_or_else(|| lines.err(line, "End Site outside a joint"))?;
+                    let (brace_line, brace) = lines.next("'{'")?;
+                    if brace != ["{"] {
+                        return Err(lines.err(brace_line, "expected '{'"));
+                    }
+                    let (offset_line, offset) = lines.next("OFFSET")?;
+                    joints[owner].end_site = Some(parse_vec3(&lines, offset_line, &offset)?);
+                    stack.push(None);
+                }
+                "}" => {
+                    if stack.pop().is_none() {
+                        return Err(lines.err(line, "unbalanced '}'"));
+                    }
+                }
+                "MOTION" => {
+                    if !stack.is_empty() {
+                        return Err(lines.err(line, "MOTION before the hierarchy is closed"));
+                    }
+                    break;
+                }
+                other => {
+                    return Err(lines.err(line, format!("unexpected '{other}' in the hierarchy")))
+                }
+            }
+        }
+        if joints.is_empty() {
+            return Err(lines.err(0, "the hierarchy has no joints"));
+        }
+        let (line, fields) = lines.next("'Frames: n'")?;
+        if fields.len() != 2 || fields[0] != "Frames:" {
+            return Err(lines.err(line, "expected 'Frames: n'"));
+        }
+        let n_frames: usize = fields[1]
+            .parse()
+            .map_err(|_| lines.err(line, format!("frame count '{}' is not a number", fields[1])))?;
+        let (line, fields) = lines.next("'Frame Time: t'")?;
+        if fields.len() != 3 || fields[0] != "Frame" || fields[1] != "Time:" {
+            return Err(lines.err(line, "expected 'Frame Time: t'"));
+        }
+        let frame_time: f64 = fields[2]
+            .parse()
+            .map_err(|_| lines.err(line, "frame time is not a number"))?;
+        if !(frame_time > 0.0 && frame_time.is_finite()) {
+            return Err(lines.err(
+                line,
+                format!("frame time must be positive, found {frame_time}"),
+            ));
+        }
+        let n_channels: usize = joints.iter().map(|j| j.channels.len()).sum();
+        let mut frames = Vec::with_capacity(n_frames);
+        for frame_idx in 0..n_frames {
+            let (line, fields) = lines.next(&format!(
+                "frame {} of {n_frames} (the file is truncated)",
+                frame_idx + 1
+            ))?;
+            if fields.len() != n_channels {
+                return Err(lines.err(
+                    line,
+                    format!(
+                        "frame {} has {} values, but the hierarchy has {n_channels} channels",
+                        frame_idx + 1,
+                        fields.len()
+                    ),
+                ));
+            }
+            let values = fields
+                .iter()
+                .map(|t| {
+                    t.parse::<f64>()
+                        .ok()
+                        .filter(|v| v.is_finite())
+                        .ok_or_else(|| {
+                            lines.err(line, format!("value '{t}' is not a finite number"))
+                        })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            frames.push(values);
+        }
+        if let Some((line, _)) = lines.lines.get(lines.cursor) {
+            return Err(lines.err(
+                *line,
+                format!("more data after the {n_frames} frames the header announces"),
+            ));
+        }
+        Ok(Self {
+            joints,
+            frame_time,
+            frames,
+        })
+    }
+
+    /// Index of a joint by name.
+    pub fn find(&self, name: &str) -> Option<usize> {
+        self.joints.iter().position(|j| j.name == name)
+    }
+
+    /// Frames per second.
+    pub fn fps(&self) -> f64 {
+        1.0 / self.frame_time
+    }
+
+    /// Local rotation and translation of every joint in one frame (file units).
+    pub fn local_transforms(&self, frame: &[f64]) -> Vec<(DQuat, DVec3)> {
+        let mut cursor = 0;
+        self.joints
+            .iter()
+            .map(|joint| {
+                let mut rotation = DQuat::IDENTITY;
+                let mut translation = joint.offset;
+                let mut has_position = false;
+                let mut position = DVec3::ZERO;
+                for &channel in &joint.channels {
+                    let value = frame[cursor];
+                    cursor += 1;
+                    match channel {
+                        Channel::Xposition => (position.x, has_position) = (value, true),
+                        Channel::Yposition => (position.y, has_position) = (value, true),
+                        Channel::Zposition => (position.z, has_position) = (value, true),
+                        rotation_channel => rotation *= axis_rotation(rotation_channel, value),
+                    }
+                }
+                if has_position {
+                    translation = joint.offset + position;
+                }
+                (rotation, translation)
+            })
+            .collect()
+    }
+
+    /// Forward kinematics of one frame: offsets in the parent's frame, channels applied in order;
+    /// position channels add to the joint's OFFSET.
+    pub fn pose(&self, frame: &[f64]) -> Pose {
+        let locals = self.local_transforms(frame);
+        let mut positions = vec![DVec3::ZERO; self.joints.len()];
+        let mut rotations = vec![DQuat::IDENTITY; self.joints.len()];
+        for (joint_idx, joint) in self.joints.iter().enumerate() {
+            let (local_rotation, local_translation) = locals[joint_idx];
+            match joint.parent {
+                Some(parent) => {
+                    positions[joint_idx] =
+                        positions[parent] + rotations[parent] * local_translation;
+                    rotations[joint_idx] = rotations[parent] * local_rotation;
+                }
+                None => {
+                    positions[joint_idx] = local_translation;
+                    rotations[joint_idx] = local_rotation;
+                }
+            }
+        }
+        Pose {
+            positions,
+            rotations,
+        }
+    }
+
+    /// The BVH text of this hierarchy and motion (values with 6 decimals).
+    pub fn to_text(&self) -> String {
+        let mut out = String::from("HIERARCHY\n");
+        fn write_joint(bvh: &Bvh, joint_idx: usize, depth: usize, out: &mut String) {
+            let joint = &bvh.joints[joint_idx];
+            let indent = "  ".repeat(depth);
+            let keyword = if joint.parent.is_none() {
+                "ROOT"
+            } else {
+                "JOINT"
+            };
+            out.push_str(&format!("{indent}{keyword} {}\n{indent}{{\n", joint.name));
+            out.push_str(&format!(
+                "{indent}  OFFSET {:.6} {:.6} {:.6}\n",
+                joint.offset.x, joint.offset.y, joint.offset.z
+            ));
+            let channels: Vec<&str> = joint.channels.iter().map(|c| c.name()).collect();
+            out.push_str(&format!(
+                "{indent}  CHANNELS {} {}\n",
+                channels.len(),
+                channels.join(" ")
+            ));
+            for child in (0..bvh.joints.len()).filter(|&c| bvh.joints[c].parent == Some(joint_idx))
+            {
+                write_joint(bvh, child, depth + 1, out);
+            }
+            if let Some(end) = joint.end_site {
+                out.push_str(&format!("{indent}  End Site\n{indent}  {{\n{indent}    OFFSET {:.6} {:.6} {:.6}\n{indent}  }}\n", end.x, end.y, end.z));
+            }
+            out.push_str(&format!("{indent}}}\n"));
+        }
+        write_joint(self, 0, 0, &mut out);
+        out.push_str(&format!(
+            "MOTION\nFrames: {}\nFrame Time: {:.6}\n",
+            self.frames.len(),
+            self.frame_time
+        ));
+        for frame in &self.frames {
+            let values: Vec<String> = frame.iter().map(|v| format!("{v:.6}")).collect();
+            out.push_str(&values.join(" "));
+            out.push('\n');
+        }
+        out
+    }
+
+    /// Writes the BVH file atomically.
+    pub fn write(&self, path: &Path) -> Result<(), Error> {
+        makehuman::write_atomically(path, self.to_text().as_bytes())?;
+        Ok(())
+    }
+
+    /// A BVH of a canonical-skeleton clip: offsets in centimetres, root channels
+    /// `Xposition Yposition Zposition Zrotation Yrotation Xrotation`, other joints `Z Y X`
+    /// rotations (degrees), which BVH applies as `Rz * Ry * Rx`.
+    pub fn from_clip(
+        skeleton: &makehuman::Skeleton,
+        clip: &crate::Clip,
+        leaf_ends: &[Vec3],
+    ) -> Self {
+        const M_TO_CM: f64 = 100.0;
+        let joints = skeleton
+            .joints()
+            .iter()
+            .enumerate()
+            .map(|(joint_idx, joint)| {
+                let mut channels = vec![Channel::Zrotation, Channel::Yrotation, Channel::Xrotation];
+                if joint.parent.is_none() {
+                    channels.splice(
+                        0..0,
+                        [Channel::Xposition, Channel::Yposition, Channel::Zposition],
+                    );
+                }
+                let offset = if joint.parent.is_some() {
+                    skeleton.rest_offset(joint_idx).as_dvec3() * M_TO_CM
+                } else {
+                    DVec3::ZERO
+                };
+                let end_site = skeleton
+                    .children(joint_idx)
+                    .is_empty()
+                    .then(|| (leaf_ends[joint_idx] - joint.rest_position).as_dvec3() * M_TO_CM);
+                BvhJoint {
+                    name: joint.name.clone(),
+                    parent: joint.parent,
+                    offset,
+                    channels,
+                    end_site,
+                }
+            })
+            .collect();
+        let frames = (0..clip.n_frames())
+            .map(|frame| {
+                let mut values = Vec::new();
+                for (joint_idx, rotation) in clip.rotations[frame].iter().enumerate() {
+                    if joint_idx == 0 {
+                        values.extend(
+                            clip.root_positions[frame]
+                                .as_dvec3()
+                                .to_array()
+                                .map(|v| v * M_TO_CM),
+                        );
+                    }
+                    let (z, y, x) = rotation.as_dquat().to_euler(glam::EulerRot::ZYX);
+                    values.extend([z.to_degrees(), y.to_degrees(), x.to_degrees()]);
+                }
+                values
+            })
+            .collect();
+        Self {
+            joints,
+            frame_time: 1.0 / clip.fps as f64,
+            frames,
+        }
+    }
+
+    /// Reads a BVH written by [`Bvh::from_clip`] back as a clip on the same joint order
+    /// (centimetres to metres).
+    pub fn to_canonical_clip(&self, names: &[String]) -> Result<crate::Clip, String> {
+        let indices: Vec<usize> = names
+            .iter()
+            .map(|n| {
+                self.find(n)
+                    .ok_or_else(|| format!("joint '{n}' is missing"))
+            })
+            .collect::<Result<_, _>>()?;
+        let mut rotations = Vec::with_capacity(self.frames.len());
+        let mut root_positions = Vec::with_capacity(self.frames.len());
+        for frame in &self.frames {
+            let locals = self.local_transforms(frame);
+            rotations.push(
+                indices
+                    .iter()
+                    .map(|&i| locals[i].0.as_quat())
+                    .collect::<Vec<Quat>>(),
+            );
+            root_positions.push((locals[indices[0]].1 * 0.01).as_vec3());
+        }
+        Ok(crate::Clip {
+            fps: self.fps() as f32,
+            rotations,
+            root_positions,
+        })
+    }
+}

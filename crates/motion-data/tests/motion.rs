@@ -1,0 +1,380 @@
+#![allow(clippy::needless_range_loop)]
+//! BVH import and export, retargeting, adaptation, the split and the dataset build, on the real
+//! CMU takes (`../shared/mocap/cmu`, or `$MOCAP_DIR`) and the committed characters.
+
+use std::path::{Path, PathBuf};
+
+use glam::{Quat, Vec3};
+use motion_data::*;
+
+fn mocap_dir() -> PathBuf {
+    let dir = std::env::var_os("MOCAP_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/mocap/cmu"));
+    assert!(
+        dir.is_dir(),
+        "motion capture not found at {}: these tests need the CMU takes (subjects 2, 3, 5, 6 as .bvh.gz from \
+         mocap.cs.cmu.edu) in ../shared/mocap/cmu beside the project, or MOCAP_DIR pointing at them",
+        dir.display()
+    );
+    dir
+}
+
+fn character(name: &str) -> makehuman::Character {
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../fixtures/characters/{name}.glb"));
+    rig_proxy::load_character(&path, &Default::default())
+        .unwrap()
+        .0
+}
+
+fn angle_deg(a: Quat, b: Quat) -> f32 {
+    (a.inverse() * b)
+        .normalize()
+        .to_axis_angle()
+        .1
+        .to_degrees()
+        .min(360.0 - (a.inverse() * b).normalize().to_axis_angle().1.to_degrees())
+}
+
+#[test]
+fn every_cmu_take_parses_with_its_frame_count_and_a_plausible_head() {
+    let takes = list_takes(&mocap_dir()).unwrap();
+    assert_eq!(takes.len(), 46);
+    for take in &takes {
+        let bvh = Bvh::read(&take.path).unwrap();
+        // The header's frame count, read independently of the parser.
+        let mut text = String::new();
+        std::io::Read::read_to_string(
+            &mut flate2::read::GzDecoder::new(std::fs::File::open(&take.path).unwrap()),
+            &mut text,
+        )
+        .unwrap();
+        let header: usize = text
+            .lines()
+            .find_map(|l| l.strip_prefix("Frames:"))
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap();
+        assert_eq!(bvh.frames.len(), header, "{}", take.id);
+        assert!(
+            (bvh.fps() - 60.0).abs() < 0.1,
+            "{}: {} fps",
+            take.id,
+            bvh.fps()
+        );
+        let pose = bvh.pose(&bvh.frames[0]);
+        let (hip, head) = (
+            bvh.find("CC_Base_Hip").unwrap(),
+            bvh.find("CC_Base_Head").unwrap(),
+        );
+        let height_cm = pose.positions[head].y - pose.positions[hip].y;
+        assert!(
+            (40.0..=70.0).contains(&height_cm),
+            "{}: head {height_cm:.1} cm above the hips",
+            take.id
+        );
+    }
+}
+
+#[test]
+fn first_take_round_trips_through_bvh_export() {
+    let take = &list_takes(&mocap_dir()).unwrap()[0];
+    let bvh = Bvh::read(&take.path).unwrap();
+    let reread = Bvh::parse(&bvh.to_text(), Path::new("roundtrip.bvh")).unwrap();
+    assert_eq!(reread.joints.len(), bvh.joints.len());
+    assert_eq!(reread.frames.len(), bvh.frames.len());
+    let mut worst = 0.0f32;
+    for (a, b) in bvh.frames.iter().zip(&reread.frames) {
+        for ((qa, _), (qb, _)) in bvh
+            .local_transforms(a)
+            .iter()
+            .zip(reread.local_transforms(b).iter())
+        {
+            worst = worst.max(angle_deg(qa.as_quat(), qb.as_quat()));
+        }
+    }
+    assert!(
+        worst < 1e-4,
+        "worst joint rotation difference {worst} degrees"
+    );
+}
+
+#[test]
+fn canonical_clip_round_trips_through_bvh_and_gltf() {
+    let heavy = character("heavy");
+    let take = list_takes(&mocap_dir())
+        .unwrap()
+        .into_iter()
+        .find(|t| t.id == "005_02")
+        .unwrap();
+    let bvh = Bvh::read(&take.path).unwrap();
+    let mut clip = resample(
+        &retarget(&bvh, &take.path, &JointMap::cmu(), &heavy.skeleton).unwrap(),
+        30.0,
+    );
+    clip.rotations.truncate(40);
+    clip.root_positions.truncate(40);
+    let ends: Vec<Vec3> = rig_proxy::fit_proxies(&heavy)
+        .joints
+        .iter()
+        .map(|p| Vec3::from(p.end))
+        .collect();
+    let exported = Bvh::from_clip(&heavy.skeleton, &clip, &ends);
+    let back = Bvh::parse(&exported.to_text(), Path::new("clip.bvh"))
+        .unwrap()
+        .to_canonical_clip(&heavy.skeleton.names())
+        .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let glb = dir.path().join("clip.glb");
+    let instance = makehuman::Instance {
+        character: &heavy,
+        label: "heavy".into(),
+        offset: Vec3::ZERO,
+        animation: Some(&clip),
+    };
+    makehuman::write_scene_glb(&glb, &[instance], "005_02").unwrap();
+    let (_, from_gltf) = read_gltf_animation(&glb, None).unwrap();
+    assert_eq!(from_gltf.n_frames(), 40);
+    assert!((from_gltf.fps - 30.0).abs() < 1e-3);
+    for (label, other, tolerance_deg) in [("bvh", &back, 1e-3f32), ("gltf", &from_gltf, 1e-3)] {
+        for f in 0..40 {
+            for j in 0..heavy.skeleton.len() {
+                let d = angle_deg(clip.rotations[f][j], other.rotations[f][j]);
+                assert!(
+                    d < tolerance_deg,
+                    "{label}: frame {f} joint {j}: {d} degrees"
+                );
+            }
+            assert!(
+                (clip.root_positions[f] - other.root_positions[f]).length() < 1e-5,
+                "{label}: root at frame {f}"
+            );
+        }
+    }
+}
+
+fn write_temp(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+const TINY: &str = "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation\n  JOINT Head\n  {\n    OFFSET 0 50 0\n    CHANNELS 3 Zrotation Yrotation Xrotation\n    End Site\n    {\n      OFFSET 0 10 0\n    }\n  }\n}\nMOTION\nFrames: 2\nFrame Time: 0.033333\n";
+
+#[test]
+fn malformed_bvh_files_name_the_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let check = |name: &str, text: &str, line: usize, needle: &str| {
+        let path = write_temp(dir.path(), name, text);
+        let message = Bvh::read(&path).unwrap_err().to_string();
+        assert!(
+            message.contains(name)
+                && message.contains(&format!(":{line}:"))
+                && message.contains(needle),
+            "{name}: {message}"
+        );
+    };
+    let good = format!("{TINY}0 90 0 0 0 0 1 2 3\n0 91 0 0 0 0 1 2 3\n");
+    assert_eq!(
+        Bvh::parse(&good, Path::new("good.bvh"))
+            .unwrap()
+            .frames
+            .len(),
+        2
+    );
+    check(
+        "truncated.bvh",
+        &format!("{TINY}0 90 0 0 0 0 1 2 3\n"),
+        19,
+        "truncated",
+    );
+    check(
+        "channels.bvh",
+        &TINY.replace(
+            "CHANNELS 3 Zrotation Yrotation Xrotation",
+            "CHANNELS 4 Zrotation Yrotation Xrotation",
+        ),
+        9,
+        "CHANNELS says 4",
+    );
+    check(
+        "nan.bvh",
+        &format!("{TINY}0 90 0 0 0 0 1 2 3\n0 91 zero 0 0 0 1 2 3\n"),
+        20,
+        "'zero' is not a finite number",
+    );
+    check(
+        "short.bvh",
+        &format!("{TINY}0 90 0 0 0 0 1 2 3\n0 91 0 0 0 0 1 2\n"),
+        20,
+        "has 8 values, but the hierarchy has 9",
+    );
+    // A gzip file cut short.
+    let bytes = std::fs::read(mocap_dir().join("002_01.bvh.gz")).unwrap();
+    let cut = dir.path().join("cut.bvh.gz");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let message = Bvh::read(&cut).unwrap_err().to_string();
+    assert!(message.contains("cut.bvh.gz"), "{message}");
+}
+
+#[test]
+fn mapping_naming_a_missing_joint_names_the_mapping_line_and_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = motion_data::CMU_MAPPING.replace("\"CC_Base_L_Hand\"", "\"CC_Base_L_Paw\"");
+    let mapping_path = write_temp(dir.path(), "mine.toml", &text);
+    let map = JointMap::read(&mapping_path).unwrap();
+    let take = mocap_dir().join("005_01.bvh.gz");
+    let bvh = Bvh::read(&take).unwrap();
+    let message = retarget(&bvh, &take, &map, &character("slim").skeleton)
+        .unwrap_err()
+        .to_string();
+    let line = text
+        .lines()
+        .position(|l| l.contains("CC_Base_L_Paw"))
+        .unwrap()
+        + 1;
+    assert!(
+        message.contains("mine.toml")
+            && message.contains(&format!(":{line}:"))
+            && message.contains("CC_Base_L_Paw")
+            && message.contains("005_01.bvh.gz"),
+        "{message}"
+    );
+}
+
+#[test]
+fn retargeting_keeps_bone_directions_and_scales_the_root() {
+    let average = character("average");
+    let take = mocap_dir().join("005_02.bvh.gz");
+    let bvh = Bvh::read(&take).unwrap();
+    let map = JointMap::cmu();
+    let hulls = BodyHulls::new(&average, &CollisionConfig::default());
+    let (plain, _, _, direction_error) =
+        process_take(&bvh, &take, &map, &average, &hulls, &BuildConfig::default()).unwrap();
+    assert!(
+        direction_error < 2.0,
+        "mean bone direction error {direction_error} degrees"
+    );
+    assert_eq!(
+        plain.n_frames(),
+        (bvh.frames.len() - 1) / 2 + 1,
+        "60 fps resampled to 30"
+    );
+    // Euler angles convert back to the same rotations, and are continuous in time.
+    let euler = to_euler_unwrapped(&plain);
+    for f in 0..plain.n_frames() {
+        for j in 0..average.skeleton.len() {
+            assert!(angle_deg(from_euler(euler[f][j]), plain.rotations[f][j]) < 1e-2);
+            if f > 0 {
+                for c in 0..3 {
+                    assert!(
+                        (euler[f][j][c] - euler[f - 1][j][c]).abs() <= std::f32::consts::PI,
+                        "jump at frame {f}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn heavier_bodies_need_more_correction_and_none_stays_inside() {
+    let takes = list_takes(&mocap_dir()).unwrap();
+    let chosen: Vec<&TakeSource> = takes
+        .iter()
+        .filter(|t| ["002_05", "002_10", "005_02", "005_03"].contains(&t.id.as_str()))
+        .collect();
+    let config = BuildConfig::default();
+    let mut stats = Vec::new();
+    for name in ["slim", "heavy", "stout"] {
+        let c = character(name);
+        let hulls = BodyHulls::new(&c, &config.collision);
+        let (mut corrected, mut frames, mut angle, mut worst) = (0.0, 0usize, 0.0, 0.0f32);
+        for take in &chosen {
+            let bvh = Bvh::read(&take.path).unwrap();
+            let (_, _, s, _) =
+                process_take(&bvh, &take.path, &JointMap::cmu(), &c, &hulls, &config).unwrap();
+            corrected += s.share_corrected * s.frames as f32;
+            frames += s.frames;
+            angle += s.mean_angle_deg * s.share_corrected * s.frames as f32;
+            worst = worst.max(s.max_penetration_after_m);
+        }
+        stats.push((
+            name,
+            corrected / frames as f32,
+            angle / corrected.max(1.0),
+            worst,
+        ));
+    }
+    let (slim, heavy, stout) = (stats[0], stats[1], stats[2]);
+    for other in [heavy, stout] {
+        assert!(
+            other.1 > slim.1 && other.2 > slim.2,
+            "{other:?} vs {slim:?}"
+        );
+    }
+    for s in &stats {
+        assert!(s.3 <= 0.005, "remaining penetration {:?}", s);
+    }
+}
+
+#[test]
+fn split_is_by_take_and_the_build_is_deterministic() {
+    let splits = split_takes(46, 0.2, 7);
+    assert_eq!(splits.iter().filter(|s| **s == Split::Test).count(), 9);
+    assert_eq!(splits, split_takes(46, 0.2, 7));
+    assert_ne!(splits, split_takes(46, 0.2, 8));
+    let takes: Vec<TakeSource> = list_takes(&mocap_dir())
+        .unwrap()
+        .into_iter()
+        .filter(|t| ["002_01", "002_05", "005_02", "006_01"].contains(&t.id.as_str()))
+        .collect();
+    let characters = vec![character("slim"), character("heavy")];
+    let config = BuildConfig {
+        test_fraction: 0.25,
+        ..BuildConfig::default()
+    };
+    let a = build(&takes, &characters, &JointMap::cmu(), &config, &|| ()).unwrap();
+    let b = build(&takes, &characters, &JointMap::cmu(), &config, &|| ()).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    a.morph.write(&dir.path().join("a")).unwrap();
+    b.morph.write(&dir.path().join("b")).unwrap();
+    for file in ["dataset.safetensors", "manifest.json"] {
+        assert!(
+            std::fs::read(dir.path().join("a").join(file)).unwrap()
+                == std::fs::read(dir.path().join("b").join(file)).unwrap(),
+            "{file} differs"
+        );
+    }
+    let read = Dataset::read(&dir.path().join("a")).unwrap();
+    assert_eq!(read, a.morph);
+    for dataset in [&a.plain, &a.morph] {
+        // Every window of a take is on its take's side, for every character, and test windows
+        // of one take and character never overlap.
+        for w in 0..dataset.n_windows() {
+            assert_eq!(
+                dataset.split_of(w),
+                dataset.manifest.takes[dataset.take[w] as usize].split
+            );
+            if dataset.split_of(w) == Split::Test {
+                for v in 0..w {
+                    if dataset.take[v] == dataset.take[w]
+                        && dataset.character[v] == dataset.character[w]
+                    {
+                        assert!((dataset.start[w] as i64 - dataset.start[v] as i64).abs() >= 40);
+                    }
+                }
+            }
+        }
+        let test_takes: Vec<u32> = (0..dataset.n_windows())
+            .filter(|&w| dataset.split_of(w) == Split::Test)
+            .map(|w| dataset.take[w])
+            .collect();
+        assert!(!test_takes.is_empty());
+        assert!((0..dataset.n_windows())
+            .all(|w| dataset.split_of(w) == Split::Test || !test_takes.contains(&dataset.take[w])));
+        assert_eq!(dataset.euler.len(), dataset.n_windows() * 40 * 22 * 3);
+    }
+}
