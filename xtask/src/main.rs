@@ -2,6 +2,7 @@
 
 mod characters;
 mod dataset;
+mod figures;
 mod proxies;
 mod results;
 
@@ -27,6 +28,8 @@ enum Command {
     Dataset(dataset::Args),
     /// Write one take of a dataset as an animated character (glTF), optionally beside another variant.
     ExportClip(dataset::ExportArgs),
+    /// Draw frames of a take on a character before and after the self-collision adaptation.
+    FigureAdaptation(figures::Args),
 }
 
 fn main() {
@@ -43,6 +46,7 @@ fn main() {
         Command::Proxies(args) => proxies::run(args),
         Command::Dataset(args) => dataset::run(args),
         Command::ExportClip(args) => dataset::export_clip(args),
+        Command::FigureAdaptation(args) => figures::run(args),
     };
     if let Err(err) = result {
         eprintln!("error: {err:#}");
