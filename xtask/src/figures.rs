@@ -145,7 +145,7 @@ pub fn run(args: Args) -> Result<()> {
             let right = if *side {
                 facing
             } else {
-                Vec3::Y.cross(facing).normalize_or_zero() * -1.0
+                Vec3::Y.cross(facing).normalize_or_zero()
             };
             let center = positions[chest];
             let origin = Vec2::new(

@@ -7,6 +7,7 @@
 
 mod build;
 mod bvh;
+mod canonical;
 mod collide;
 mod dataset;
 mod gltf_anim;
@@ -19,6 +20,7 @@ pub use build::{
     BuildReport, Built, TakeSource,
 };
 pub use bvh::{Bvh, BvhJoint, Channel, Pose};
+pub use canonical::canonicalize_character;
 pub use collide::{BodyHulls, CollisionConfig};
 pub use gltf_anim::read_gltf_animation;
 pub use retarget::{

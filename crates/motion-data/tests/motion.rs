@@ -378,3 +378,50 @@ fn split_is_by_take_and_the_build_is_deterministic() {
         assert_eq!(dataset.euler.len(), dataset.n_windows() * 40 * 22 * 3);
     }
 }
+
+#[test]
+fn characters_with_other_joint_names_are_canonicalised_through_a_mapping() {
+    let slim = character("slim");
+    let mixamo = JointMap::parse(motion_data::MIXAMO_MAPPING, Path::new("mixamo.toml")).unwrap();
+    // The same body with Mixamo joint names and one extra finger joint under the left hand.
+    let mut joints: Vec<makehuman::Joint> = slim.skeleton.joints().to_vec();
+    for joint in &mut joints {
+        joint.name = mixamo.joints[&joint.name].clone();
+    }
+    let hand = joints
+        .iter()
+        .position(|j| j.name == "mixamorig:LeftHand")
+        .unwrap();
+    joints.push(makehuman::Joint {
+        name: "mixamorig:LeftHandIndex1".into(),
+        parent: Some(hand),
+        rest_position: joints[hand].rest_position + Vec3::new(0.08, 0.0, 0.0),
+    });
+    let finger = joints.len() - 1;
+    let mut renamed = makehuman::Character {
+        name: "renamed".into(),
+        skeleton: makehuman::Skeleton::new(joints).unwrap(),
+        mesh: slim.mesh.clone(),
+    };
+    // Move the left hand's weights to the finger: canonicalising must give them back to the hand.
+    for (js, ws) in renamed.mesh.joints.iter_mut().zip(&renamed.mesh.weights) {
+        for k in 0..4 {
+            if js[k] as usize == hand && ws[k] > 0.0 {
+                js[k] = finger as u16;
+            }
+        }
+    }
+    let back = canonicalize_character(&renamed, Some(&mixamo)).unwrap();
+    assert_eq!(back.skeleton, slim.skeleton);
+    assert_eq!(
+        rig_proxy::fit_proxies(&back).radii(),
+        rig_proxy::fit_proxies(&slim).radii()
+    );
+    let message = canonicalize_character(&renamed, None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        message.contains("missing: hips, spine") && message.contains("mixamorig:Hips"),
+        "{message}"
+    );
+}

@@ -352,3 +352,99 @@ pub fn figure2(character: &Character, morphology: &Morphology, height_px: usize)
     );
     canvas
 }
+
+/// The proxy segments of a posed character: each bone's rest segment carried by its joint's
+/// world transform (rest orientations are identity, so a non-leaf segment ends at its child).
+pub fn posed_segments(
+    morphology: &Morphology,
+    world_rotations: &[glam::Quat],
+    world_positions: &[Vec3],
+) -> Vec<(Vec3, Vec3)> {
+    morphology
+        .joints
+        .iter()
+        .enumerate()
+        .map(|(j, proxy)| {
+            let (start, end) = (Vec3::from(proxy.start), Vec3::from(proxy.end));
+            (
+                world_positions[j],
+                world_positions[j] + world_rotations[j] * (end - start),
+            )
+        })
+        .collect()
+}
+
+/// One row of a picture strip: a label and, per shown frame, the posed proxy segments.
+pub struct StripRow {
+    /// Row label (e.g. `GROUND TRUTH`).
+    pub label: String,
+    /// Per frame: segments of every joint.
+    pub frames: Vec<Vec<(Vec3, Vec3)>>,
+    /// Radii per joint (metres).
+    pub radii: Vec<f32>,
+}
+
+/// The paper's Figure 6 layout: one row per motion, one column per frame, front view (the camera
+/// looks at the character's initial facing), skeleton plus proxy cylinders, frame numbers on top.
+pub fn picture_strip(
+    rows: &[StripRow],
+    frame_numbers: &[usize],
+    names: &[String],
+    facing: Vec3,
+    title: &str,
+) -> Canvas {
+    let (cell_w, cell_h, scale, left) = (230.0f32, 360.0f32, 150.0f32, 200.0f32);
+    let mut canvas = Canvas::new(
+        (left + cell_w * frame_numbers.len() as f32) as usize,
+        (40.0 + cell_h * rows.len() as f32 + 30.0) as usize,
+        [255, 255, 255],
+    );
+    let facing = facing.with_y(0.0).try_normalize().unwrap_or(Vec3::Z);
+    let right = Vec3::Y.cross(facing).normalize_or_zero();
+    // Centre every cell on the first row's hips of the first frame, moving with the root in x.
+    for (row_idx, row) in rows.iter().enumerate() {
+        canvas.text(
+            Vec2::new(8.0, 40.0 + cell_h * (row_idx as f32 + 0.5)),
+            &row.label,
+            2,
+            [0, 0, 0],
+        );
+        for (col, segments) in row.frames.iter().enumerate() {
+            let hips = segments.first().map(|s| s.0).unwrap_or(Vec3::ZERO);
+            let origin = Vec2::new(
+                left + cell_w * (col as f32 + 0.5),
+                40.0 + cell_h * row_idx as f32 + cell_h * 0.55,
+            );
+            let view = View {
+                right,
+                scale,
+                origin: origin - Vec2::new(hips.dot(right), -hips.y) * scale,
+            };
+            draw_cylinders(&mut canvas, &view, segments, &row.radii, names, 0.4);
+            // Floor line.
+            let floor = view.project(hips.with_y(0.0));
+            canvas.line(
+                Vec2::new(origin.x - cell_w * 0.45, floor.y),
+                Vec2::new(origin.x + cell_w * 0.45, floor.y),
+                1.0,
+                [150, 150, 150],
+                1.0,
+            );
+        }
+    }
+    for (col, frame) in frame_numbers.iter().enumerate() {
+        canvas.text(
+            Vec2::new(left + cell_w * (col as f32 + 0.5) - 40.0, 10.0),
+            &format!("FRAME {frame}"),
+            2,
+            [0, 0, 0],
+        );
+    }
+    canvas.text(
+        Vec2::new(8.0, canvas.height as f32 - 24.0),
+        title,
+        2,
+        [60, 60, 60],
+    );
+    canvas
+}
