@@ -77,6 +77,19 @@ pub fn load_characters(dir: &Path) -> Result<Vec<makehuman::Character>> {
         .collect()
 }
 
+/// Builds `<out>/plain` and `<out>/morph` from the default motion folder and these characters.
+pub fn build_default(out: &Path, characters: &Path) -> Result<()> {
+    run(Args {
+        mocap: None,
+        characters: characters.to_path_buf(),
+        out: out.to_path_buf(),
+        mapping: None,
+        seed: BuildConfig::default().seed,
+        limit_takes: None,
+        results: None,
+    })
+}
+
 pub fn run(args: Args) -> Result<()> {
     let started = Instant::now();
     let mocap = args.mocap.clone().unwrap_or_else(default_mocap_dir);

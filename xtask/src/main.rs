@@ -1,10 +1,15 @@
 //! Project commands, reached with `cargo xtask <command>` (see `.cargo/config.toml`).
 
+mod ablation;
+mod bench;
 mod characters;
 mod dataset;
 mod figures;
+mod meter;
+mod predict;
 mod proxies;
 mod results;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -30,6 +35,14 @@ enum Command {
     ExportClip(dataset::ExportArgs),
     /// Draw frames of a take on a character before and after the self-collision adaptation.
     FigureAdaptation(figures::Args),
+    /// Train one encoder (a token design, radius on or off, a seed) on a dataset.
+    Train(train::Args),
+    /// Run the paper's ablation (three designs, radius off and on, several seeds) and write the tables.
+    Ablation(ablation::Args),
+    /// Time inference and training steps of every token design.
+    Bench(bench::Args),
+    /// Fill in the middle of a 40-frame window of a clip on any character with a trained model.
+    Predict(predict::Args),
 }
 
 fn main() {
@@ -47,6 +60,10 @@ fn main() {
         Command::Dataset(args) => dataset::run(args),
         Command::ExportClip(args) => dataset::export_clip(args),
         Command::FigureAdaptation(args) => figures::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Ablation(args) => ablation::run(args),
+        Command::Bench(args) => bench::run(args),
+        Command::Predict(args) => predict::run(args),
     };
     if let Err(err) = result {
         eprintln!("error: {err:#}");

@@ -1,2 +1,57 @@
-//! This crate provides evaluation metrics and reports (filled in by the model issue).
+//! This crate provides the evaluation of in-betweening on the masked frames of a dataset's test
+//! windows: the metrics of DESIGN.md section 7, the spherical-interpolation baseline, summary
+//! tables (Markdown, JSON, CSV) and loss-curve plots (PNG).
+//!
+//! - [`Motion`] is one predicted or true window (Euler angles and root positions).
+//! - [`evaluate`] compares predictions with the dataset and returns [`Metrics`]: the paper's loss,
+//!   geodesic rotation error, global position error (forward kinematics on each character's own
+//!   skeleton), and LAFAN1's L2Q, L2P and NPSS ([`PositionStats`] holds L2P's normalisation).
+//! - [`slerp_baseline`] interpolates local rotations between frames 9 and 30 and the root linearly.
+//! - [`PenetrationMeter`] is the hook for the self-penetration metric: the collision hulls belong to
+//!   `motion-data`, so the caller passes a meter (or `None`, and the metric is left out).
+//! - [`Summary`] and [`write_tables`] render rows of mean and standard deviation over seeds;
+//!   [`plot_loss_curves`] draws training and validation curves.
+//! - [`synthetic_dataset`] is a tiny deterministic dataset for tests and smoke runs.
+//!
+//! Design choices: everything is plain `f32` data and `glam` quaternions, no candle; predicted
+//! Euler angles are compared with the dataset's unwrapped angles as they are (the paper's loss), and
+//! the baseline picks, per frame, the Euler solution nearest the previous frame so that it is not
+//! penalised for wrapping.
 #![deny(missing_docs)]
+
+mod metrics;
+mod plot;
+mod synthetic;
+mod table;
+
+pub use metrics::{
+    evaluate, forward_kinematics, slerp_baseline, Metrics, Motion, PenetrationMeter, PositionStats,
+    Skeleton,
+};
+pub use plot::{plot_loss_curves, CurveSeries};
+pub use synthetic::synthetic_dataset;
+pub use table::{write_tables, MeanStd, Summary, SummaryRow};
+
+use std::path::PathBuf;
+
+/// Errors of this crate.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// Predictions and windows do not agree.
+    #[error("evaluation: {0}")]
+    Mismatch(String),
+    /// Writing an output failed.
+    #[error(transparent)]
+    Write(#[from] makehuman::Error),
+    /// Drawing failed.
+    #[error(transparent)]
+    Draw(#[from] rig_proxy::Error),
+    /// Serialising failed.
+    #[error("cannot serialise {path}: {problem}")]
+    Serialise {
+        /// The output.
+        path: PathBuf,
+        /// What went wrong.
+        problem: String,
+    },
+}

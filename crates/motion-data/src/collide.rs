@@ -230,10 +230,15 @@ impl BodyHulls {
     pub fn max_penetration(&self, rotations: &[Quat], root_position: Vec3) -> f32 {
         let (world_rotations, world_positions) =
             forward_kinematics(&self.character.skeleton, rotations, root_position);
+        self.max_penetration_world(&world_rotations, &world_positions)
+    }
+
+    /// [`BodyHulls::max_penetration`] for a pose given as world joint rotations and positions.
+    pub fn max_penetration_world(&self, world_rotations: &[Quat], world_positions: &[Vec3]) -> f32 {
         self.pairs
             .iter()
             .filter_map(|p| {
-                self.depth(p.limb, p.body, &world_rotations, &world_positions)
+                self.depth(p.limb, p.body, world_rotations, world_positions)
                     .map(|d| d.0 - p.rest_depth)
             })
             .fold(0.0, f32::max)

@@ -1,2 +1,571 @@
-//! This crate provides the token designs of the paper (filled in by the model issue).
+//! This crate provides the token designs of the paper: it turns 40-frame dataset windows into the
+//! inputs of the in-betweening encoder, for each [`TokenDesign`] with or without radius.
+//!
+//! - [`TokenConfig`] names a design and whether radii are present, and knows every width and count.
+//! - [`Sample`] is one window as plain slices (Euler angles, root positions, morphology).
+//! - [`Normalisation`] holds per-channel statistics, computed on training windows only
+//!   ([`Normalisation::from_samples`]) and saved with the model.
+//! - [`make_batch`] builds a [`TokenBatch`]: normalised frame tokens with the masked frames
+//!   zeroed, morphology tokens, targets, and the [`TokenLayout`] (type ids, position ids, mask).
+//!
+//! ```
+//! use tokens::{TokenConfig, TokenDesign};
+//! let config = TokenConfig { design: TokenDesign::Bone, radius: true };
+//! assert_eq!(config.n_tokens(22), 40 + 22);
+//! assert_eq!(config.morph_token_width(22), 2);
+//! ```
+//!
+//! Design choices: each frame carries D = 3J + 3 values, the Euler angles of every joint and the
+//! root translation relative to the root at frame 9 (the last observed frame), so the model never
+//! sees absolute positions. Frames 10..30 are masked: their motion values are replaced by zeros
+//! here, before normalised data leaves this crate, so no masked value can reach a model (the model
+//! adds a learned mask embedding). "No radius" removes every radius from the input (narrower
+//! tokens), it never zeroes them. This crate knows nothing of candle: batches are plain `Vec<f32>`.
 #![deny(missing_docs)]
+
+use std::fmt;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+/// Frames per window.
+pub const WINDOW: usize = 40;
+/// Last observed frame before the gap (the root translation is relative to the root here).
+pub const LAST_OBSERVED: usize = 9;
+/// First masked frame (zero-based).
+pub const FIRST_MASKED: usize = 10;
+/// One past the last masked frame: frames `FIRST_MASKED..END_MASKED` (20 frames) are masked.
+pub const END_MASKED: usize = 30;
+
+/// Token type id of a frame token.
+pub const TYPE_FRAME: u32 = 0;
+/// Token type id of a morphology token.
+pub const TYPE_MORPHOLOGY: u32 = 1;
+
+/// Whether a frame is masked (to be predicted).
+pub fn is_masked(frame_idx: usize) -> bool {
+    (FIRST_MASKED..END_MASKED).contains(&frame_idx)
+}
+
+/// Errors of this crate.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A sample does not agree with the configuration or the statistics.
+    #[error("sample {sample_idx}: {problem}")]
+    BadSample {
+        /// Index of the sample in the batch.
+        sample_idx: usize,
+        /// What is wrong.
+        problem: String,
+    },
+    /// A name that is not a token design.
+    #[error("unknown token design '{0}' (expected one, bone or time-bone)")]
+    UnknownDesign(String),
+    /// Statistics asked of no samples.
+    #[error("cannot compute normalisation statistics from no training windows")]
+    NoSamples,
+}
+
+/// How morphology enters the token sequence (section 5 of DESIGN.md).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TokenDesign {
+    /// 40 frame tokens and one morphology token (all lengths, then all radii).
+    One,
+    /// 40 frame tokens and one token per bone (its length and radius).
+    Bone,
+    /// 40 tokens, each a frame's values concatenated with all lengths and radii.
+    TimeBone,
+}
+
+impl TokenDesign {
+    /// All designs, in the paper's order.
+    pub const ALL: [TokenDesign; 3] = [TokenDesign::One, TokenDesign::Bone, TokenDesign::TimeBone];
+
+    /// The command-line name (`one`, `bone`, `time-bone`).
+    pub fn name(self) -> &'static str {
+        match self {
+            TokenDesign::One => "one",
+            TokenDesign::Bone => "bone",
+            TokenDesign::TimeBone => "time-bone",
+        }
+    }
+
+    /// The paper's name (`One-token`, ...).
+    pub fn paper_name(self) -> &'static str {
+        match self {
+            TokenDesign::One => "One-token",
+            TokenDesign::Bone => "Bone-token",
+            TokenDesign::TimeBone => "Time-Bone-token",
+        }
+    }
+}
+
+impl fmt::Display for TokenDesign {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for TokenDesign {
+    type Err = Error;
+    fn from_str(text: &str) -> Result<Self, Error> {
+        match text.to_ascii_lowercase().replace('_', "-").as_str() {
+            "one" | "one-token" => Ok(TokenDesign::One),
+            "bone" | "bone-token" => Ok(TokenDesign::Bone),
+            "time-bone" | "timebone" | "time-bone-token" => Ok(TokenDesign::TimeBone),
+            _ => Err(Error::UnknownDesign(text.to_string())),
+        }
+    }
+}
+
+/// A token design and whether radii are part of the input.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct TokenConfig {
+    /// The design.
+    pub design: TokenDesign,
+    /// Whether the proxy radii are in the input (bone lengths always are).
+    pub radius: bool,
+}
+
+impl TokenConfig {
+    /// All six configurations: designs in order, radius off then on.
+    pub fn all() -> Vec<TokenConfig> {
+        TokenDesign::ALL
+            .iter()
+            .flat_map(|&design| {
+                [false, true]
+                    .into_iter()
+                    .map(move |radius| TokenConfig { design, radius })
+            })
+            .collect()
+    }
+
+    /// A short name such as `bone-radius` or `one-noradius`.
+    pub fn name(&self) -> String {
+        format!(
+            "{}-{}",
+            self.design.name(),
+            if self.radius { "radius" } else { "noradius" }
+        )
+    }
+
+    /// Morphology values per joint: the length, and the radius when present.
+    pub fn morph_per_joint(&self) -> usize {
+        if self.radius {
+            2
+        } else {
+            1
+        }
+    }
+
+    /// Width of a frame token: D = 3J + 3, plus all morphology values for Time-Bone.
+    pub fn frame_token_width(&self, n_joints: usize) -> usize {
+        let motion = frame_values_width(n_joints);
+        match self.design {
+            TokenDesign::TimeBone => motion + n_joints * self.morph_per_joint(),
+            _ => motion,
+        }
+    }
+
+    /// Number of morphology tokens: 1 (One), J (Bone), 0 (Time-Bone).
+    pub fn n_morph_tokens(&self, n_joints: usize) -> usize {
+        match self.design {
+            TokenDesign::One => 1,
+            TokenDesign::Bone => n_joints,
+            TokenDesign::TimeBone => 0,
+        }
+    }
+
+    /// Width of a morphology token (0 when there are none).
+    pub fn morph_token_width(&self, n_joints: usize) -> usize {
+        match self.design {
+            TokenDesign::One => n_joints * self.morph_per_joint(),
+            TokenDesign::Bone => self.morph_per_joint(),
+            TokenDesign::TimeBone => 0,
+        }
+    }
+
+    /// Tokens in the sequence: the 40 frames, then the morphology tokens.
+    pub fn n_tokens(&self, n_joints: usize) -> usize {
+        WINDOW + self.n_morph_tokens(n_joints)
+    }
+
+    /// Type ids, position ids and mask flags of the sequence.
+    pub fn layout(&self, n_joints: usize) -> TokenLayout {
+        let n_morph = self.n_morph_tokens(n_joints);
+        let mut layout = TokenLayout {
+            type_ids: vec![TYPE_FRAME; WINDOW],
+            position_ids: (0..WINDOW as u32).collect(),
+            masked: (0..WINDOW).map(is_masked).collect(),
+        };
+        layout
+            .type_ids
+            .extend(std::iter::repeat_n(TYPE_MORPHOLOGY, n_morph));
+        layout.position_ids.extend(0..n_morph as u32);
+        layout.masked.extend(std::iter::repeat_n(false, n_morph));
+        layout
+    }
+}
+
+/// Per-token ids of a sequence (the same for every sample of a configuration).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TokenLayout {
+    /// [`TYPE_FRAME`] or [`TYPE_MORPHOLOGY`] per token.
+    pub type_ids: Vec<u32>,
+    /// Frame index for frame tokens, bone index for Bone tokens, 0 for the One token.
+    pub position_ids: Vec<u32>,
+    /// Whether the token is a masked frame (gets the mask embedding).
+    pub masked: Vec<bool>,
+}
+
+/// Values per frame: Euler angles of every joint, then the root translation (D = 3J + 3).
+pub fn frame_values_width(n_joints: usize) -> usize {
+    3 * n_joints + 3
+}
+
+/// Loss weight of each frame value: 1 / (1 + depth) for a joint's three angles, the root's
+/// weight (depth 0, so 1) for the root translation.
+pub fn loss_weights(depths: &[usize]) -> Vec<f32> {
+    let mut weights: Vec<f32> = depths
+        .iter()
+        .flat_map(|&depth| [1.0 / (1.0 + depth as f32); 3])
+        .collect();
+    weights.extend([1.0; 3]);
+    weights
+}
+
+/// One window as plain slices.
+#[derive(Clone, Copy, Debug)]
+pub struct Sample<'a> {
+    /// `[40, J, 3]` Euler angles, radians.
+    pub euler: &'a [f32],
+    /// `[40, 3]` root positions, metres.
+    pub root: &'a [f32],
+    /// `[J]` bone lengths, metres.
+    pub bone_lengths_m: &'a [f32],
+    /// `[J]` proxy radii, metres.
+    pub radii_m: &'a [f32],
+}
+
+impl<'a> Sample<'a> {
+    /// Window `window_idx` of a dataset, with its character's lengths and radii.
+    pub fn from_dataset(dataset: &'a motion_data::Dataset, window_idx: usize) -> Sample<'a> {
+        let character = &dataset.manifest.characters[dataset.character[window_idx] as usize];
+        Sample {
+            euler: dataset.window_euler(window_idx),
+            root: dataset.window_root(window_idx),
+            bone_lengths_m: &character.bone_lengths_m,
+            radii_m: &character.radii_m,
+        }
+    }
+
+    /// Number of joints (from the lengths).
+    pub fn n_joints(&self) -> usize {
+        self.bone_lengths_m.len()
+    }
+
+    fn check(&self, sample_idx: usize, n_joints: usize) -> Result<(), Error> {
+        let bad = |problem: String| {
+            Err(Error::BadSample {
+                sample_idx,
+                problem,
+            })
+        };
+        if self.bone_lengths_m.len() != n_joints || self.radii_m.len() != n_joints {
+            return bad(format!(
+                "{} lengths and {} radii, expected {n_joints} joints",
+                self.bone_lengths_m.len(),
+                self.radii_m.len()
+            ));
+        }
+        if self.euler.len() != WINDOW * n_joints * 3 || self.root.len() != WINDOW * 3 {
+            return bad(format!(
+                "{} Euler values and {} root values, expected {} and {}",
+                self.euler.len(),
+                self.root.len(),
+                WINDOW * n_joints * 3,
+                WINDOW * 3
+            ));
+        }
+        Ok(())
+    }
+
+    /// Raw (unnormalised) frame values `[40, D]`: Euler angles, then root minus root at frame 9.
+    pub fn frame_values(&self) -> Vec<f32> {
+        let n_joints = self.n_joints();
+        let width = frame_values_width(n_joints);
+        let anchor = self.root_anchor();
+        let mut values = Vec::with_capacity(WINDOW * width);
+        for frame in 0..WINDOW {
+            values.extend_from_slice(&self.euler[frame * n_joints * 3..(frame + 1) * n_joints * 3]);
+            for (axis, anchor) in anchor.iter().enumerate() {
+                values.push(self.root[frame * 3 + axis] - anchor);
+            }
+        }
+        values
+    }
+
+    /// The root position at the last observed frame, which root translations are relative to.
+    pub fn root_anchor(&self) -> [f32; 3] {
+        let at = LAST_OBSERVED * 3;
+        [self.root[at], self.root[at + 1], self.root[at + 2]]
+    }
+
+    /// Raw morphology values `[2J]`: all lengths, then all radii.
+    pub fn morph_values(&self) -> Vec<f32> {
+        let mut values = self.bone_lengths_m.to_vec();
+        values.extend_from_slice(self.radii_m);
+        values
+    }
+}
+
+/// Converts frame values `[40, D]` back to Euler angles `[40, J, 3]` and root positions `[40, 3]`.
+pub fn frame_values_to_motion(
+    values: &[f32],
+    n_joints: usize,
+    root_anchor: [f32; 3],
+) -> (Vec<f32>, Vec<f32>) {
+    let width = frame_values_width(n_joints);
+    let n_frames = values.len() / width;
+    let mut euler = Vec::with_capacity(n_frames * n_joints * 3);
+    let mut root = Vec::with_capacity(n_frames * 3);
+    for frame in values.chunks_exact(width) {
+        euler.extend_from_slice(&frame[..n_joints * 3]);
+        for (axis, anchor) in root_anchor.iter().enumerate() {
+            root.push(frame[n_joints * 3 + axis] + anchor);
+        }
+    }
+    (euler, root)
+}
+
+/// Per-channel normalisation statistics (computed on the training split only).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Normalisation {
+    /// Mean of each frame value, `[D]`.
+    pub frame_mean: Vec<f32>,
+    /// Standard deviation of each frame value, `[D]` (never below [`Normalisation::MIN_STD`]).
+    pub frame_std: Vec<f32>,
+    /// Mean of each morphology value, `[2J]` (lengths, then radii).
+    pub morph_mean: Vec<f32>,
+    /// Standard deviation of each morphology value, `[2J]`.
+    pub morph_std: Vec<f32>,
+}
+
+impl Normalisation {
+    /// Floor of the standard deviations (a constant channel is centred, not blown up).
+    pub const MIN_STD: f32 = 1e-3;
+
+    /// Statistics over every frame of the given (training) samples.
+    pub fn from_samples(samples: &[Sample]) -> Result<Normalisation, Error> {
+        let first = samples.first().ok_or(Error::NoSamples)?;
+        let n_joints = first.n_joints();
+        for (idx, sample) in samples.iter().enumerate() {
+            sample.check(idx, n_joints)?;
+        }
+        let width = frame_values_width(n_joints);
+        let mut frame = Moments::new(width);
+        let mut morph = Moments::new(2 * n_joints);
+        for sample in samples {
+            for values in sample.frame_values().chunks_exact(width) {
+                frame.add(values);
+            }
+            morph.add(&sample.morph_values());
+        }
+        let (frame_mean, frame_std) = frame.finish();
+        let (morph_mean, morph_std) = morph.finish();
+        Ok(Normalisation {
+            frame_mean,
+            frame_std,
+            morph_mean,
+            morph_std,
+        })
+    }
+
+    /// Identity statistics for `n_joints` (mean 0, std 1).
+    pub fn identity(n_joints: usize) -> Normalisation {
+        let width = frame_values_width(n_joints);
+        Normalisation {
+            frame_mean: vec![0.0; width],
+            frame_std: vec![1.0; width],
+            morph_mean: vec![0.0; 2 * n_joints],
+            morph_std: vec![1.0; 2 * n_joints],
+        }
+    }
+
+    /// Number of joints the statistics are for.
+    pub fn n_joints(&self) -> usize {
+        self.morph_mean.len() / 2
+    }
+
+    /// Turns normalised frame values (any number of frames) back into raw values, in place.
+    pub fn denormalise_frames(&self, values: &mut [f32]) {
+        let width = self.frame_mean.len();
+        for frame in values.chunks_exact_mut(width) {
+            for ((v, mean), std) in frame.iter_mut().zip(&self.frame_mean).zip(&self.frame_std) {
+                *v = *v * std + mean;
+            }
+        }
+    }
+}
+
+/// Running mean and variance (two sums in f64).
+struct Moments {
+    count: f64,
+    sum: Vec<f64>,
+    sum_sq: Vec<f64>,
+}
+
+impl Moments {
+    fn new(width: usize) -> Self {
+        Moments {
+            count: 0.0,
+            sum: vec![0.0; width],
+            sum_sq: vec![0.0; width],
+        }
+    }
+
+    fn add(&mut self, values: &[f32]) {
+        self.count += 1.0;
+        for ((s, q), &v) in self.sum.iter_mut().zip(&mut self.sum_sq).zip(values) {
+            *s += v as f64;
+            *q += (v as f64) * (v as f64);
+        }
+    }
+
+    fn finish(&self) -> (Vec<f32>, Vec<f32>) {
+        let mean: Vec<f64> = self.sum.iter().map(|s| s / self.count).collect();
+        let std = self
+            .sum_sq
+            .iter()
+            .zip(&mean)
+            .map(|(q, m)| {
+                let var = (q / self.count - m * m).max(0.0);
+                (var.sqrt() as f32).max(Normalisation::MIN_STD)
+            })
+            .collect();
+        (mean.iter().map(|&m| m as f32).collect(), std)
+    }
+}
+
+/// A batch of token sequences, row-major plain data.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TokenBatch {
+    /// The configuration the batch was built for.
+    pub config: TokenConfig,
+    /// Joints per frame.
+    pub n_joints: usize,
+    /// Samples in the batch.
+    pub batch_size: usize,
+    /// `[B, 40, frame_token_width]` normalised frame tokens; masked frames' motion values are 0.
+    pub frames: Vec<f32>,
+    /// `[B, n_morph_tokens, morph_token_width]` normalised morphology tokens (empty for Time-Bone).
+    pub morph: Vec<f32>,
+    /// `[B, 40, D]` normalised frame values of every frame (what the model should output).
+    pub targets: Vec<f32>,
+    /// `[B, 3]` root position at frame 9 of each sample (to turn predictions back into motion).
+    pub root_anchors: Vec<[f32; 3]>,
+    /// Type and position ids, mask flags.
+    pub layout: TokenLayout,
+}
+
+impl TokenBatch {
+    /// Width of a frame token.
+    pub fn frame_width(&self) -> usize {
+        self.config.frame_token_width(self.n_joints)
+    }
+
+    /// Width of a morphology token.
+    pub fn morph_width(&self) -> usize {
+        self.config.morph_token_width(self.n_joints)
+    }
+
+    /// Number of morphology tokens per sample.
+    pub fn n_morph_tokens(&self) -> usize {
+        self.config.n_morph_tokens(self.n_joints)
+    }
+}
+
+/// Builds the tokens of `samples` for `config`, normalised with `normalisation`.
+pub fn make_batch(
+    config: TokenConfig,
+    normalisation: &Normalisation,
+    samples: &[Sample],
+) -> Result<TokenBatch, Error> {
+    let n_joints = normalisation.n_joints();
+    let motion_width = frame_values_width(n_joints);
+    let frame_width = config.frame_token_width(n_joints);
+    let n_morph_tokens = config.n_morph_tokens(n_joints);
+    let per_joint = config.morph_per_joint();
+    let mut frames = Vec::with_capacity(samples.len() * WINDOW * frame_width);
+    let mut morph = Vec::with_capacity(samples.len() * n_joints * per_joint);
+    let mut targets = Vec::with_capacity(samples.len() * WINDOW * motion_width);
+    let mut root_anchors = Vec::with_capacity(samples.len());
+    for (sample_idx, sample) in samples.iter().enumerate() {
+        sample.check(sample_idx, n_joints)?;
+        let mut values = sample.frame_values();
+        for frame in values.chunks_exact_mut(motion_width) {
+            for ((v, mean), std) in frame
+                .iter_mut()
+                .zip(&normalisation.frame_mean)
+                .zip(&normalisation.frame_std)
+            {
+                *v = (*v - mean) / std;
+            }
+        }
+        let raw_morph = sample.morph_values();
+        let norm_morph: Vec<f32> = raw_morph
+            .iter()
+            .zip(&normalisation.morph_mean)
+            .zip(&normalisation.morph_std)
+            .map(|((v, mean), std)| (v - mean) / std)
+            .collect();
+        let (lengths, radii) = norm_morph.split_at(n_joints);
+        // All lengths, then (with radius) all radii: the One token and the Time-Bone suffix.
+        let mut all_morph = lengths.to_vec();
+        if config.radius {
+            all_morph.extend_from_slice(radii);
+        }
+        for (frame_idx, frame) in values.chunks_exact(motion_width).enumerate() {
+            if is_masked(frame_idx) {
+                frames.extend(std::iter::repeat_n(0.0, motion_width));
+            } else {
+                frames.extend_from_slice(frame);
+            }
+            if config.design == TokenDesign::TimeBone {
+                frames.extend_from_slice(&all_morph);
+            }
+        }
+        match config.design {
+            TokenDesign::One => morph.extend_from_slice(&all_morph),
+            TokenDesign::Bone => {
+                for joint in 0..n_joints {
+                    morph.push(lengths[joint]);
+                    if config.radius {
+                        morph.push(radii[joint]);
+                    }
+                }
+            }
+            TokenDesign::TimeBone => {}
+        }
+        targets.extend_from_slice(&values);
+        root_anchors.push(sample.root_anchor());
+    }
+    debug_assert_eq!(
+        morph.len(),
+        samples.len() * n_morph_tokens * config.morph_token_width(n_joints)
+    );
+    Ok(TokenBatch {
+        config,
+        n_joints,
+        batch_size: samples.len(),
+        frames,
+        morph,
+        targets,
+        root_anchors,
+        layout: config.layout(n_joints),
+    })
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,307 @@
+//! Checkpoints (`model.safetensors` + `config.json`), loading, and prediction.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use candle_nn::VarBuilder;
+use serde::{Deserialize, Serialize};
+use tokens::{Normalisation, Sample, TokenConfig, WINDOW};
+
+use crate::encoder::{loss_weight_tensor, masked_l1, BatchTensors, Config, Encoder, Mode};
+use crate::Error;
+
+/// File name of the weights in a checkpoint folder.
+pub const WEIGHTS_FILE: &str = "model.safetensors";
+/// File name of the configuration in a checkpoint folder.
+pub const CONFIG_FILE: &str = "config.json";
+
+/// Everything besides the weights that a saved model needs: `config.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointConfig {
+    /// Architecture and token design.
+    pub model: Config,
+    /// Normalisation statistics of the training split.
+    pub normalisation: Normalisation,
+    /// Joint names, in the dataset's order.
+    pub joint_names: Vec<String>,
+    /// Joint depths (edges from the root), for the loss weights.
+    pub joint_depths: Vec<usize>,
+    /// Name of the dataset it was trained on (its variant, e.g. `morph`).
+    pub dataset: String,
+    /// The training seed.
+    pub seed: u64,
+    /// Per joint, the smallest and largest bone length and radius among the training characters,
+    /// so a prediction can say when a character lies outside what the model has seen.
+    #[serde(default)]
+    pub morphology_range: Option<MorphologyRange>,
+}
+
+/// Per-joint ranges of the training characters' morphology (metres).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MorphologyRange {
+    /// Smallest bone length per joint.
+    pub lengths_min_m: Vec<f32>,
+    /// Largest bone length per joint.
+    pub lengths_max_m: Vec<f32>,
+    /// Smallest radius per joint.
+    pub radii_min_m: Vec<f32>,
+    /// Largest radius per joint.
+    pub radii_max_m: Vec<f32>,
+}
+
+impl MorphologyRange {
+    /// The range over these characters' `(lengths, radii)`.
+    pub fn of(characters: &[(&[f32], &[f32])]) -> Option<MorphologyRange> {
+        let n = characters.first()?.0.len();
+        let column = |radii: bool, j: usize| {
+            characters
+                .iter()
+                .map(move |c| if radii { c.1[j] } else { c.0[j] })
+        };
+        let min = |radii: bool| {
+            (0..n)
+                .map(|j| column(radii, j).fold(f32::INFINITY, f32::min))
+                .collect()
+        };
+        let max = |radii: bool| {
+            (0..n)
+                .map(|j| column(radii, j).fold(f32::NEG_INFINITY, f32::max))
+                .collect()
+        };
+        Some(MorphologyRange {
+            lengths_min_m: min(false),
+            lengths_max_m: max(false),
+            radii_min_m: min(true),
+            radii_max_m: max(true),
+        })
+    }
+}
+
+impl CheckpointConfig {
+    /// Errors unless the checkpoint fits a dataset with these joints (and, if given, this design).
+    pub fn check_compatible(
+        &self,
+        joint_names: &[String],
+        tokens: Option<TokenConfig>,
+    ) -> Result<(), Error> {
+        if self.joint_names != joint_names {
+            return Err(Error::Mismatch(format!(
+                "the checkpoint has {} joints ({}), the dataset {} ({})",
+                self.joint_names.len(),
+                self.joint_names.join(", "),
+                joint_names.len(),
+                joint_names.join(", ")
+            )));
+        }
+        if let Some(tokens) = tokens {
+            if tokens != self.model.tokens {
+                return Err(Error::Mismatch(format!(
+                    "the checkpoint is '{}' but '{}' was asked for",
+                    self.model.tokens.name(),
+                    tokens.name()
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A predicted window: the observed frames copied from the input, the masked frames predicted.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Prediction {
+    /// `[40, J, 3]` Euler angles, radians.
+    pub euler: Vec<f32>,
+    /// `[40, 3]` root positions, metres.
+    pub root: Vec<f32>,
+}
+
+/// A trained model, ready to predict.
+pub struct Model {
+    /// The saved configuration.
+    pub config: CheckpointConfig,
+    encoder: Encoder,
+    device: Device,
+}
+
+impl Model {
+    /// Loads a checkpoint folder (`model.safetensors` + `config.json`) onto `device`.
+    pub fn load(dir: &Path, device: &Device) -> Result<Model, Error> {
+        let config = read_config(dir)?;
+        let tensors = read_tensors(&dir.join(WEIGHTS_FILE), device)?;
+        let vb = VarBuilder::from_tensors(
+            tensors.into_iter().collect(),
+            candle_core::DType::F32,
+            device,
+        );
+        let encoder = Encoder::new(&config.model, vb).map_err(|err| Error::Checkpoint {
+            path: dir.join(WEIGHTS_FILE),
+            problem: format!("weights do not fit config.json: {err}"),
+        })?;
+        Ok(Model {
+            config,
+            encoder,
+            device: device.clone(),
+        })
+    }
+
+    /// Builds a model from parts (used by the trainer).
+    pub(crate) fn from_parts(config: CheckpointConfig, encoder: Encoder, device: Device) -> Model {
+        Model {
+            config,
+            encoder,
+            device,
+        }
+    }
+
+    /// The encoder.
+    pub fn encoder(&self) -> &Encoder {
+        &self.encoder
+    }
+
+    /// The device.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Predicts the masked frames of each sample (batches of 64).
+    pub fn predict(&self, samples: &[Sample]) -> Result<Vec<Prediction>, Error> {
+        predict(&self.encoder, &self.config, &self.device, samples)
+    }
+
+    /// The training loss (without dropout) averaged over `samples`.
+    pub fn loss(&self, samples: &[Sample]) -> Result<f32, Error> {
+        loss(&self.encoder, &self.config, &self.device, samples)
+    }
+
+    /// Normalised outputs `[B, 40, D]` for a prepared batch (what the benchmarks time).
+    pub fn forward(&self, batch: &BatchTensors) -> Result<Tensor, Error> {
+        Ok(self.encoder.forward(batch, Mode::Predict)?)
+    }
+}
+
+/// Samples per inference batch.
+const PREDICT_BATCH: usize = 64;
+
+pub(crate) fn predict(
+    encoder: &Encoder,
+    config: &CheckpointConfig,
+    device: &Device,
+    samples: &[Sample],
+) -> Result<Vec<Prediction>, Error> {
+    let n_joints = config.model.n_joints;
+    let width = tokens::frame_values_width(n_joints);
+    let mut out = Vec::with_capacity(samples.len());
+    for chunk in samples.chunks(PREDICT_BATCH) {
+        let batch = tokens::make_batch(config.model.tokens, &config.normalisation, chunk)?;
+        let tensors = BatchTensors::new(&batch, device)?;
+        let mut values = encoder
+            .forward(&tensors, Mode::Predict)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        config.normalisation.denormalise_frames(&mut values);
+        for (sample_idx, sample) in chunk.iter().enumerate() {
+            let predicted = &values[sample_idx * WINDOW * width..(sample_idx + 1) * WINDOW * width];
+            let (mut euler, mut root) =
+                tokens::frame_values_to_motion(predicted, n_joints, batch.root_anchors[sample_idx]);
+            for frame in (0..WINDOW).filter(|&f| !tokens::is_masked(f)) {
+                let e = frame * n_joints * 3..(frame + 1) * n_joints * 3;
+                euler[e.clone()].copy_from_slice(&sample.euler[e]);
+                root[frame * 3..frame * 3 + 3]
+                    .copy_from_slice(&sample.root[frame * 3..frame * 3 + 3]);
+            }
+            out.push(Prediction { euler, root });
+        }
+    }
+    Ok(out)
+}
+
+pub(crate) fn loss(
+    encoder: &Encoder,
+    config: &CheckpointConfig,
+    device: &Device,
+    samples: &[Sample],
+) -> Result<f32, Error> {
+    if samples.is_empty() {
+        return Ok(f32::NAN);
+    }
+    let weights = loss_weight_tensor(
+        &config.joint_depths,
+        &config.normalisation.frame_std,
+        device,
+    )?;
+    let mut total = 0.0f64;
+    for chunk in samples.chunks(PREDICT_BATCH) {
+        let batch = tokens::make_batch(config.model.tokens, &config.normalisation, chunk)?;
+        let tensors = BatchTensors::new(&batch, device)?;
+        let predicted = encoder.forward(&tensors, Mode::Predict)?;
+        let value = masked_l1(&predicted, &tensors.targets, &weights)?.to_scalar::<f32>()?;
+        total += value as f64 * chunk.len() as f64;
+    }
+    Ok((total / samples.len() as f64) as f32)
+}
+
+pub(crate) fn read_config(dir: &Path) -> Result<CheckpointConfig, Error> {
+    let path = dir.join(CONFIG_FILE);
+    let text = std::fs::read_to_string(&path).map_err(|source| Error::Io {
+        path: path.clone(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|err| Error::Checkpoint {
+        path,
+        problem: format!("not a model config: {err}"),
+    })
+}
+
+pub(crate) fn read_tensors(
+    path: &Path,
+    device: &Device,
+) -> Result<BTreeMap<String, Tensor>, Error> {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let tensors =
+        candle_core::safetensors::load_buffer(&bytes, device).map_err(|err| Error::Checkpoint {
+            path: path.to_path_buf(),
+            problem: format!("not a safetensors file: {err}"),
+        })?;
+    Ok(tensors.into_iter().collect())
+}
+
+/// Writes f32 tensors as safetensors, atomically.
+pub(crate) fn write_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> Result<(), Error> {
+    let mut data = Vec::with_capacity(tensors.len());
+    for (name, tensor) in tensors {
+        let values = tensor.flatten_all()?.to_vec1::<f32>()?;
+        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        data.push((name.clone(), tensor.dims().to_vec(), bytes));
+    }
+    let views = data
+        .iter()
+        .map(|(name, shape, bytes)| {
+            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), bytes)
+                .map(|view| (name.clone(), view))
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|err| Error::Checkpoint {
+            path: path.to_path_buf(),
+            problem: format!("cannot serialise: {err}"),
+        })?;
+    let bytes = safetensors::serialize(views, None).map_err(|err| Error::Checkpoint {
+        path: path.to_path_buf(),
+        problem: format!("cannot serialise: {err}"),
+    })?;
+    makehuman::write_atomically(path, &bytes)?;
+    Ok(())
+}
+
+/// Writes a JSON value atomically.
+pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), Error> {
+    let text = serde_json::to_vec_pretty(value).map_err(|err| Error::Checkpoint {
+        path: path.to_path_buf(),
+        problem: format!("cannot serialise: {err}"),
+    })?;
+    makehuman::write_atomically(path, &text)?;
+    Ok(())
+}

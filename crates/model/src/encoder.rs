@@ -1,0 +1,451 @@
+//! The encoder-only transformer of the paper (Wu et al., "Learning with morphology: a study of
+//! token designs for motion in-betweening"): frame and morphology tokens in, frame values out.
+//!
+//! The layers follow PyTorch's `TransformerEncoderLayer` defaults (post-norm, ReLU), which the
+//! paper most likely used. Training uses candle's differentiable composite softmax and layer
+//! norm; inference uses the fused kernels (`softmax_last_dim`, `layer_norm`), which have no
+//! backward pass.
+
+use candle_core::{DType, Device, Module, Result, Tensor, D};
+use candle_nn::VarBuilder;
+use serde::{Deserialize, Serialize};
+use tokens::{TokenBatch, TokenConfig, WINDOW};
+
+use crate::rng::Rng;
+
+/// Architecture and token configuration, saved as part of `config.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Config {
+    /// Token design and radius flag.
+    pub tokens: TokenConfig,
+    /// Joints per frame.
+    pub n_joints: usize,
+    /// Model width.
+    #[serde(default = "default_d_model")]
+    pub d_model: usize,
+    /// Encoder layers.
+    #[serde(default = "default_n_layers")]
+    pub n_layers: usize,
+    /// Attention heads.
+    #[serde(default = "default_n_heads")]
+    pub n_heads: usize,
+    /// Feed-forward width.
+    #[serde(default = "default_d_ff")]
+    pub d_ff: usize,
+    /// Dropout probability (attention weights, residual branches, feed-forward).
+    #[serde(default = "default_dropout")]
+    pub dropout: f32,
+    /// Layer-norm epsilon.
+    #[serde(default = "default_eps")]
+    pub layer_norm_eps: f64,
+    /// Predict the masked frames as a correction on top of the linear interpolation (in
+    /// normalised values) between the observed frames 9 and 30, instead of from scratch.
+    #[serde(default = "default_residual")]
+    pub interpolation_residual: bool,
+}
+
+fn default_residual() -> bool {
+    true
+}
+
+fn default_d_model() -> usize {
+    256
+}
+fn default_n_layers() -> usize {
+    3
+}
+fn default_n_heads() -> usize {
+    8
+}
+fn default_d_ff() -> usize {
+    1024
+}
+fn default_dropout() -> f32 {
+    0.1
+}
+fn default_eps() -> f64 {
+    1e-5
+}
+
+impl Config {
+    /// The paper's defaults (3 layers, 256 wide, 8 heads, feed-forward 1024, dropout 0.1).
+    pub fn paper(tokens: TokenConfig, n_joints: usize) -> Config {
+        Config {
+            tokens,
+            n_joints,
+            d_model: default_d_model(),
+            n_layers: default_n_layers(),
+            n_heads: default_n_heads(),
+            d_ff: default_d_ff(),
+            dropout: default_dropout(),
+            layer_norm_eps: default_eps(),
+            interpolation_residual: default_residual(),
+        }
+    }
+
+    /// A tiny model for tests (1 layer, 32 wide, 4 heads, feed-forward 64, no dropout).
+    pub fn tiny(tokens: TokenConfig, n_joints: usize) -> Config {
+        Config {
+            d_model: 32,
+            n_layers: 1,
+            n_heads: 4,
+            d_ff: 64,
+            dropout: 0.0,
+            ..Config::paper(tokens, n_joints)
+        }
+    }
+
+    /// Values predicted per frame (D = 3J + 3).
+    pub fn n_outputs(&self) -> usize {
+        tokens::frame_values_width(self.n_joints)
+    }
+}
+
+/// Whether a forward pass trains (dropout from this generator, differentiable ops) or predicts.
+pub enum Mode<'a> {
+    /// Training: dropout on, backward-capable operations.
+    Train(&'a mut Rng),
+    /// Inference: no dropout, fused kernels.
+    Predict,
+}
+
+impl Mode<'_> {
+    fn training(&self) -> bool {
+        matches!(self, Mode::Train(_))
+    }
+
+    fn dropout(&mut self, xs: &Tensor, p: f32) -> Result<Tensor> {
+        match self {
+            Mode::Train(rng) if p > 0.0 => {
+                let mask = rng.dropout_mask(xs.elem_count(), p);
+                let mask = Tensor::from_vec(mask, xs.shape(), xs.device())?;
+                xs * mask
+            }
+            _ => Ok(xs.clone()),
+        }
+    }
+}
+
+/// A batch moved to the device.
+pub struct BatchTensors {
+    /// `[B, 40, frame_width]`.
+    pub frames: Tensor,
+    /// `[B, n_morph, morph_width]`, absent for Time-Bone.
+    pub morph: Option<Tensor>,
+    /// `[B, 40, D]` normalised targets.
+    pub targets: Tensor,
+}
+
+impl BatchTensors {
+    /// Copies a token batch into tensors.
+    pub fn new(batch: &TokenBatch, device: &Device) -> Result<BatchTensors> {
+        let b = batch.batch_size;
+        let frames = Tensor::from_slice(&batch.frames, (b, WINDOW, batch.frame_width()), device)?;
+        let morph = if batch.n_morph_tokens() > 0 {
+            Some(Tensor::from_slice(
+                &batch.morph,
+                (b, batch.n_morph_tokens(), batch.morph_width()),
+                device,
+            )?)
+        } else {
+            None
+        };
+        let d = tokens::frame_values_width(batch.n_joints);
+        let targets = Tensor::from_slice(&batch.targets, (b, WINDOW, d), device)?;
+        Ok(BatchTensors {
+            frames,
+            morph,
+            targets,
+        })
+    }
+}
+
+/// A dense layer, weights `[out, in]` as in PyTorch, applied to the flattened batch (one gemm).
+struct Linear {
+    weight: Tensor,
+    bias: Tensor,
+}
+
+impl Linear {
+    fn new(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Self> {
+        Ok(Linear {
+            weight: vb.get((out_dim, in_dim), "weight")?,
+            bias: vb.get(out_dim, "bias")?,
+        })
+    }
+}
+
+impl Module for Linear {
+    /// `xs`: `[N, in]` -> `[N, out]`.
+    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
+        xs.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)
+    }
+}
+
+struct LayerNorm {
+    weight: Tensor,
+    bias: Tensor,
+    eps: f64,
+}
+
+impl LayerNorm {
+    fn new(dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
+        Ok(LayerNorm {
+            weight: vb.get(dim, "weight")?,
+            bias: vb.get(dim, "bias")?,
+            eps,
+        })
+    }
+
+    fn forward(&self, xs: &Tensor, training: bool) -> Result<Tensor> {
+        if training {
+            candle_nn::ops::layer_norm_slow(xs, &self.weight, &self.bias, self.eps as f32)
+        } else {
+            candle_nn::ops::layer_norm(xs, &self.weight, &self.bias, self.eps as f32)
+        }
+    }
+}
+
+struct SelfAttention {
+    qkv: Linear,
+    out: Linear,
+    n_heads: usize,
+    d_model: usize,
+    dropout: f32,
+}
+
+impl SelfAttention {
+    fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        Ok(SelfAttention {
+            qkv: Linear::new(cfg.d_model, 3 * cfg.d_model, vb.pp("qkv"))?,
+            out: Linear::new(cfg.d_model, cfg.d_model, vb.pp("out"))?,
+            n_heads: cfg.n_heads,
+            d_model: cfg.d_model,
+            dropout: cfg.dropout,
+        })
+    }
+
+    /// `xs`: `[B*T, d]` -> `[B*T, d]`.
+    fn forward(&self, xs: &Tensor, b: usize, t: usize, mode: &mut Mode) -> Result<Tensor> {
+        let h = self.n_heads;
+        let dh = self.d_model / h;
+        let qkv = self
+            .qkv
+            .forward(xs)?
+            .reshape((b, t, 3, h, dh))?
+            .permute((2, 0, 3, 1, 4))?
+            .contiguous()?;
+        let q = (qkv.get(0)? * (1.0 / (dh as f64).sqrt()))?;
+        let k = qkv.get(1)?;
+        let v = qkv.get(2)?;
+        let scores = q.matmul(&k.t()?)?;
+        let probs = if mode.training() {
+            candle_nn::ops::softmax(&scores, D::Minus1)?
+        } else {
+            candle_nn::ops::softmax_last_dim(&scores)?
+        };
+        let probs = mode.dropout(&probs, self.dropout)?;
+        let context = probs
+            .matmul(&v)?
+            .transpose(1, 2)?
+            .reshape((b * t, self.d_model))?;
+        self.out.forward(&context)
+    }
+}
+
+struct EncoderLayer {
+    attention: SelfAttention,
+    linear1: Linear,
+    linear2: Linear,
+    norm1: LayerNorm,
+    norm2: LayerNorm,
+    dropout: f32,
+}
+
+impl EncoderLayer {
+    fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        Ok(EncoderLayer {
+            attention: SelfAttention::new(cfg, vb.pp("attention"))?,
+            linear1: Linear::new(cfg.d_model, cfg.d_ff, vb.pp("linear1"))?,
+            linear2: Linear::new(cfg.d_ff, cfg.d_model, vb.pp("linear2"))?,
+            norm1: LayerNorm::new(cfg.d_model, cfg.layer_norm_eps, vb.pp("norm1"))?,
+            norm2: LayerNorm::new(cfg.d_model, cfg.layer_norm_eps, vb.pp("norm2"))?,
+            dropout: cfg.dropout,
+        })
+    }
+
+    /// Post-norm layer: `x = norm1(x + attn(x)); x = norm2(x + ff(x))`, on `[B*T, d]`.
+    fn forward(&self, xs: &Tensor, b: usize, t: usize, mode: &mut Mode) -> Result<Tensor> {
+        let training = mode.training();
+        let attended = self.attention.forward(xs, b, t, mode)?;
+        let attended = mode.dropout(&attended, self.dropout)?;
+        let xs = self.norm1.forward(&(xs + attended)?, training)?;
+        let hidden = self.linear1.forward(&xs)?.relu()?;
+        let hidden = mode.dropout(&hidden, self.dropout)?;
+        let hidden = self.linear2.forward(&hidden)?;
+        let hidden = mode.dropout(&hidden, self.dropout)?;
+        self.norm2.forward(&(xs + hidden)?, training)
+    }
+}
+
+/// The in-betweening encoder.
+pub struct Encoder {
+    cfg: Config,
+    frame_in: Linear,
+    morph_in: Option<Linear>,
+    type_embedding: Tensor,
+    frame_position_embedding: Tensor,
+    morph_position_embedding: Option<Tensor>,
+    mask_embedding: Tensor,
+    /// `[40, 1]`: 1 for masked frames.
+    mask_indicator: Tensor,
+    /// `[40, 1]`: for masked frame t, `(t - 9) / 21`; 0 elsewhere.
+    interpolation_ramp: Tensor,
+    layers: Vec<EncoderLayer>,
+    head: Linear,
+}
+
+impl Encoder {
+    /// Builds the encoder; tensor names mirror the struct (`layers.0.attention.qkv.weight`, ...).
+    pub fn new(cfg: &Config, vb: VarBuilder) -> Result<Self> {
+        let d = cfg.d_model;
+        if cfg.n_heads == 0 || !d.is_multiple_of(cfg.n_heads) {
+            candle_core::bail!("d_model {d} is not a multiple of n_heads {}", cfg.n_heads);
+        }
+        let j = cfg.n_joints;
+        let n_morph = cfg.tokens.n_morph_tokens(j);
+        let morph_in = if n_morph > 0 {
+            Some(Linear::new(
+                cfg.tokens.morph_token_width(j),
+                d,
+                vb.pp("morph_in"),
+            )?)
+        } else {
+            None
+        };
+        let morph_position_embedding = if n_morph > 0 {
+            Some(vb.get((n_morph, d), "morph_position_embedding")?)
+        } else {
+            None
+        };
+        let mask: Vec<f32> = (0..WINDOW)
+            .map(|f| if tokens::is_masked(f) { 1.0 } else { 0.0 })
+            .collect();
+        let layers = (0..cfg.n_layers)
+            .map(|i| EncoderLayer::new(cfg, vb.pp(format!("layers.{i}"))))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Encoder {
+            cfg: cfg.clone(),
+            frame_in: Linear::new(cfg.tokens.frame_token_width(j), d, vb.pp("frame_in"))?,
+            morph_in,
+            type_embedding: vb.get((2, d), "type_embedding")?,
+            frame_position_embedding: vb.get((WINDOW, d), "frame_position_embedding")?,
+            morph_position_embedding,
+            mask_embedding: vb.get((1, d), "mask_embedding")?,
+            mask_indicator: Tensor::from_vec(mask, (WINDOW, 1), vb.device())?,
+            interpolation_ramp: Tensor::from_vec(
+                (0..WINDOW)
+                    .map(|f| {
+                        if tokens::is_masked(f) {
+                            (f - tokens::LAST_OBSERVED) as f32
+                                / (tokens::END_MASKED - tokens::LAST_OBSERVED) as f32
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect::<Vec<f32>>(),
+                (WINDOW, 1),
+                vb.device(),
+            )?,
+            layers,
+            head: Linear::new(d, cfg.n_outputs(), vb.pp("head"))?,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    /// Predicts normalised frame values `[B, 40, D]` for every frame.
+    pub fn forward(&self, batch: &BatchTensors, mut mode: Mode) -> Result<Tensor> {
+        let (b, _, frame_width) = batch.frames.dims3()?;
+        let d = self.cfg.d_model;
+        let frame_add = self
+            .frame_position_embedding
+            .broadcast_add(&self.type_embedding.get(0)?)?
+            .broadcast_add(&self.mask_indicator.broadcast_mul(&self.mask_embedding)?)?;
+        let frames = self
+            .frame_in
+            .forward(&batch.frames.reshape((b * WINDOW, frame_width))?)?
+            .reshape((b, WINDOW, d))?
+            .broadcast_add(&frame_add)?;
+        let tokens = match (&batch.morph, &self.morph_in, &self.morph_position_embedding) {
+            (Some(morph), Some(morph_in), Some(position)) => {
+                let (_, n_morph, morph_width) = morph.dims3()?;
+                let morph_add = position.broadcast_add(&self.type_embedding.get(1)?)?;
+                let morph = morph_in
+                    .forward(&morph.reshape((b * n_morph, morph_width))?)?
+                    .reshape((b, n_morph, d))?
+                    .broadcast_add(&morph_add)?;
+                Tensor::cat(&[frames, morph], 1)?
+            }
+            (None, None, None) => frames,
+            _ => candle_core::bail!(
+                "the batch's morphology tokens do not match the model's design ({})",
+                self.cfg.tokens.name()
+            ),
+        };
+        let t = tokens.dim(1)?;
+        let mut xs = mode.dropout(&tokens.reshape((b * t, d))?, self.cfg.dropout)?;
+        for layer in &self.layers {
+            xs = layer.forward(&xs, b, t, &mut mode)?;
+        }
+        let frames_out = xs.reshape((b, t, d))?.narrow(1, 0, WINDOW)?;
+        let out = self
+            .head
+            .forward(&frames_out.reshape((b * WINDOW, d))?)?
+            .reshape((b, WINDOW, self.cfg.n_outputs()))?;
+        if !self.cfg.interpolation_residual {
+            return Ok(out);
+        }
+        // The interpolation uses only the observed frames 9 and 30 of the input.
+        let values = batch.frames.narrow(2, 0, self.cfg.n_outputs())?;
+        let before = values.narrow(1, tokens::LAST_OBSERVED, 1)?;
+        let after = values.narrow(1, tokens::END_MASKED, 1)?;
+        let base = before
+            .broadcast_mul(&self.mask_indicator)?
+            .broadcast_add(&(after - &before)?.broadcast_mul(&self.interpolation_ramp)?)?;
+        out + base
+    }
+}
+
+/// The loss weights `[40, D]`: per channel `1 / (1 + depth)` times the channel's standard
+/// deviation (so the L1 is in radians and metres), on masked frames only, divided by the number of
+/// masked values so that the loss is a mean.
+pub fn loss_weight_tensor(depths: &[usize], frame_std: &[f32], device: &Device) -> Result<Tensor> {
+    let weights = tokens::loss_weights(depths);
+    let d = weights.len();
+    let n_masked = (tokens::END_MASKED - tokens::FIRST_MASKED) * d;
+    let mut table = Vec::with_capacity(WINDOW * d);
+    for frame in 0..WINDOW {
+        for (w, s) in weights.iter().zip(frame_std) {
+            table.push(if tokens::is_masked(frame) {
+                w * s / n_masked as f32
+            } else {
+                0.0
+            });
+        }
+    }
+    Tensor::from_vec(table, (WINDOW, d), device)?.to_dtype(DType::F32)
+}
+
+/// The training loss: depth-weighted L1 on the masked frames, averaged over the batch.
+pub fn masked_l1(predicted: &Tensor, targets: &Tensor, weights: &Tensor) -> Result<Tensor> {
+    let b = predicted.dim(0)?;
+    let total = (predicted - targets)?
+        .abs()?
+        .broadcast_mul(weights)?
+        .sum_all()?;
+    total / b as f64
+}

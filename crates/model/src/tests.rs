@@ -1,0 +1,275 @@
+use candle_core::Device;
+use tokens::{Normalisation, Sample, TokenConfig, TokenDesign, WINDOW};
+
+use super::*;
+
+const J: usize = 4;
+
+/// A tiny smooth "motion" per sample: sines whose phase and amplitude depend on the sample.
+struct Owned {
+    euler: Vec<f32>,
+    root: Vec<f32>,
+    lengths: Vec<f32>,
+    radii: Vec<f32>,
+}
+
+fn owned(n: usize) -> Vec<Owned> {
+    (0..n)
+        .map(|s| {
+            let phase = s as f32 * 0.7;
+            let amplitude = 0.3 + 0.1 * (s % 3) as f32;
+            Owned {
+                euler: (0..WINDOW * J * 3)
+                    .map(|i| {
+                        let (f, c) = (i / (J * 3), i % (J * 3));
+                        amplitude * (f as f32 * 0.15 + phase + c as f32).sin()
+                    })
+                    .collect(),
+                root: (0..WINDOW * 3)
+                    .map(|i| (i / 3) as f32 * 0.02 * (1 + i % 3) as f32)
+                    .collect(),
+                lengths: (0..J).map(|j| 0.2 + 0.01 * (j + s % 2) as f32).collect(),
+                radii: (0..J).map(|j| 0.05 + 0.01 * (j * (s % 3)) as f32).collect(),
+            }
+        })
+        .collect()
+}
+
+fn samples(owned: &[Owned]) -> Vec<Sample<'_>> {
+    owned
+        .iter()
+        .map(|o| Sample {
+            euler: &o.euler,
+            root: &o.root,
+            bone_lengths_m: &o.lengths,
+            radii_m: &o.radii,
+        })
+        .collect()
+}
+
+fn checkpoint_config(tokens: TokenConfig, samples: &[Sample]) -> CheckpointConfig {
+    CheckpointConfig {
+        model: Config::tiny(tokens, J),
+        normalisation: Normalisation::from_samples(samples).unwrap(),
+        joint_names: (0..J).map(|j| format!("joint{j}")).collect(),
+        joint_depths: vec![0, 1, 2, 1],
+        dataset: "synthetic".into(),
+        seed: 0,
+        morphology_range: None,
+    }
+}
+
+fn trainer(tokens: TokenConfig, samples: &[Sample], seed: u64) -> Trainer {
+    let train = TrainConfig {
+        seed,
+        batch_size: 4,
+        ..TrainConfig::default()
+    };
+    Trainer::new(checkpoint_config(tokens, samples), train, &Device::Cpu).unwrap()
+}
+
+#[test]
+fn every_design_predicts_every_frame() {
+    let data = owned(3);
+    let samples = samples(&data);
+    for tokens in TokenConfig::all() {
+        let model = trainer(tokens, &samples, 0).to_model().unwrap();
+        let batch = tokens::make_batch(tokens, &model.config.normalisation, &samples).unwrap();
+        let out = model
+            .forward(&BatchTensors::new(&batch, &Device::Cpu).unwrap())
+            .unwrap();
+        assert_eq!(out.dims(), &[3, WINDOW, 3 * J + 3], "{tokens:?}");
+        let predictions = model.predict(&samples).unwrap();
+        assert_eq!(predictions.len(), 3);
+        // Observed frames are the input's, exactly.
+        assert_eq!(&predictions[1].euler[..J * 3], &samples[1].euler[..J * 3]);
+        assert_ne!(
+            &predictions[1].euler[15 * J * 3..16 * J * 3],
+            &samples[1].euler[15 * J * 3..16 * J * 3]
+        );
+    }
+}
+
+#[test]
+fn masked_inputs_do_not_change_the_output() {
+    let data = owned(2);
+    let mut changed = owned(2);
+    for o in &mut changed {
+        for f in tokens::FIRST_MASKED..tokens::END_MASKED {
+            for v in &mut o.euler[f * J * 3..(f + 1) * J * 3] {
+                *v = 9.0;
+            }
+            o.root[f * 3 + 1] = -4.0;
+        }
+    }
+    let a = samples(&data);
+    let b = samples(&changed);
+    for tokens in TokenConfig::all() {
+        let model = trainer(tokens, &a, 3).to_model().unwrap();
+        assert_eq!(
+            model.predict(&a).unwrap(),
+            model.predict(&b).unwrap(),
+            "{tokens:?}"
+        );
+    }
+}
+
+#[test]
+fn radius_changes_the_output_only_with_radius() {
+    let data = owned(1);
+    let mut fat = owned(1);
+    for r in &mut fat[0].radii {
+        *r += 0.05;
+    }
+    let a = samples(&data);
+    let b = samples(&fat);
+    let stats_samples = samples(&data);
+    let all = owned(4);
+    let all_samples = samples(&all);
+    let _ = stats_samples;
+    for design in TokenDesign::ALL {
+        let with = trainer(
+            TokenConfig {
+                design,
+                radius: true,
+            },
+            &all_samples,
+            1,
+        )
+        .to_model()
+        .unwrap();
+        let without = trainer(
+            TokenConfig {
+                design,
+                radius: false,
+            },
+            &all_samples,
+            1,
+        )
+        .to_model()
+        .unwrap();
+        assert_ne!(
+            with.predict(&a).unwrap(),
+            with.predict(&b).unwrap(),
+            "{design}"
+        );
+        assert_eq!(
+            without.predict(&a).unwrap(),
+            without.predict(&b).unwrap(),
+            "{design}"
+        );
+    }
+}
+
+fn losses(seed: u64, epochs: usize) -> Vec<f32> {
+    let data = owned(8);
+    let samples = samples(&data);
+    let tokens = TokenConfig {
+        design: TokenDesign::Bone,
+        radius: true,
+    };
+    let mut config = checkpoint_config(tokens, &samples);
+    config.model.dropout = 0.1;
+    let train = TrainConfig {
+        seed,
+        batch_size: 4,
+        ..TrainConfig::default()
+    };
+    let mut trainer = Trainer::new(config, train, &Device::Cpu).unwrap();
+    (0..epochs)
+        .map(|_| trainer.train_epoch(&samples, |_, _, _| {}).unwrap())
+        .collect()
+}
+
+#[test]
+fn same_seed_same_losses() {
+    let first = losses(7, 3);
+    assert_eq!(first, losses(7, 3));
+    assert_ne!(first, losses(8, 3));
+}
+
+#[test]
+fn a_tiny_model_overfits_a_tiny_dataset() {
+    let data = owned(8);
+    let samples = samples(&data);
+    let tokens = TokenConfig {
+        design: TokenDesign::One,
+        radius: true,
+    };
+    let mut trainer = trainer(tokens, &samples, 0);
+    let before = trainer.loss(&samples).unwrap();
+    for _ in 0..150 {
+        trainer.train_epoch(&samples, |_, _, _| {}).unwrap();
+    }
+    let after = trainer.loss(&samples).unwrap();
+    assert!(after < before / 5.0, "loss {before} -> {after}");
+}
+
+#[test]
+fn checkpoints_round_trip_and_resume_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = owned(8);
+    let samples = samples(&data);
+    let tokens = TokenConfig {
+        design: TokenDesign::TimeBone,
+        radius: true,
+    };
+    let mut config = checkpoint_config(tokens, &samples);
+    config.model.dropout = 0.1;
+    let train = TrainConfig {
+        seed: 5,
+        batch_size: 4,
+        ..TrainConfig::default()
+    };
+    let mut straight = Trainer::new(config.clone(), train.clone(), &Device::Cpu).unwrap();
+    let mut resumed = Trainer::new(config, train, &Device::Cpu).unwrap();
+    straight.train_epoch(&samples, |_, _, _| {}).unwrap();
+    let second = straight.train_epoch(&samples, |_, _, _| {}).unwrap();
+
+    resumed.train_epoch(&samples, |_, _, _| {}).unwrap();
+    resumed.save(dir.path()).unwrap();
+    let loaded = Model::load(dir.path(), &Device::Cpu).unwrap();
+    assert_eq!(
+        loaded.predict(&samples).unwrap(),
+        resumed.predict(&samples).unwrap()
+    );
+    let mut resumed = Trainer::resume(dir.path(), &Device::Cpu).unwrap();
+    assert_eq!(resumed.state().epoch, 1);
+    assert_eq!(resumed.train_epoch(&samples, |_, _, _| {}).unwrap(), second);
+}
+
+#[test]
+fn mismatches_are_clear_errors() {
+    let data = owned(2);
+    let samples = samples(&data);
+    let tokens = TokenConfig {
+        design: TokenDesign::Bone,
+        radius: false,
+    };
+    let config = checkpoint_config(tokens, &samples);
+    let names: Vec<String> = (0..J).map(|j| format!("joint{j}")).collect();
+    assert!(config.check_compatible(&names, Some(tokens)).is_ok());
+    let err = config
+        .check_compatible(&names[..3], None)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("4 joints") && err.contains("3"), "{err}");
+    let other = TokenConfig {
+        design: TokenDesign::Bone,
+        radius: true,
+    };
+    let err = config
+        .check_compatible(&names, Some(other))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("bone-noradius") && err.contains("bone-radius"),
+        "{err}"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let err = Model::load(dir.path(), &Device::Cpu)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("config.json"), "{err}");
+}

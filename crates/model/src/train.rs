@@ -1,0 +1,350 @@
+//! Training: deterministic initialisation, Adam, epochs over shuffled windows, and resumable
+//! checkpoints.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use candle_core::{backprop::GradStore, DType, Device, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+use serde::{Deserialize, Serialize};
+use tokens::Sample;
+
+use crate::checkpoint::{
+    read_config, read_tensors, write_json, write_tensors, CheckpointConfig, Model, Prediction,
+    CONFIG_FILE, WEIGHTS_FILE,
+};
+use crate::encoder::{loss_weight_tensor, masked_l1, BatchTensors, Encoder, Mode};
+use crate::rng::Rng;
+use crate::Error;
+
+/// File name of the optimiser moments in a checkpoint folder.
+pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
+/// File name of the trainer state (epoch, generator, history) in a checkpoint folder.
+pub const TRAINER_FILE: &str = "trainer.json";
+
+/// Optimisation settings (the paper's: Adam, learning rate 1e-3, batch 32).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Windows per step.
+    pub batch_size: usize,
+    /// Seed of initialisation, shuffling and dropout.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            learning_rate: 1e-3,
+            batch_size: 32,
+            seed: 0,
+        }
+    }
+}
+
+/// One line of the training log.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochLog {
+    /// Epoch number, from 1.
+    pub epoch: usize,
+    /// Mean training loss of the epoch (with dropout).
+    pub train_loss: f32,
+    /// Validation loss after the epoch (no dropout), NaN without validation windows.
+    pub val_loss: f32,
+    /// Wall time of the epoch, seconds.
+    pub seconds: f64,
+}
+
+/// The resumable state besides weights and moments: `trainer.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainerState {
+    /// Optimisation settings.
+    pub train: TrainConfig,
+    /// Completed epochs.
+    pub epoch: usize,
+    /// Adam steps taken.
+    pub step: usize,
+    /// The generator, as it is after `epoch` epochs.
+    pub rng: Rng,
+    /// The log so far.
+    pub history: Vec<EpochLog>,
+}
+
+/// Adam (Kingma and Ba), written out so that its moments can be saved and resumed.
+struct Adam {
+    vars: Vec<(String, Var)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    learning_rate: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+}
+
+impl Adam {
+    fn new(vars: Vec<(String, Var)>, learning_rate: f64) -> candle_core::Result<Adam> {
+        let m = vars
+            .iter()
+            .map(|(_, var)| var.zeros_like())
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        let v = m.clone();
+        Ok(Adam {
+            vars,
+            m,
+            v,
+            learning_rate,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        })
+    }
+
+    fn step(&mut self, grads: &GradStore, step: usize) -> candle_core::Result<()> {
+        let bias1 = 1.0 - self.beta1.powi(step as i32);
+        let bias2 = 1.0 - self.beta2.powi(step as i32);
+        for (idx, (_, var)) in self.vars.iter().enumerate() {
+            let Some(grad) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            let m = ((&self.m[idx] * self.beta1)? + (grad * (1.0 - self.beta1))?)?;
+            let v = ((&self.v[idx] * self.beta2)? + (grad.sqr()? * (1.0 - self.beta2))?)?;
+            let denom = ((&v / bias2)?.sqrt()? + self.eps)?;
+            let update = ((&m / denom)? * (self.learning_rate / bias1))?;
+            var.set(&var.as_tensor().sub(&update)?)?;
+            self.m[idx] = m;
+            self.v[idx] = v;
+        }
+        Ok(())
+    }
+}
+
+/// A model being trained.
+pub struct Trainer {
+    config: CheckpointConfig,
+    state: TrainerState,
+    encoder: Encoder,
+    adam: Adam,
+    weights: Tensor,
+    device: Device,
+}
+
+impl Trainer {
+    /// A fresh model, initialised deterministically from `train.seed`.
+    pub fn new(
+        config: CheckpointConfig,
+        train: TrainConfig,
+        device: &Device,
+    ) -> Result<Trainer, Error> {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
+        let encoder = Encoder::new(&config.model, vb)?;
+        let mut rng = Rng::new(train.seed);
+        let vars = sorted_vars(&varmap);
+        for (name, var) in &vars {
+            var.set(&initial_value(name, var.as_tensor(), &mut rng)?)?;
+        }
+        let adam = Adam::new(vars, train.learning_rate)?;
+        let weights = loss_weight_tensor(
+            &config.joint_depths,
+            &config.normalisation.frame_std,
+            device,
+        )?;
+        Ok(Trainer {
+            config,
+            state: TrainerState {
+                train,
+                epoch: 0,
+                step: 0,
+                rng,
+                history: Vec::new(),
+            },
+            encoder,
+            adam,
+            weights,
+            device: device.clone(),
+        })
+    }
+
+    /// Reopens a folder written by [`Trainer::save`] to continue training.
+    pub fn resume(dir: &Path, device: &Device) -> Result<Trainer, Error> {
+        let config = read_config(dir)?;
+        let state_path = dir.join(TRAINER_FILE);
+        let text = std::fs::read_to_string(&state_path).map_err(|source| Error::Io {
+            path: state_path.clone(),
+            source,
+        })?;
+        let state: TrainerState = serde_json::from_str(&text).map_err(|err| Error::Checkpoint {
+            path: state_path.clone(),
+            problem: format!("not a trainer state: {err}"),
+        })?;
+        let mut trainer = Trainer::new(config, state.train.clone(), device)?;
+        let weights = read_tensors(&dir.join(WEIGHTS_FILE), device)?;
+        let moments = read_tensors(&dir.join(OPTIMIZER_FILE), device)?;
+        for (idx, (name, var)) in trainer.adam.vars.iter().enumerate() {
+            let missing = |file: &str| Error::Checkpoint {
+                path: dir.join(file),
+                problem: format!("no tensor '{name}'"),
+            };
+            let value = weights.get(name).ok_or_else(|| missing(WEIGHTS_FILE))?;
+            if value.dims() != var.dims() {
+                return Err(Error::Checkpoint {
+                    path: dir.join(WEIGHTS_FILE),
+                    problem: format!(
+                        "tensor '{name}' has shape {:?}, expected {:?}",
+                        value.dims(),
+                        var.dims()
+                    ),
+                });
+            }
+            var.set(value)?;
+            trainer.adam.m[idx] = moments
+                .get(&format!("m.{name}"))
+                .ok_or_else(|| missing(OPTIMIZER_FILE))?
+                .clone();
+            trainer.adam.v[idx] = moments
+                .get(&format!("v.{name}"))
+                .ok_or_else(|| missing(OPTIMIZER_FILE))?
+                .clone();
+        }
+        trainer.state = state;
+        Ok(trainer)
+    }
+
+    /// The checkpoint configuration.
+    pub fn config(&self) -> &CheckpointConfig {
+        &self.config
+    }
+
+    /// Epochs, steps, generator and log.
+    pub fn state(&self) -> &TrainerState {
+        &self.state
+    }
+
+    /// Number of trainable values.
+    pub fn n_parameters(&self) -> usize {
+        self.adam.vars.iter().map(|(_, v)| v.elem_count()).sum()
+    }
+
+    /// One Adam step on a batch; returns its loss.
+    pub fn train_step(&mut self, batch: &tokens::TokenBatch) -> Result<f32, Error> {
+        let tensors = BatchTensors::new(batch, &self.device)?;
+        let predicted = self
+            .encoder
+            .forward(&tensors, Mode::Train(&mut self.state.rng))?;
+        let loss = masked_l1(&predicted, &tensors.targets, &self.weights)?;
+        let grads = loss.backward()?;
+        self.state.step += 1;
+        self.adam.step(&grads, self.state.step)?;
+        Ok(loss.to_scalar::<f32>()?)
+    }
+
+    /// One epoch over `samples` in a shuffled order; `progress(done, total, loss)` after each step.
+    /// Returns the mean loss.
+    pub fn train_epoch(
+        &mut self,
+        samples: &[Sample],
+        mut progress: impl FnMut(usize, usize, f32),
+    ) -> Result<f32, Error> {
+        let mut order: Vec<usize> = (0..samples.len()).collect();
+        self.state.rng.shuffle(&mut order);
+        let mut total = 0.0f64;
+        let mut done = 0;
+        for chunk in order.chunks(self.state.train.batch_size.max(1)) {
+            let batch_samples: Vec<Sample> = chunk.iter().map(|&i| samples[i]).collect();
+            let batch = tokens::make_batch(
+                self.config.model.tokens,
+                &self.config.normalisation,
+                &batch_samples,
+            )?;
+            let loss = self.train_step(&batch)?;
+            total += loss as f64 * chunk.len() as f64;
+            done += chunk.len();
+            progress(done, samples.len(), loss);
+        }
+        self.state.epoch += 1;
+        Ok((total / samples.len().max(1) as f64) as f32)
+    }
+
+    /// Appends a line to the log.
+    pub fn record(&mut self, log: EpochLog) {
+        self.state.history.push(log);
+    }
+
+    /// The loss without dropout, averaged over `samples`.
+    pub fn loss(&self, samples: &[Sample]) -> Result<f32, Error> {
+        crate::checkpoint::loss(&self.encoder, &self.config, &self.device, samples)
+    }
+
+    /// Predictions of the current weights.
+    pub fn predict(&self, samples: &[Sample]) -> Result<Vec<Prediction>, Error> {
+        crate::checkpoint::predict(&self.encoder, &self.config, &self.device, samples)
+    }
+
+    /// Writes a checkpoint folder: weights, config, optimiser moments and trainer state.
+    pub fn save(&self, dir: &Path) -> Result<(), Error> {
+        std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        let mut weights = BTreeMap::new();
+        let mut moments = BTreeMap::new();
+        for (idx, (name, var)) in self.adam.vars.iter().enumerate() {
+            weights.insert(name.clone(), var.as_tensor().clone());
+            moments.insert(format!("m.{name}"), self.adam.m[idx].clone());
+            moments.insert(format!("v.{name}"), self.adam.v[idx].clone());
+        }
+        write_tensors(&dir.join(WEIGHTS_FILE), &weights)?;
+        write_tensors(&dir.join(OPTIMIZER_FILE), &moments)?;
+        write_json(&dir.join(TRAINER_FILE), &self.state)?;
+        write_json(&dir.join(CONFIG_FILE), &self.config)?;
+        Ok(())
+    }
+
+    /// A predict-only copy of the current weights.
+    pub fn to_model(&self) -> Result<Model, Error> {
+        let tensors: std::collections::HashMap<String, Tensor> = self
+            .adam
+            .vars
+            .iter()
+            .map(|(name, var)| Ok((name.clone(), var.as_tensor().copy()?)))
+            .collect::<candle_core::Result<_>>()?;
+        let vb = VarBuilder::from_tensors(tensors, DType::F32, &self.device);
+        let encoder = Encoder::new(&self.config.model, vb)?;
+        Ok(Model::from_parts(
+            self.config.clone(),
+            encoder,
+            self.device.clone(),
+        ))
+    }
+}
+
+fn sorted_vars(varmap: &VarMap) -> Vec<(String, Var)> {
+    let data = varmap.data().lock().unwrap_or_else(|e| e.into_inner());
+    let mut vars: Vec<(String, Var)> = data.iter().map(|(n, v)| (n.clone(), v.clone())).collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars
+}
+
+/// Initial values: layer-norm scales 1 and shifts 0, biases 0, embeddings N(0, 0.02), matrices
+/// Xavier-uniform. Drawn in name order from the seeded generator.
+fn initial_value(name: &str, like: &Tensor, rng: &mut Rng) -> candle_core::Result<Tensor> {
+    let dims = like.dims().to_vec();
+    let n = like.elem_count();
+    let is_norm = name.contains(".norm");
+    let values: Vec<f32> = if is_norm && name.ends_with(".weight") {
+        vec![1.0; n]
+    } else if name.ends_with(".bias") {
+        vec![0.0; n]
+    } else if name.ends_with("embedding") {
+        (0..n).map(|_| 0.02 * rng.normal()).collect()
+    } else {
+        let (fan_out, fan_in) = match dims.as_slice() {
+            [o, i] => (*o, *i),
+            _ => (n, 1),
+        };
+        let bound = (6.0 / (fan_in + fan_out) as f32).sqrt();
+        (0..n).map(|_| rng.uniform(-bound, bound)).collect()
+    };
+    Tensor::from_vec(values, dims, like.device())
+}

@@ -1,0 +1,223 @@
+use super::*;
+
+const J: usize = 4;
+
+struct Owned {
+    euler: Vec<f32>,
+    root: Vec<f32>,
+    lengths: Vec<f32>,
+    radii: Vec<f32>,
+}
+
+impl Owned {
+    fn new(seed: f32) -> Owned {
+        Owned {
+            euler: (0..WINDOW * J * 3)
+                .map(|i| (i as f32 * 0.37 + seed).sin())
+                .collect(),
+            root: (0..WINDOW * 3)
+                .map(|i| i as f32 * 0.01 + seed * (i % 3) as f32)
+                .collect(),
+            lengths: (0..J)
+                .map(|j| 0.1 + 0.05 * j as f32 + seed * 0.01)
+                .collect(),
+            radii: (0..J)
+                .map(|j| 0.03 + 0.01 * j as f32 + seed * 0.02)
+                .collect(),
+        }
+    }
+
+    fn sample(&self) -> Sample<'_> {
+        Sample {
+            euler: &self.euler,
+            root: &self.root,
+            bone_lengths_m: &self.lengths,
+            radii_m: &self.radii,
+        }
+    }
+}
+
+fn stats(owned: &[Owned]) -> Normalisation {
+    let samples: Vec<Sample> = owned.iter().map(Owned::sample).collect();
+    Normalisation::from_samples(&samples).unwrap()
+}
+
+fn check_shape(design: TokenDesign, radius: bool, expected: (usize, usize, usize, usize)) {
+    let owned = [Owned::new(0.0), Owned::new(1.0), Owned::new(2.0)];
+    let norm = stats(&owned);
+    let config = TokenConfig { design, radius };
+    let samples: Vec<Sample> = owned.iter().map(Owned::sample).collect();
+    let batch = make_batch(config, &norm, &samples).unwrap();
+    let (frame_width, n_morph, morph_width, n_tokens) = expected;
+    assert_eq!(batch.frame_width(), frame_width, "{config:?}");
+    assert_eq!(batch.n_morph_tokens(), n_morph, "{config:?}");
+    assert_eq!(batch.morph_width(), morph_width, "{config:?}");
+    assert_eq!(config.n_tokens(J), n_tokens, "{config:?}");
+    assert_eq!(batch.frames.len(), 3 * WINDOW * frame_width);
+    assert_eq!(batch.morph.len(), 3 * n_morph * morph_width);
+    assert_eq!(batch.targets.len(), 3 * WINDOW * (3 * J + 3));
+    assert_eq!(batch.layout.type_ids.len(), n_tokens);
+    assert_eq!(batch.layout.position_ids.len(), n_tokens);
+    assert_eq!(batch.layout.masked.iter().filter(|&&m| m).count(), 20);
+}
+
+#[test]
+fn shapes_of_every_design() {
+    let d = 3 * J + 3;
+    check_shape(TokenDesign::One, true, (d, 1, 2 * J, WINDOW + 1));
+    check_shape(TokenDesign::One, false, (d, 1, J, WINDOW + 1));
+    check_shape(TokenDesign::Bone, true, (d, J, 2, WINDOW + J));
+    check_shape(TokenDesign::Bone, false, (d, J, 1, WINDOW + J));
+    check_shape(TokenDesign::TimeBone, true, (d + 2 * J, 0, 0, WINDOW));
+    check_shape(TokenDesign::TimeBone, false, (d + J, 0, 0, WINDOW));
+}
+
+#[test]
+fn no_radius_removes_radii_rather_than_zeroing() {
+    let owned = [Owned::new(0.0), Owned::new(1.0)];
+    let norm = stats(&owned);
+    let samples: Vec<Sample> = owned.iter().map(Owned::sample).collect();
+    for design in TokenDesign::ALL {
+        let with = make_batch(
+            TokenConfig {
+                design,
+                radius: true,
+            },
+            &norm,
+            &samples,
+        )
+        .unwrap();
+        let without = make_batch(
+            TokenConfig {
+                design,
+                radius: false,
+            },
+            &norm,
+            &samples,
+        )
+        .unwrap();
+        assert!(
+            with.frames.len() + with.morph.len() > without.frames.len() + without.morph.len(),
+            "{design}: no-radius input must be narrower"
+        );
+        // The lengths are the same values in both; the radii are simply absent.
+        if design == TokenDesign::One {
+            assert_eq!(&with.morph[..J], &without.morph[..J]);
+        }
+        if design == TokenDesign::Bone {
+            let lengths_with: Vec<f32> = with.morph.iter().step_by(2).copied().collect();
+            assert_eq!(lengths_with, without.morph);
+        }
+    }
+}
+
+#[test]
+fn masked_frame_values_never_leave_the_crate() {
+    let owned = [Owned::new(0.5)];
+    let norm = stats(&[Owned::new(0.0), Owned::new(1.0)]);
+    let mut changed = Owned::new(0.5);
+    for frame in FIRST_MASKED..END_MASKED {
+        for v in &mut changed.euler[frame * J * 3..(frame + 1) * J * 3] {
+            *v += 3.0;
+        }
+        changed.root[frame * 3] += 5.0;
+    }
+    for config in TokenConfig::all() {
+        let a = make_batch(config, &norm, &[owned[0].sample()]).unwrap();
+        let b = make_batch(config, &norm, &[changed.sample()]).unwrap();
+        assert_eq!(a.frames, b.frames, "{config:?}");
+        assert_eq!(a.morph, b.morph, "{config:?}");
+        assert_ne!(a.targets, b.targets, "the targets do see the masked frames");
+        let width = a.frame_width();
+        for frame in FIRST_MASKED..END_MASKED {
+            let motion = &a.frames[frame * width..frame * width + 3 * J + 3];
+            assert!(motion.iter().all(|&v| v == 0.0));
+        }
+    }
+}
+
+#[test]
+fn root_is_relative_to_frame_nine_and_round_trips() {
+    let owned = Owned::new(0.3);
+    let values = owned.sample().frame_values();
+    let d = 3 * J + 3;
+    assert_eq!(
+        &values[LAST_OBSERVED * d + 3 * J..(LAST_OBSERVED + 1) * d],
+        &[0.0; 3]
+    );
+    let (euler, root) = frame_values_to_motion(&values, J, owned.sample().root_anchor());
+    assert_eq!(euler, owned.euler);
+    for (a, b) in root.iter().zip(&owned.root) {
+        assert!((a - b).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn normalisation_centres_training_data() {
+    let owned = [Owned::new(0.0), Owned::new(1.0), Owned::new(2.0)];
+    let norm = stats(&owned);
+    let samples: Vec<Sample> = owned.iter().map(Owned::sample).collect();
+    let config = TokenConfig {
+        design: TokenDesign::One,
+        radius: true,
+    };
+    let batch = make_batch(config, &norm, &samples).unwrap();
+    let d = 3 * J + 3;
+    for channel in 0..3 * J {
+        let mean: f32 =
+            batch.targets.iter().skip(channel).step_by(d).sum::<f32>() / (3 * WINDOW) as f32;
+        assert!(mean.abs() < 1e-4, "channel {channel}: mean {mean}");
+    }
+    let mut raw = batch.targets[..d].to_vec();
+    norm.denormalise_frames(&mut raw);
+    let expected = samples[0].frame_values();
+    for (a, b) in raw.iter().zip(&expected[..d]) {
+        assert!((a - b).abs() < 1e-4);
+    }
+}
+
+#[test]
+fn mismatched_samples_are_errors() {
+    let norm = stats(&[Owned::new(0.0)]);
+    let mut short = Owned::new(0.0);
+    short.lengths.pop();
+    let config = TokenConfig {
+        design: TokenDesign::Bone,
+        radius: false,
+    };
+    let err = make_batch(config, &norm, &[short.sample()]).unwrap_err();
+    assert!(err.to_string().contains("expected 4 joints"), "{err}");
+    assert!(Normalisation::from_samples(&[]).is_err());
+}
+
+#[test]
+fn loss_weights_follow_depth() {
+    let weights = loss_weights(&[0, 1, 2]);
+    assert_eq!(
+        weights,
+        vec![
+            1.0,
+            1.0,
+            1.0,
+            0.5,
+            0.5,
+            0.5,
+            1.0 / 3.0,
+            1.0 / 3.0,
+            1.0 / 3.0,
+            1.0,
+            1.0,
+            1.0
+        ]
+    );
+}
+
+#[test]
+fn design_names_round_trip() {
+    for design in TokenDesign::ALL {
+        assert_eq!(design.name().parse::<TokenDesign>().unwrap(), design);
+        let json = serde_json::to_string(&design).unwrap();
+        assert_eq!(json, format!("\"{}\"", design.name()));
+    }
+    assert!("two".parse::<TokenDesign>().is_err());
+}

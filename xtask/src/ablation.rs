@@ -1,0 +1,382 @@
+//! `cargo xtask ablation`: three designs, radius off and on, several seeds; the paper's Table 1
+//! plus the baseline and the other metrics, written to `results/<dataset>/` and `docs/RESULTS.md`.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Result};
+use eval::{CurveSeries, MeanStd, Metrics, Motion, PositionStats, Summary, SummaryRow};
+use tokens::{TokenConfig, TokenDesign};
+
+use crate::train::{load_dataset, make_splits, samples, train_run, ArchArgs, Protocol, RunSpec};
+
+/// Options of `cargo xtask ablation`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Dataset folder (from `cargo xtask dataset`).
+    #[arg(long, default_value = "data/cmu/morph")]
+    dataset: PathBuf,
+    /// Folder of the dataset's character `.glb` files (for the self-penetration metric, and to
+    /// build the dataset when it is missing).
+    #[arg(long, default_value = "fixtures/characters")]
+    characters: PathBuf,
+    /// paper (one window per take and character, 150 epochs) or full (every window).
+    #[arg(long, value_enum, default_value_t = Protocol::Paper)]
+    protocol: Protocol,
+    /// Epochs per run (default 150; 3 with --quick).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Seeds per configuration (default 3; 1 with --quick).
+    #[arg(long)]
+    seeds: Option<usize>,
+    /// Designs (default all three).
+    #[arg(long, value_delimiter = ',')]
+    designs: Vec<TokenDesign>,
+    /// Train on the other characters and test on this one.
+    #[arg(long)]
+    holdout_character: Option<String>,
+    /// One seed, few epochs: a whole table in a few minutes.
+    #[arg(long)]
+    quick: bool,
+    /// Markdown file whose generated section receives the table (`none` to skip).
+    #[arg(long, default_value = "docs/RESULTS.md")]
+    results: PathBuf,
+    /// Folder of the tables (default `results/<dataset name>`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Folder of the run checkpoints (default `runs/ablation-<dataset name>`).
+    #[arg(long)]
+    runs: Option<PathBuf>,
+    #[command(flatten)]
+    arch: ArchArgs,
+}
+
+fn to_motion(prediction: model::Prediction) -> Motion {
+    Motion {
+        euler: prediction.euler,
+        root: prediction.root,
+    }
+}
+
+fn summarise(name: String, metrics: &[Metrics]) -> SummaryRow {
+    let of = |f: fn(&Metrics) -> f64| MeanStd::of(&metrics.iter().map(f).collect::<Vec<_>>());
+    SummaryRow {
+        name,
+        loss: of(|m| m.paper_loss),
+        rotation_deg: of(|m| m.rotation_error_deg),
+        position_cm: of(|m| m.position_error_cm),
+        l2q: of(|m| m.l2q),
+        l2p: of(|m| m.l2p),
+        npss: of(|m| m.npss),
+        penetration_mm: if metrics.iter().all(|m| m.penetration_mm.is_some()) && !metrics.is_empty()
+        {
+            Some(MeanStd::of(
+                &metrics
+                    .iter()
+                    .filter_map(|m| m.penetration_mm)
+                    .collect::<Vec<_>>(),
+            ))
+        } else {
+            None
+        },
+        ..SummaryRow::default()
+    }
+}
+
+/// Runs `cargo xtask ablation`.
+pub fn run(args: Args) -> Result<()> {
+    let variant = args
+        .dataset
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    if !args.dataset.join("manifest.json").exists() && (variant == "morph" || variant == "plain") {
+        let root = args.dataset.parent().unwrap_or(std::path::Path::new("."));
+        eprintln!(
+            "no dataset at {}: building {}/plain and {}/morph first",
+            args.dataset.display(),
+            root.display(),
+            root.display()
+        );
+        crate::dataset::build_default(root, &args.characters)?;
+    }
+    let dataset = load_dataset(&args.dataset)?;
+    let meter = match crate::meter::HullMeter::for_dataset(&dataset, &args.characters) {
+        Ok(meter) => Some(meter),
+        Err(err) => {
+            eprintln!("note: the self-penetration metric is left out: {err:#}");
+            None
+        }
+    };
+    let meter = meter.as_ref().map(|m| m as &dyn eval::PenetrationMeter);
+    let name = args
+        .dataset
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| dataset.manifest.variant.clone());
+    let epochs = args.epochs.unwrap_or(if args.quick { 3 } else { 150 });
+    let n_seeds = args.seeds.unwrap_or(if args.quick { 1 } else { 3 });
+    if n_seeds == 0 || epochs == 0 {
+        bail!("--seeds and --epochs must be at least 1");
+    }
+    let designs = if args.designs.is_empty() {
+        TokenDesign::ALL.to_vec()
+    } else {
+        args.designs.clone()
+    };
+    let splits = make_splits(&dataset, args.protocol, args.holdout_character.as_deref())?;
+    if splits.test.is_empty() {
+        bail!("the dataset has no test windows for this protocol");
+    }
+    let suffix = args
+        .holdout_character
+        .as_ref()
+        .map(|c| format!("-holdout-{c}"))
+        .unwrap_or_default();
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("results").join(&name));
+    let runs = args
+        .runs
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(format!("ablation-{name}{suffix}")));
+    std::fs::create_dir_all(&out)?;
+    let position_stats = PositionStats::from_windows(&dataset, &splits.train);
+    let test_samples = samples(&dataset, &splits.test);
+    let started = Instant::now();
+    let mut rows = Vec::new();
+    let mut losses_by_config = Vec::new();
+    for &design in &designs {
+        for radius in [false, true] {
+            let tokens = TokenConfig { design, radius };
+            let mut metrics = Vec::new();
+            let mut curves = Vec::new();
+            let mut runtime = Vec::new();
+            let mut minutes = Vec::new();
+            for seed in 0..n_seeds as u64 {
+                let spec = RunSpec {
+                    dataset: &dataset,
+                    splits: &splits,
+                    tokens,
+                    seed,
+                    epochs,
+                    arch: args.arch.clone(),
+                    out: runs.join(format!("{}-seed{seed}", tokens.name())),
+                    resume: false,
+                    label: format!("{} s{seed}", tokens.name()),
+                };
+                let result = train_run(&spec)?;
+                minutes.push(result.seconds / 60.0);
+                let predictions: Vec<Motion> = result
+                    .best
+                    .predict(&test_samples)?
+                    .into_iter()
+                    .map(to_motion)
+                    .collect();
+                metrics.push(eval::evaluate(
+                    &dataset,
+                    &splits.test,
+                    &predictions,
+                    &position_stats,
+                    meter,
+                )?);
+                runtime.push(batch1_ms(&result.best, &test_samples[..1])?);
+                curves.push(CurveSeries {
+                    label: format!("S{seed} TRAIN"),
+                    points: result
+                        .history
+                        .iter()
+                        .map(|h| (h.epoch as f32, h.train_loss))
+                        .collect(),
+                });
+                curves.push(CurveSeries {
+                    label: format!("S{seed} VAL"),
+                    points: result
+                        .history
+                        .iter()
+                        .map(|h| (h.epoch as f32, h.val_loss))
+                        .collect(),
+                });
+            }
+            eval::plot_loss_curves(
+                &out.join(format!("curves-{}{suffix}.png", tokens.name())),
+                &tokens.name().to_uppercase(),
+                &curves,
+            )?;
+            let label = format!(
+                "{}{}",
+                design.paper_name(),
+                if radius { " + radius" } else { "" }
+            );
+            let mut row = summarise(label, &metrics);
+            runtime.sort_by(|a, b| a.total_cmp(b));
+            row.runtime_ms = Some(runtime[runtime.len() / 2]);
+            row.train_minutes = Some(minutes.iter().sum::<f64>() / minutes.len() as f64);
+            losses_by_config.push((tokens, row.loss.mean));
+            rows.push(row);
+        }
+    }
+    // Decrement with radius: (loss without - loss with) / loss without.
+    for row_idx in 0..rows.len() {
+        let (tokens, loss) = losses_by_config[row_idx];
+        if tokens.radius {
+            if let Some((_, without)) = losses_by_config
+                .iter()
+                .find(|(t, _)| t.design == tokens.design && !t.radius)
+            {
+                rows[row_idx].decrement_pct = Some(100.0 * (without - loss) / without);
+            }
+        }
+    }
+    let n = dataset.n_joints();
+    let baseline: Vec<Motion> = splits
+        .test
+        .iter()
+        .map(|&w| eval::slerp_baseline(&Motion::from_dataset(&dataset, w), n))
+        .collect();
+    let baseline_metrics =
+        eval::evaluate(&dataset, &splits.test, &baseline, &position_stats, meter)?;
+    rows.push(summarise("SLERP baseline".into(), &[baseline_metrics]));
+    let protocol = format!(
+        "protocol {:?}{}, {} train / {} validation / {} test windows, {epochs} epochs, {n_seeds} seed(s), d_model {}, {} layers",
+        args.protocol,
+        args.holdout_character
+            .as_ref()
+            .map(|c| format!(" (held-out character {c})"))
+            .unwrap_or_default(),
+        splits.train.len(),
+        splits.val.len(),
+        splits.test.len(),
+        args.arch.d_model,
+        args.arch.layers,
+    )
+    .to_lowercase();
+    let summary = Summary {
+        dataset: name.clone(),
+        protocol,
+        rows,
+        notes: vec![
+            "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm, and the share of masked frames above 1 mm.".into(),
+            format!("Total wall time {:.1} min.", started.elapsed().as_secs_f64() / 60.0),
+        ],
+    };
+    let stem = format!("ablation{suffix}{}", if args.quick { "-quick" } else { "" });
+    let paths = eval::write_tables(&out, &stem, &summary)?;
+    let markdown = summary.markdown();
+    println!("{markdown}");
+    if args.results.as_os_str() != "none" {
+        crate::results::update_section(&args.results, &format!("{stem}-{name}"), &markdown)?;
+        println!("updated {}", args.results.display());
+    }
+    for path in paths {
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn batch1_ms(model: &model::Model, one: &[tokens::Sample]) -> Result<f64> {
+    let batch = tokens::make_batch(model.config.model.tokens, &model.config.normalisation, one)?;
+    let tensors = model::BatchTensors::new(&batch, model.device())?;
+    model.forward(&tensors)?;
+    let mut times = Vec::new();
+    for _ in 0..20 {
+        let start = Instant::now();
+        model.forward(&tensors)?;
+        times.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    Ok(times[times.len() / 2])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny_arch() -> ArchArgs {
+        ArchArgs {
+            d_model: 16,
+            layers: 1,
+            heads: 2,
+            d_ff: 32,
+            batch_size: 8,
+        }
+    }
+
+    #[test]
+    fn a_tiny_ablation_writes_its_tables() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("synthetic");
+        eval::synthetic_dataset(8, 2).write(&data).unwrap();
+        let args = Args {
+            dataset: data.clone(),
+            characters: PathBuf::from("fixtures/characters"),
+            protocol: Protocol::Full,
+            epochs: Some(2),
+            seeds: Some(2),
+            designs: vec![TokenDesign::One, TokenDesign::TimeBone],
+            holdout_character: None,
+            quick: false,
+            results: dir.path().join("RESULTS.md"),
+            out: Some(dir.path().join("results")),
+            runs: Some(dir.path().join("runs")),
+            arch: tiny_arch(),
+        };
+        run(args).unwrap();
+        let md = std::fs::read_to_string(dir.path().join("results/ablation.md")).unwrap();
+        assert!(
+            md.contains("| One-token + radius |") && md.contains("SLERP baseline"),
+            "{md}"
+        );
+        let csv = std::fs::read_to_string(dir.path().join("results/ablation.csv")).unwrap();
+        assert_eq!(csv.lines().count(), 1 + 4 + 1);
+        assert!(dir.path().join("results/curves-one-radius.png").exists());
+        let results = std::fs::read_to_string(dir.path().join("RESULTS.md")).unwrap();
+        assert!(results.contains("BEGIN ablation-synthetic"));
+        let log =
+            std::fs::read_to_string(dir.path().join("runs/one-radius-seed1/log.csv")).unwrap();
+        assert_eq!(log.lines().count(), 3);
+    }
+
+    #[test]
+    fn holdout_and_resume_and_mismatch() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path().join("synthetic");
+        let dataset = eval::synthetic_dataset(8, 2);
+        dataset.write(&data).unwrap();
+        let splits = make_splits(&dataset, Protocol::Paper, Some("heavy")).unwrap();
+        assert!(splits.test.iter().all(|&w| dataset.character[w] == 1));
+        assert!(splits
+            .train
+            .iter()
+            .chain(&splits.val)
+            .all(|&w| dataset.character[w] == 0));
+        assert!(make_splits(&dataset, Protocol::Full, Some("nobody")).is_err());
+        let full = make_splits(&dataset, Protocol::Full, None).unwrap();
+        assert!(!full.val.is_empty() && full.train.len() > splits.train.len());
+        let out = dir.path().join("run");
+        let mut train_args = crate::train::Args {
+            dataset: data.clone(),
+            design: TokenDesign::Bone,
+            radius: true,
+            seed: 0,
+            out: out.clone(),
+            epochs: 1,
+            protocol: Protocol::Full,
+            holdout_character: None,
+            resume: false,
+            arch: tiny_arch(),
+        };
+        crate::train::run(train_args.clone_for_test()).unwrap();
+        train_args.epochs = 2;
+        train_args.resume = true;
+        crate::train::run(train_args.clone_for_test()).unwrap();
+        let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
+        assert_eq!(log.lines().count(), 3, "{log}");
+        train_args.radius = false;
+        let err = crate::train::run(train_args.clone_for_test()).unwrap_err();
+        assert!(format!("{err:#}").contains("bone-radius"), "{err:#}");
+        let missing = load_dataset(&dir.path().join("nothing")).unwrap_err();
+        assert!(missing.to_string().contains("cargo xtask dataset"));
+    }
+}

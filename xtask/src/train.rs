@@ -1,0 +1,460 @@
+//! `cargo xtask train`: trains one encoder, with a progress bar, a CSV log, best and last
+//! checkpoints, and `--resume`. Also the shared pieces of `ablation`: splits, protocols, one run.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use candle_core::Device;
+use indicatif::{ProgressBar, ProgressStyle};
+use model::{CheckpointConfig, Config, EpochLog, Model, TrainConfig, Trainer};
+use motion_data::{Dataset, Split};
+use tokens::{Normalisation, Sample, TokenConfig, TokenDesign};
+
+/// Which windows a run uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Protocol {
+    /// The paper's scale: one window per take and character (the middle one), 150 epochs.
+    Paper,
+    /// Every window.
+    Full,
+}
+
+/// Options of `cargo xtask train`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Dataset folder (from `cargo xtask dataset`).
+    #[arg(long, default_value = "data/cmu/morph")]
+    pub dataset: PathBuf,
+    /// Token design: one, bone or time-bone.
+    #[arg(long, default_value = "bone")]
+    pub design: TokenDesign,
+    /// Whether radii are in the input: on or off.
+    #[arg(long, default_value = "on", value_parser = parse_on_off, action = clap::ArgAction::Set)]
+    pub radius: bool,
+    /// Seed of initialisation, shuffling and dropout.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output folder (log.csv, best/, last/, curves.png).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Epochs (in total, counting resumed ones).
+    #[arg(long, default_value_t = 150)]
+    pub epochs: usize,
+    /// Windows used: paper (one per take and character) or full.
+    #[arg(long, value_enum, default_value_t = Protocol::Full)]
+    pub protocol: Protocol,
+    /// Train on the other characters and test on this one.
+    #[arg(long)]
+    pub holdout_character: Option<String>,
+    /// Continue from `OUT/last`.
+    #[arg(long)]
+    pub resume: bool,
+    #[command(flatten)]
+    pub arch: ArchArgs,
+}
+
+/// Architecture overrides (paper defaults).
+#[derive(clap::Args, Clone, Debug)]
+pub struct ArchArgs {
+    /// Model width.
+    #[arg(long, default_value_t = 256)]
+    pub d_model: usize,
+    /// Encoder layers.
+    #[arg(long, default_value_t = 3)]
+    pub layers: usize,
+    /// Attention heads.
+    #[arg(long, default_value_t = 8)]
+    pub heads: usize,
+    /// Feed-forward width.
+    #[arg(long, default_value_t = 1024)]
+    pub d_ff: usize,
+    /// Windows per step.
+    #[arg(long, default_value_t = 32)]
+    pub batch_size: usize,
+}
+
+#[cfg(test)]
+impl Args {
+    pub fn clone_for_test(&self) -> Args {
+        Args {
+            dataset: self.dataset.clone(),
+            design: self.design,
+            radius: self.radius,
+            seed: self.seed,
+            out: self.out.clone(),
+            epochs: self.epochs,
+            protocol: self.protocol,
+            holdout_character: self.holdout_character.clone(),
+            resume: self.resume,
+            arch: self.arch.clone(),
+        }
+    }
+}
+
+fn parse_on_off(text: &str) -> Result<bool, String> {
+    match text {
+        "on" | "true" | "yes" => Ok(true),
+        "off" | "false" | "no" => Ok(false),
+        _ => Err(format!("'{text}' is not on or off")),
+    }
+}
+
+/// Reads a dataset folder, with a hint when it is missing.
+pub fn load_dataset(dir: &Path) -> Result<Dataset> {
+    if !dir.join("manifest.json").exists() {
+        bail!(
+            "no dataset at {} (expected manifest.json and dataset.safetensors); build it with `cargo xtask dataset`",
+            dir.display()
+        );
+    }
+    Dataset::read(dir).with_context(|| format!("reading dataset {}", dir.display()))
+}
+
+/// Window indices of training, validation and test.
+#[derive(Clone, Debug, Default)]
+pub struct Splits {
+    /// Training windows.
+    pub train: Vec<usize>,
+    /// Validation windows (about 10% of the training takes, never test takes).
+    pub val: Vec<usize>,
+    /// Test windows.
+    pub test: Vec<usize>,
+}
+
+fn fnv(text: &str) -> u64 {
+    text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+/// Splits windows by the dataset's take split; validation takes are a deterministic ~10% of the
+/// training takes (by a hash of the take id). The paper protocol keeps the middle window of each
+/// take and character. With a held-out character, it alone is tested and it never trains.
+pub fn make_splits(dataset: &Dataset, protocol: Protocol, holdout: Option<&str>) -> Result<Splits> {
+    let holdout_idx = match holdout {
+        Some(name) => Some(
+            dataset
+                .manifest
+                .characters
+                .iter()
+                .position(|c| c.name == name)
+                .with_context(|| {
+                    format!(
+                        "no character '{name}' in the dataset (it has {})",
+                        dataset
+                            .manifest
+                            .characters
+                            .iter()
+                            .map(|c| c.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                })?,
+        ),
+        None => None,
+    };
+    let mut train_takes: Vec<usize> = (0..dataset.manifest.takes.len())
+        .filter(|&t| dataset.manifest.takes[t].split == Split::Train)
+        .collect();
+    train_takes.sort_by_key(|&t| (fnv(&dataset.manifest.takes[t].id), t));
+    let n_val = if train_takes.len() >= 2 {
+        (train_takes.len() / 10).max(1)
+    } else {
+        0
+    };
+    let val_takes: std::collections::BTreeSet<usize> =
+        train_takes[..n_val].iter().copied().collect();
+    let mut windows: Vec<usize> = (0..dataset.n_windows()).collect();
+    if protocol == Protocol::Paper {
+        let mut groups: std::collections::BTreeMap<(u32, u32), Vec<usize>> = Default::default();
+        for w in windows {
+            groups
+                .entry((dataset.take[w], dataset.character[w]))
+                .or_default()
+                .push(w);
+        }
+        windows = groups
+            .into_values()
+            .map(|mut group| {
+                group.sort_by_key(|&w| dataset.start[w]);
+                group[group.len() / 2]
+            })
+            .collect();
+        windows.sort();
+    }
+    let mut splits = Splits::default();
+    for w in windows {
+        let character = dataset.character[w] as usize;
+        let take = dataset.take[w] as usize;
+        let held_out = holdout_idx == Some(character);
+        match dataset.manifest.takes[take].split {
+            Split::Test if holdout_idx.is_none() || held_out => splits.test.push(w),
+            Split::Train if !held_out => {
+                if val_takes.contains(&take) {
+                    splits.val.push(w)
+                } else {
+                    splits.train.push(w)
+                }
+            }
+            _ => {}
+        }
+    }
+    if splits.train.is_empty() {
+        bail!("the dataset has no training windows for this protocol");
+    }
+    Ok(splits)
+}
+
+/// The samples of some windows.
+pub fn samples<'a>(dataset: &'a Dataset, windows: &[usize]) -> Vec<Sample<'a>> {
+    windows
+        .iter()
+        .map(|&w| Sample::from_dataset(dataset, w))
+        .collect()
+}
+
+/// Everything one training run needs.
+pub struct RunSpec<'a> {
+    /// The dataset.
+    pub dataset: &'a Dataset,
+    /// Its splits.
+    pub splits: &'a Splits,
+    /// Token design and radius.
+    pub tokens: TokenConfig,
+    /// Seed.
+    pub seed: u64,
+    /// Total epochs.
+    pub epochs: usize,
+    /// Architecture.
+    pub arch: ArchArgs,
+    /// Output folder (log.csv, best/, last/, curves.png).
+    pub out: PathBuf,
+    /// Continue from `out/last`.
+    pub resume: bool,
+    /// Label of the progress bar.
+    pub label: String,
+}
+
+/// What a run leaves behind.
+pub struct RunResult {
+    /// The model of the best validation epoch (the last one without validation windows).
+    pub best: Model,
+    /// The log.
+    pub history: Vec<EpochLog>,
+    /// Wall time of this invocation's training, seconds.
+    pub seconds: f64,
+}
+
+/// Trains one configuration.
+pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
+    let device = Device::Cpu;
+    let dataset = spec.dataset;
+    let joint_names: Vec<String> = dataset
+        .manifest
+        .joints
+        .iter()
+        .map(|j| j.name.clone())
+        .collect();
+    let train = samples(dataset, &spec.splits.train);
+    let val = samples(dataset, &spec.splits.val);
+    let last_dir = spec.out.join("last");
+    let best_dir = spec.out.join("best");
+    let mut trainer = if spec.resume {
+        let trainer = Trainer::resume(&last_dir, &device)
+            .with_context(|| format!("resuming from {}", last_dir.display()))?;
+        trainer
+            .config()
+            .check_compatible(&joint_names, Some(spec.tokens))
+            .with_context(|| {
+                format!(
+                    "resuming {} on {}",
+                    last_dir.display(),
+                    dataset.manifest.variant
+                )
+            })?;
+        trainer
+    } else {
+        let normalisation = Normalisation::from_samples(&train)?;
+        let config = CheckpointConfig {
+            model: Config {
+                d_model: spec.arch.d_model,
+                n_layers: spec.arch.layers,
+                n_heads: spec.arch.heads,
+                d_ff: spec.arch.d_ff,
+                ..Config::paper(spec.tokens, dataset.n_joints())
+            },
+            normalisation,
+            joint_names,
+            joint_depths: dataset.manifest.joints.iter().map(|j| j.depth).collect(),
+            dataset: dataset.manifest.variant.clone(),
+            seed: spec.seed,
+            morphology_range: {
+                let mut used: Vec<usize> = spec
+                    .splits
+                    .train
+                    .iter()
+                    .map(|&w| dataset.character[w] as usize)
+                    .collect();
+                used.sort();
+                used.dedup();
+                let characters: Vec<(&[f32], &[f32])> = used
+                    .iter()
+                    .map(|&c| {
+                        (
+                            &dataset.manifest.characters[c].bone_lengths_m[..],
+                            &dataset.manifest.characters[c].radii_m[..],
+                        )
+                    })
+                    .collect();
+                model::MorphologyRange::of(&characters)
+            },
+        };
+        let train_config = TrainConfig {
+            seed: spec.seed,
+            batch_size: spec.arch.batch_size,
+            ..TrainConfig::default()
+        };
+        Trainer::new(config, train_config, &device)?
+    };
+    let start_epoch = trainer.state().epoch;
+    let steps_per_epoch = train.len().div_ceil(spec.arch.batch_size.max(1));
+    let bar =
+        ProgressBar::new(((spec.epochs.saturating_sub(start_epoch)) * steps_per_epoch) as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix:>22} [{bar:30}] {pos}/{len} steps {per_sec} ETA {eta} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_prefix(spec.label.clone());
+    let started = Instant::now();
+    let mut best_val = trainer
+        .state()
+        .history
+        .iter()
+        .map(|h| h.val_loss)
+        .filter(|v| v.is_finite())
+        .fold(f32::INFINITY, f32::min);
+    for epoch in start_epoch..spec.epochs {
+        let epoch_start = Instant::now();
+        let train_loss = trainer.train_epoch(&train, |_, _, loss| {
+            bar.inc(1);
+            bar.set_message(format!("epoch {} loss {loss:.4}", epoch + 1));
+        })?;
+        let val_loss = if val.is_empty() {
+            f32::NAN
+        } else {
+            trainer.loss(&val)?
+        };
+        trainer.record(EpochLog {
+            epoch: epoch + 1,
+            train_loss,
+            val_loss,
+            seconds: epoch_start.elapsed().as_secs_f64(),
+        });
+        let improved = val.is_empty() || val_loss < best_val;
+        if improved {
+            best_val = val_loss;
+            trainer.save(&best_dir)?;
+        }
+        let last = epoch + 1 == spec.epochs;
+        if last || (epoch + 1) % 10 == 0 {
+            trainer.save(&last_dir)?;
+        }
+        write_log(&spec.out.join("log.csv"), &trainer.state().history)?;
+    }
+    bar.finish_and_clear();
+    let history = trainer.state().history.clone();
+    if !best_dir.join(model::WEIGHTS_FILE).exists() {
+        trainer.save(&best_dir)?;
+    }
+    let series = vec![
+        eval::CurveSeries {
+            label: "TRAIN".into(),
+            points: history
+                .iter()
+                .map(|h| (h.epoch as f32, h.train_loss))
+                .collect(),
+        },
+        eval::CurveSeries {
+            label: "VALIDATION".into(),
+            points: history
+                .iter()
+                .map(|h| (h.epoch as f32, h.val_loss))
+                .collect(),
+        },
+    ];
+    eval::plot_loss_curves(
+        &spec.out.join("curves.png"),
+        &spec.label.to_uppercase(),
+        &series,
+    )?;
+    let best = Model::load(&best_dir, &device)?;
+    Ok(RunResult {
+        best,
+        history,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn write_log(path: &Path, history: &[EpochLog]) -> Result<()> {
+    let mut text = String::from("epoch,train_loss,val_loss,seconds\n");
+    for h in history {
+        text.push_str(&format!(
+            "{},{},{},{:.3}\n",
+            h.epoch, h.train_loss, h.val_loss, h.seconds
+        ));
+    }
+    makehuman::write_atomically(path, text.as_bytes())?;
+    Ok(())
+}
+
+/// Runs `cargo xtask train`.
+pub fn run(args: Args) -> Result<()> {
+    let dataset = load_dataset(&args.dataset)?;
+    let splits = make_splits(&dataset, args.protocol, args.holdout_character.as_deref())?;
+    let tokens = TokenConfig {
+        design: args.design,
+        radius: args.radius,
+    };
+    if args.resume && !args.out.join("last").join(model::CONFIG_FILE).exists() {
+        bail!(
+            "--resume: no checkpoint at {}",
+            args.out.join("last").display()
+        );
+    }
+    let spec = RunSpec {
+        dataset: &dataset,
+        splits: &splits,
+        tokens,
+        seed: args.seed,
+        epochs: args.epochs,
+        arch: args.arch.clone(),
+        out: args.out.clone(),
+        resume: args.resume,
+        label: format!("{} seed {}", tokens.name(), args.seed),
+    };
+    let result = train_run(&spec)?;
+    let last = result.history.last();
+    println!(
+        "trained {} on {} ({} train / {} validation windows) in {:.1} s",
+        tokens.name(),
+        args.dataset.display(),
+        splits.train.len(),
+        splits.val.len(),
+        result.seconds
+    );
+    if let Some(last) = last {
+        println!(
+            "epoch {}: train loss {:.5}, validation loss {:.5}",
+            last.epoch, last.train_loss, last.val_loss
+        );
+    }
+    println!(
+        "wrote {}/log.csv, best/, last/, curves.png",
+        args.out.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,311 @@
+//! End to end: a tiny model trained here, a generated character, a CMU take; `xtask predict` writes
+//! a valid animated glTF that keeps the observed frames exactly, a BVH with the same rotations, a
+//! picture strip, and clear errors that write nothing.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use glam::Quat;
+
+fn root() -> &'static Path {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+}
+
+fn mocap() -> PathBuf {
+    let dir = std::env::var_os("MOCAP_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("../shared/mocap/cmu"));
+    assert!(
+        dir.is_dir(),
+        "the CMU takes are expected in ../shared/mocap/cmu (or MOCAP_DIR): {}",
+        dir.display()
+    );
+    dir
+}
+
+fn xtask(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .current_dir(root())
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn ok(output: &Output) {
+    assert!(
+        output.status.success(),
+        "failed:\n{}\n{}",
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
+
+fn angle_deg(a: Quat, b: Quat) -> f32 {
+    let d = (a.inverse() * b).normalize();
+    2.0 * d.w.abs().min(1.0).acos().to_degrees()
+}
+
+fn validator(file: &Path) {
+    let script = root().join("tools/gltf-validator/validate.mjs");
+    assert!(
+        root()
+            .join("tools/gltf-validator/node_modules/gltf-validator")
+            .is_dir(),
+        "the Khronos validator is not installed: run `(cd tools/gltf-validator && npm ci)`"
+    );
+    let out = Command::new("node")
+        .arg(script)
+        .arg(file)
+        .output()
+        .expect("node must be installed for the glTF validator");
+    assert!(
+        out.status.success(),
+        "validator: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains(": 0 errors"));
+}
+
+#[test]
+fn predict_end_to_end() {
+    let tmp = tempfile::tempdir().unwrap();
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let data = tmp.path().join("data");
+    let mocap = mocap();
+    ok(&xtask(&[
+        "dataset",
+        "--mocap",
+        &s(&mocap),
+        "--out",
+        &s(&data),
+        "--limit-takes",
+        "3",
+    ]));
+    let run = tmp.path().join("run");
+    ok(&xtask(&[
+        "train",
+        "--dataset",
+        &s(&data.join("morph")),
+        "--design",
+        "bone",
+        "--radius",
+        "on",
+        "--epochs",
+        "2",
+        "--d-model",
+        "32",
+        "--layers",
+        "1",
+        "--heads",
+        "4",
+        "--d-ff",
+        "64",
+        "--out",
+        &s(&run),
+    ]));
+    let take = mocap.join("005_02.bvh.gz");
+    let out = tmp.path().join("pred.glb");
+    let bvh = tmp.path().join("pred.bvh");
+    let png = tmp.path().join("strip.png");
+    let character = root().join("fixtures/characters/heavy.glb");
+    let result = xtask(&[
+        "predict",
+        "--checkpoint",
+        &s(&run),
+        "--character",
+        &s(&character),
+        "--clip",
+        &s(&take),
+        "--start",
+        "30",
+        "--out",
+        &s(&out),
+        "--bvh",
+        &s(&bvh),
+        "--png",
+        &s(&png),
+    ]);
+    ok(&result);
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    assert!(
+        stdout.contains("paper loss") && stdout.contains("baseline"),
+        "{stdout}"
+    );
+    validator(&out);
+    assert!(png.metadata().unwrap().len() > 1000);
+
+    // The observed frames are the retargeted take's, exactly; 40 frames in all.
+    let (_, predicted) = motion_data::read_gltf_animation(&out, None).unwrap();
+    assert_eq!(predicted.n_frames(), 40);
+    let (heavy, _) = rig_proxy::load_character(&character, &Default::default()).unwrap();
+    let source = motion_data::Bvh::read(&take).unwrap();
+    let truth = motion_data::resample(
+        &motion_data::retarget(
+            &source,
+            &take,
+            &motion_data::JointMap::cmu(),
+            &heavy.skeleton,
+        )
+        .unwrap(),
+        30.0,
+    );
+    for f in (0..10).chain(30..40) {
+        for j in 0..heavy.skeleton.len() {
+            assert!(
+                angle_deg(predicted.rotations[f][j], truth.rotations[30 + f][j]) < 1e-3,
+                "frame {f} joint {j}"
+            );
+        }
+        assert!((predicted.root_positions[f] - truth.root_positions[30 + f]).length() < 1e-5);
+    }
+    // The BVH has the same motion.
+    let from_bvh = motion_data::Bvh::read(&bvh)
+        .unwrap()
+        .to_canonical_clip(&heavy.skeleton.names())
+        .unwrap();
+    assert_eq!(from_bvh.n_frames(), 40);
+    for f in 0..40 {
+        for j in 0..heavy.skeleton.len() {
+            assert!(
+                angle_deg(predicted.rotations[f][j], from_bvh.rotations[f][j]) < 1e-3,
+                "bvh frame {f} joint {j}"
+            );
+        }
+    }
+
+    // --compare: three copies in one valid file; --radius-from says so.
+    let compare = tmp.path().join("compare.glb");
+    let slim = root().join("fixtures/characters/slim.glb");
+    let result = xtask(&[
+        "predict",
+        "--checkpoint",
+        &s(&run),
+        "--character",
+        &s(&character),
+        "--clip",
+        &s(&take),
+        "--start",
+        "30",
+        "--out",
+        &s(&compare),
+        "--compare",
+        "--radius-from",
+        &s(&slim),
+    ]);
+    ok(&result);
+    assert!(
+        String::from_utf8_lossy(&result.stdout).contains("with the radii of slim (radius swap)")
+    );
+    validator(&compare);
+
+    // Errors say what is wrong and write nothing.
+    let nothing = tmp.path().join("nothing.glb");
+    let past_end = xtask(&[
+        "predict",
+        "--checkpoint",
+        &s(&run),
+        "--character",
+        &s(&character),
+        "--clip",
+        &s(&take),
+        "--start",
+        "100000",
+        "--out",
+        &s(&nothing),
+    ]);
+    assert!(!past_end.status.success());
+    assert!(
+        String::from_utf8_lossy(&past_end.stderr).contains("past the end"),
+        "{}",
+        String::from_utf8_lossy(&past_end.stderr)
+    );
+    let mut text = String::new();
+    std::io::Read::read_to_string(
+        &mut flate2::read::GzDecoder::new(std::fs::File::open(&take).unwrap()),
+        &mut text,
+    )
+    .unwrap();
+    let (head, motion) = text.split_once("MOTION").unwrap();
+    let frames: Vec<&str> = motion.lines().skip(3).take(50).collect();
+    let short = tmp.path().join("short.bvh");
+    std::fs::write(
+        &short,
+        format!(
+            "{head}MOTION\nFrames: 50\nFrame Time: 0.016667\n{}\n",
+            frames.join("\n")
+        ),
+    )
+    .unwrap();
+    let too_short = xtask(&[
+        "predict",
+        "--checkpoint",
+        &s(&run),
+        "--character",
+        &s(&character),
+        "--clip",
+        &s(&short),
+        "--out",
+        &s(&nothing),
+    ]);
+    assert!(!too_short.status.success());
+    assert!(
+        String::from_utf8_lossy(&too_short.stderr).contains("needs a window of 40"),
+        "{}",
+        String::from_utf8_lossy(&too_short.stderr)
+    );
+    // A character whose joints have other names, without a mapping.
+    let mut renamed = heavy.clone();
+    let joints: Vec<makehuman::Joint> = renamed
+        .skeleton
+        .joints()
+        .iter()
+        .map(|j| makehuman::Joint {
+            name: format!("X_{}", j.name),
+            ..j.clone()
+        })
+        .collect();
+    renamed.skeleton = makehuman::Skeleton::new(joints).unwrap();
+    let renamed_path = tmp.path().join("renamed.glb");
+    makehuman::write_character_glb(&renamed_path, &renamed).unwrap();
+    let unmapped = xtask(&[
+        "predict",
+        "--checkpoint",
+        &s(&run),
+        "--character",
+        &s(&renamed_path),
+        "--clip",
+        &s(&take),
+        "--out",
+        &s(&nothing),
+    ]);
+    assert!(!unmapped.status.success());
+    let stderr = String::from_utf8_lossy(&unmapped.stderr);
+    assert!(
+        stderr.contains("missing: hips, spine") && stderr.contains("mapping"),
+        "{stderr}"
+    );
+    // A checkpoint trained with another joint list.
+    let config_path = run.join("best/config.json");
+    let config = std::fs::read_to_string(&config_path)
+        .unwrap()
+        .replace("\"toe_r\"", "\"toe_right\"");
+    std::fs::write(&config_path, config).unwrap();
+    let mismatch = xtask(&[
+        "predict",
+        "--checkpoint",
+        &s(&run),
+        "--character",
+        &s(&character),
+        "--clip",
+        &s(&take),
+        "--out",
+        &s(&nothing),
+    ]);
+    assert!(!mismatch.status.success());
+    assert!(
+        String::from_utf8_lossy(&mismatch.stderr).contains("another joint list"),
+        "{}",
+        String::from_utf8_lossy(&mismatch.stderr)
+    );
+    assert!(!nothing.exists(), "nothing is written on error");
+}
