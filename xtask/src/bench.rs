@@ -12,6 +12,9 @@ use tokens::{Normalisation, Sample, TokenConfig, TokenDesign, WINDOW};
 /// Options of `cargo xtask bench`.
 #[derive(clap::Args)]
 pub struct Args {
+    /// Also write the table as the `bench` section of this Markdown file (e.g. docs/RESULTS.md).
+    #[arg(long)]
+    results: Option<std::path::PathBuf>,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -152,23 +155,31 @@ pub fn run(args: Args) -> Result<()> {
             rows.push(bench_config(tokens, args.joints, args.repeats)?);
         }
     }
+    let mut table = format!(
+        "threads: {} (RAYON_NUM_THREADS), avx512: {}\n\n| configuration | batch 1 (ms/seq) | batch 64 (ms/seq) | train step b32 (ms) |\n|---|---:|---:|---:|\n",
+        candle_core::utils::get_num_threads(),
+        has_avx512()
+    );
+    for row in &rows {
+        table.push_str(&format!(
+            "| {} | {:.3} | {:.3} | {:.1} |\n",
+            row.config, row.batch1_ms, row.batch64_ms_per_seq, row.train_step_ms
+        ));
+    }
+    table.push_str("\nTargets: batch 1 <= 1.5 ms, batch 64 <= 1.0 ms/seq (One, Bone), train step <= 200 ms (One).\n");
     if args.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
-        println!(
-            "threads: {} (RAYON_NUM_THREADS), avx512: {}",
-            candle_core::utils::get_num_threads(),
-            has_avx512()
+        print!("{table}");
+    }
+    if let Some(results) = &args.results {
+        let body = format!(
+            "## Benchmarks\n\nMade by `cargo xtask bench --repeats {} --results {}` (release build, this 2-core machine, idle).\n\n{table}",
+            args.repeats,
+            results.display()
         );
-        println!("| configuration | batch 1 (ms/seq) | batch 64 (ms/seq) | train step b32 (ms) |");
-        println!("|---|---:|---:|---:|");
-        for row in &rows {
-            println!(
-                "| {} | {:.3} | {:.3} | {:.1} |",
-                row.config, row.batch1_ms, row.batch64_ms_per_seq, row.train_step_ms
-            );
-        }
-        println!("targets: batch 1 <= 1.5 ms, batch 64 <= 1.0 ms/seq (One, Bone), train step <= 200 ms (One)");
+        crate::results::update_section(results, "bench", &body)?;
+        eprintln!("updated {}", results.display());
     }
     Ok(())
 }

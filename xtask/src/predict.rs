@@ -307,6 +307,14 @@ pub fn run(args: Args) -> Result<()> {
             m.penetration_mm.unwrap_or(0.0)
         );
     }
+    // The swap test's measure: how far the upper arms are raised from hanging straight down.
+    let abduction = |clip: &Clip| -> f32 { mean_arm_elevation_deg(&body.character.skeleton, clip) };
+    println!(
+        "upper-arm elevation over the gap (mean of both arms, 0 = hanging down): truth {:.1} deg, prediction {:.1} deg, baseline {:.1} deg",
+        abduction(&truth),
+        abduction(&predicted),
+        abduction(&baseline)
+    );
     let mut wrote = vec![args.out.display().to_string()];
     wrote.extend(args.bvh.iter().map(|p| p.display().to_string()));
     wrote.extend(args.png.iter().map(|p| p.display().to_string()));
@@ -403,6 +411,29 @@ fn morphology_warnings(
         &mut notes,
     );
     notes
+}
+
+/// Mean angle between the upper arms and the downward vertical over the masked frames, degrees.
+pub fn mean_arm_elevation_deg(skeleton: &makehuman::Skeleton, clip: &Clip) -> f32 {
+    let pairs: Vec<(usize, usize)> = [("upperarm_l", "forearm_l"), ("upperarm_r", "forearm_r")]
+        .iter()
+        .filter_map(|(a, b)| Some((skeleton.find(a)?, skeleton.find(b)?)))
+        .collect();
+    let mut total = 0.0;
+    let mut count = 0;
+    for frame in FIRST_MASKED..END_MASKED {
+        let (_, positions) = motion_data::forward_kinematics(
+            skeleton,
+            &clip.rotations[frame],
+            clip.root_positions[frame],
+        );
+        for &(shoulder, elbow) in &pairs {
+            let direction = (positions[elbow] - positions[shoulder]).normalize_or_zero();
+            total += direction.dot(-Vec3::Y).clamp(-1.0, 1.0).acos().to_degrees();
+            count += 1;
+        }
+    }
+    total / count.max(1) as f32
 }
 
 /// The paper's Figure 6 for this clip: every 4th frame of the gap.
