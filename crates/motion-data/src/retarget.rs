@@ -131,45 +131,7 @@ impl JointMap {
     }
 }
 
-/// The child a joint's bone points to (see `rig_proxy::bone_segments`), or `None` for a leaf.
-pub fn primary_children(skeleton: &Skeleton) -> Vec<Option<usize>> {
-    let joints = skeleton.joints();
-    let subtree = |root: usize| {
-        let mut count = 0;
-        let mut stack = vec![root];
-        while let Some(j) = stack.pop() {
-            count += 1;
-            stack.extend(skeleton.children(j));
-        }
-        count
-    };
-    (0..joints.len())
-        .map(|j| {
-            let children = skeleton.children(j);
-            let start = joints[j].rest_position;
-            let incoming = joints[j]
-                .parent
-                .and_then(|p| (start - joints[p].rest_position).try_normalize());
-            match (children.len(), incoming) {
-                (0, _) => None,
-                (1, _) => Some(children[0]),
-                (_, Some(dir)) => children.iter().copied().max_by(|&a, &b| {
-                    let da = (joints[a].rest_position - start)
-                        .normalize_or_zero()
-                        .dot(dir);
-                    let db = (joints[b].rest_position - start)
-                        .normalize_or_zero()
-                        .dot(dir);
-                    da.total_cmp(&db).then(b.cmp(&a))
-                }),
-                (_, None) => children
-                    .iter()
-                    .copied()
-                    .max_by(|&a, &b| subtree(a).cmp(&subtree(b)).then(b.cmp(&a))),
-            }
-        })
-        .collect()
-}
+pub use rig_proxy::primary_children;
 
 /// The rotation taking the frame `(a1, b1)` onto `(a2, b2)`: `a1` exactly onto `a2`, and the part
 /// of `b1` perpendicular to `a1` onto that of `b2`.

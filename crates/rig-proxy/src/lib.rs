@@ -30,7 +30,9 @@ use std::path::PathBuf;
 
 pub use draw::figure2;
 pub use load::{load_character, LoadConfig, LoadReport};
-pub use proxy::{bone_segments, distance_to_segment, fit_proxies, Morphology, Proxy};
+pub use proxy::{
+    bone_segments, distance_to_segment, fit_proxies, primary_children, Morphology, Proxy,
+};
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]

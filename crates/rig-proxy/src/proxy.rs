@@ -68,6 +68,34 @@ impl Morphology {
 /// farthest of its own vertices (at least 1 cm), since glTF stores no bone tails.
 pub fn bone_segments(skeleton: &Skeleton, vertices_of: &[Vec<Vec3>]) -> Vec<(Vec3, Vec3)> {
     let joints = skeleton.joints();
+    primary_children(skeleton)
+        .into_iter()
+        .enumerate()
+        .map(|(joint_idx, child)| {
+            let start = joints[joint_idx].rest_position;
+            let end = match child {
+                Some(child) => joints[child].rest_position,
+                None => {
+                    let direction = joints[joint_idx]
+                        .parent
+                        .and_then(|p| (start - joints[p].rest_position).try_normalize())
+                        .unwrap_or(Vec3::Y);
+                    let reach = vertices_of[joint_idx]
+                        .iter()
+                        .map(|v| (*v - start).dot(direction))
+                        .fold(0.01f32, f32::max);
+                    start + direction * reach
+                }
+            };
+            (start, end)
+        })
+        .collect()
+}
+
+/// The child each joint's bone points to (`None` for a leaf): the only child; with several, the
+/// one best continuing the parent-to-joint direction (the root: the one with the largest subtree).
+pub fn primary_children(skeleton: &Skeleton) -> Vec<Option<usize>> {
+    let joints = skeleton.joints();
     let subtree_size = |root: usize| -> usize {
         let mut count = 0;
         let mut stack = vec![root];
@@ -84,42 +112,23 @@ pub fn bone_segments(skeleton: &Skeleton, vertices_of: &[Vec<Vec3>]) -> Vec<(Vec
             let incoming = joints[joint_idx]
                 .parent
                 .and_then(|p| (start - joints[p].rest_position).try_normalize());
-            let end = match (children.len(), incoming) {
-                (0, _) => {
-                    let direction = incoming.unwrap_or(Vec3::Y);
-                    let reach = vertices_of[joint_idx]
-                        .iter()
-                        .map(|v| (*v - start).dot(direction))
-                        .fold(0.01f32, f32::max);
-                    start + direction * reach
-                }
-                (1, _) => joints[children[0]].rest_position,
-                (_, Some(direction)) => {
-                    let best = children
-                        .iter()
-                        .copied()
-                        .max_by(|&a, &b| {
-                            let da = (joints[a].rest_position - start)
-                                .normalize_or_zero()
-                                .dot(direction);
-                            let db = (joints[b].rest_position - start)
-                                .normalize_or_zero()
-                                .dot(direction);
-                            da.total_cmp(&db).then(b.cmp(&a))
-                        })
-                        .expect("several children");
-                    joints[best].rest_position
-                }
-                (_, None) => {
-                    let best = children
-                        .iter()
-                        .copied()
-                        .max_by(|&a, &b| subtree_size(a).cmp(&subtree_size(b)).then(b.cmp(&a)))
-                        .expect("several children");
-                    joints[best].rest_position
-                }
-            };
-            (start, end)
+            match (children.len(), incoming) {
+                (0, _) => None,
+                (1, _) => Some(children[0]),
+                (_, Some(direction)) => children.iter().copied().max_by(|&a, &b| {
+                    let da = (joints[a].rest_position - start)
+                        .normalize_or_zero()
+                        .dot(direction);
+                    let db = (joints[b].rest_position - start)
+                        .normalize_or_zero()
+                        .dot(direction);
+                    da.total_cmp(&db).then(b.cmp(&a))
+                }),
+                (_, None) => children
+                    .iter()
+                    .copied()
+                    .max_by(|&a, &b| subtree_size(a).cmp(&subtree_size(b)).then(b.cmp(&a))),
+            }
         })
         .collect()
 }
