@@ -38,6 +38,10 @@ pub struct Args {
     /// One seed, few epochs: a whole table in a few minutes.
     #[arg(long)]
     quick: bool,
+    /// Reuse runs already trained to the requested epochs (their `best/` and `last/` checkpoints
+    /// under the runs folder) instead of training them again; the others are trained.
+    #[arg(long)]
+    reuse: bool,
     /// Markdown file whose generated section receives the table (`none` to skip).
     #[arg(long, default_value = "docs/RESULTS.md")]
     results: PathBuf,
@@ -84,6 +88,34 @@ fn summarise(name: String, metrics: &[Metrics]) -> SummaryRow {
 }
 
 /// Runs `cargo xtask ablation`.
+/// A run already trained to `epochs` epochs: its best model and its history.
+fn finished_run(spec: &RunSpec, epochs: usize) -> Option<crate::train::RunResult> {
+    let text = std::fs::read_to_string(spec.out.join("last").join(model::TRAINER_FILE)).ok()?;
+    let state: model::TrainerState = serde_json::from_str(&text).ok()?;
+    if state.epoch < epochs {
+        return None;
+    }
+    let best = model::Model::load(&spec.out.join("best"), &candle_core::Device::Cpu).ok()?;
+    best.config
+        .check_compatible(
+            &spec
+                .dataset
+                .manifest
+                .joints
+                .iter()
+                .map(|j| j.name.clone())
+                .collect::<Vec<_>>(),
+            Some(spec.tokens),
+        )
+        .ok()?;
+    let seconds = state.history.iter().map(|h| h.seconds).sum();
+    Some(crate::train::RunResult {
+        best,
+        history: state.history,
+        seconds,
+    })
+}
+
 pub fn run(args: Args) -> Result<()> {
     let variant = args
         .dataset
@@ -166,7 +198,13 @@ pub fn run(args: Args) -> Result<()> {
                     resume: false,
                     label: format!("{} s{seed}", tokens.name()),
                 };
-                let result = train_run(&spec)?;
+                let result = match finished_run(&spec, epochs).filter(|_| args.reuse) {
+                    Some(result) => {
+                        eprintln!("reusing {}", spec.out.display());
+                        result
+                    }
+                    None => train_run(&spec)?,
+                };
                 minutes.push(result.seconds / 60.0);
                 let predictions: Vec<Motion> = result
                     .best
@@ -317,6 +355,7 @@ mod tests {
             designs: vec![TokenDesign::One, TokenDesign::TimeBone],
             holdout_character: None,
             quick: false,
+            reuse: false,
             results: dir.path().join("RESULTS.md"),
             out: Some(dir.path().join("results")),
             runs: Some(dir.path().join("runs")),
