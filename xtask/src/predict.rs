@@ -108,18 +108,7 @@ fn window(clip: &Clip, start: usize) -> Clip {
 
 /// Euler angles `[40, J, 3]` of a window, unwrapped and re-wrapped so frame 0 is in (-pi, pi].
 fn euler_of(clip: &Clip) -> Vec<f32> {
-    let angles = motion_data::to_euler_unwrapped(clip);
-    let shift: Vec<[f32; 3]> = angles[0]
-        .iter()
-        .map(|a| a.map(|v| -(v / std::f32::consts::TAU).round() * std::f32::consts::TAU))
-        .collect();
-    let mut out = Vec::with_capacity(angles.len() * shift.len() * 3);
-    for frame in &angles {
-        for (j, v) in frame.iter().enumerate() {
-            out.extend((0..3).map(|c| v[c] + shift[j][c]));
-        }
-    }
-    out
+    motion_data::window_euler(&motion_data::to_euler_unwrapped(clip), 0)
 }
 
 fn root_of(clip: &Clip) -> Vec<f32> {
@@ -327,16 +316,7 @@ fn one_window_dataset(body: &Body, euler: &[f32], root: &[f32]) -> motion_data::
     motion_data::Dataset {
         manifest: motion_data::Manifest {
             variant: "predict".into(),
-            joints: skeleton
-                .joints()
-                .iter()
-                .enumerate()
-                .map(|(j, joint)| motion_data::JointInfo {
-                    name: joint.name.clone(),
-                    parent: joint.parent,
-                    depth: skeleton.depth(j),
-                })
-                .collect(),
+            joints: motion_data::joint_infos(skeleton),
             characters: vec![motion_data::character_info(&body.character)],
             takes: vec![motion_data::TakeInfo {
                 file: String::new(),

@@ -146,7 +146,8 @@ pub fn window_starts(n_frames: usize, stride: usize) -> Vec<usize> {
     (0..=n_frames - WINDOW).step_by(stride.max(1)).collect()
 }
 
-fn joint_infos(skeleton: &makehuman::Skeleton) -> Vec<JointInfo> {
+/// The manifest's joint list of a skeleton.
+pub fn joint_infos(skeleton: &makehuman::Skeleton) -> Vec<JointInfo> {
     skeleton
         .joints()
         .iter()
@@ -215,22 +216,27 @@ pub fn process_take(
     ))
 }
 
+/// The Euler angles `[40, J, 3]` of the window starting at `start` of a take's unwrapped angles
+/// (see [`to_euler_unwrapped`]), re-wrapped so that its first frame lies in (-pi, pi] per channel.
+pub fn window_euler(angles: &[Vec<[f32; 3]>], start: usize) -> Vec<f32> {
+    let tau = std::f32::consts::TAU;
+    let shift: Vec<[f32; 3]> = angles[start]
+        .iter()
+        .map(|a| a.map(|v| -(v / tau).round() * tau))
+        .collect();
+    let mut euler = Vec::with_capacity(WINDOW * shift.len() * 3);
+    for frame in &angles[start..start + WINDOW] {
+        for (joint, values) in frame.iter().enumerate() {
+            euler.extend((0..3).map(|c| values[c] + shift[joint][c]));
+        }
+    }
+    euler
+}
+
 fn windows_of(clip: &Clip, starts: &[usize], euler: &mut Vec<f32>, root: &mut Vec<f32>) {
     let angles = to_euler_unwrapped(clip);
     for &start in starts {
-        // Re-wrap each window so its first frame lies in (-pi, pi] per channel.
-        let first = &angles[start];
-        let shift: Vec<[f32; 3]> = first
-            .iter()
-            .map(|a| a.map(|v| -(v / std::f32::consts::TAU).round() * std::f32::consts::TAU))
-            .collect();
-        for frame in &angles[start..start + WINDOW] {
-            for (joint, values) in frame.iter().enumerate() {
-                for c in 0..3 {
-                    euler.push(values[c] + shift[joint][c]);
-                }
-            }
-        }
+        euler.extend(window_euler(&angles, start));
         for p in &clip.root_positions[start..start + WINDOW] {
             root.extend_from_slice(&p.to_array());
         }

@@ -16,8 +16,8 @@ mod retarget;
 use std::path::PathBuf;
 
 pub use build::{
-    build, character_info, list_takes, process_take, split_takes, window_starts, BuildConfig,
-    BuildReport, Built, TakeSource,
+    build, character_info, joint_infos, list_takes, process_take, split_takes, window_euler,
+    window_starts, BuildConfig, BuildReport, Built, TakeSource,
 };
 pub use bvh::{Bvh, BvhJoint, Channel, Pose};
 pub use canonical::canonicalize_character;
