@@ -92,7 +92,7 @@ fn summarise(name: String, metrics: &[Metrics]) -> SummaryRow {
 fn finished_run(spec: &RunSpec, epochs: usize) -> Option<crate::train::RunResult> {
     let text = std::fs::read_to_string(spec.out.join("last").join(model::TRAINER_FILE)).ok()?;
     let state: model::TrainerState = serde_json::from_str(&text).ok()?;
-    if state.epoch < epochs {
+    if state.epoch < epochs && !crate::train::stopped_early(&state.history, spec.arch.patience) {
         return None;
     }
     let best = model::Model::load(&spec.out.join("best"), &candle_core::Device::Cpu).ok()?;
@@ -179,6 +179,7 @@ pub fn run(args: Args) -> Result<()> {
     let started = Instant::now();
     let mut rows = Vec::new();
     let mut losses_by_config = Vec::new();
+    let mut trained_epochs = Vec::new();
     for &design in &designs {
         for radius in [false, true] {
             let tokens = TokenConfig { design, radius };
@@ -206,6 +207,12 @@ pub fn run(args: Args) -> Result<()> {
                     None => train_run(&spec)?,
                 };
                 minutes.push(result.seconds / 60.0);
+                trained_epochs.push(format!(
+                    "{} s{seed} {}/{}",
+                    tokens.name(),
+                    best_epoch(&result.history),
+                    result.history.len()
+                ));
                 let predictions: Vec<Motion> = result
                     .best
                     .predict(&test_samples)?
@@ -277,7 +284,7 @@ pub fn run(args: Args) -> Result<()> {
         eval::evaluate(&dataset, &splits.test, &baseline, &position_stats, meter)?;
     rows.push(summarise("SLERP baseline".into(), &[baseline_metrics]));
     let protocol = format!(
-        "protocol {:?}{}, {} train / {} validation / {} test windows, {epochs} epochs, {n_seeds} seed(s), d_model {}, {} layers",
+        "protocol {:?}{}, {} train / {} validation / {} test windows, {}, {n_seeds} seed(s), d_model {}, {} layers",
         args.protocol,
         args.holdout_character
             .as_ref()
@@ -286,6 +293,14 @@ pub fn run(args: Args) -> Result<()> {
         splits.train.len(),
         splits.val.len(),
         splits.test.len(),
+        if args.arch.patience > 0 {
+            format!(
+                "up to {epochs} epochs (stopping {} epochs after the best validation loss)",
+                args.arch.patience
+            )
+        } else {
+            format!("{epochs} epochs")
+        },
         args.arch.d_model,
         args.arch.layers,
     )
@@ -296,6 +311,10 @@ pub fn run(args: Args) -> Result<()> {
         rows,
         notes: vec![
             "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm, and the share of masked frames above 1 mm.".into(),
+            format!(
+                "Best validation epoch / epochs trained: {}.",
+                trained_epochs.join(", ")
+            ),
             format!("Total wall time {:.1} min.", started.elapsed().as_secs_f64() / 60.0),
         ],
     };
@@ -311,6 +330,16 @@ pub fn run(args: Args) -> Result<()> {
         println!("wrote {}", path.display());
     }
     Ok(())
+}
+
+/// The epoch of the lowest validation loss (the last epoch without validation windows).
+fn best_epoch(history: &[model::EpochLog]) -> usize {
+    history
+        .iter()
+        .filter(|h| h.val_loss.is_finite())
+        .min_by(|a, b| a.val_loss.total_cmp(&b.val_loss))
+        .or(history.last())
+        .map_or(0, |h| h.epoch)
 }
 
 fn batch1_ms(model: &model::Model, one: &[tokens::Sample]) -> Result<f64> {
@@ -338,6 +367,7 @@ mod tests {
             heads: 2,
             d_ff: 32,
             batch_size: 8,
+            patience: 20,
         }
     }
 
@@ -375,6 +405,29 @@ mod tests {
         let log =
             std::fs::read_to_string(dir.path().join("runs/one-radius-seed1/log.csv")).unwrap();
         assert_eq!(log.lines().count(), 3);
+    }
+
+    #[test]
+    fn early_stopping_counts_epochs_since_the_best_validation_loss() {
+        let log = |val: &[f32]| -> Vec<model::EpochLog> {
+            val.iter()
+                .enumerate()
+                .map(|(i, &v)| model::EpochLog {
+                    epoch: i + 1,
+                    train_loss: 1.0,
+                    val_loss: v,
+                    seconds: 0.0,
+                })
+                .collect()
+        };
+        let history = log(&[0.5, 0.3, 0.4, 0.35, 0.3]);
+        // Best at epoch 2 (a tie later is not an improvement): 3 epochs since.
+        assert!(crate::train::stopped_early(&history, 3));
+        assert!(!crate::train::stopped_early(&history, 4));
+        assert!(!crate::train::stopped_early(&history, 0));
+        assert_eq!(best_epoch(&history), 2);
+        assert!(!crate::train::stopped_early(&log(&[f32::NAN; 5]), 1));
+        assert_eq!(best_epoch(&log(&[f32::NAN; 5])), 5);
     }
 
     #[test]

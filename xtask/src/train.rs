@@ -72,6 +72,10 @@ pub struct ArchArgs {
     /// Windows per step.
     #[arg(long, default_value_t = 32)]
     pub batch_size: usize,
+    /// Stop once this many epochs pass without a better validation loss (0: train every epoch).
+    /// The best-validation checkpoint is the one evaluated either way.
+    #[arg(long, default_value_t = 20)]
+    pub patience: usize,
 }
 
 #[cfg(test)]
@@ -338,6 +342,9 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
         .filter(|v| v.is_finite())
         .fold(f32::INFINITY, f32::min);
     for epoch in start_epoch..spec.epochs {
+        if stopped_early(&trainer.state().history, spec.arch.patience) {
+            break;
+        }
         let epoch_start = Instant::now();
         let train_loss = trainer.train_epoch(&train, |_, _, loss| {
             bar.inc(1);
@@ -359,7 +366,8 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
             best_val = val_loss;
             trainer.save(&best_dir)?;
         }
-        let last = epoch + 1 == spec.epochs;
+        let last =
+            epoch + 1 == spec.epochs || stopped_early(&trainer.state().history, spec.arch.patience);
         if last || (epoch + 1) % 10 == 0 {
             trainer.save(&last_dir)?;
         }
@@ -397,6 +405,21 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
         history,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// Whether a run with this log has stopped: `patience` epochs since its best validation loss.
+pub fn stopped_early(history: &[EpochLog], patience: usize) -> bool {
+    if patience == 0 {
+        return false;
+    }
+    let best = history
+        .iter()
+        .filter(|h| h.val_loss.is_finite())
+        .min_by(|a, b| a.val_loss.total_cmp(&b.val_loss));
+    match (best, history.last()) {
+        (Some(best), Some(last)) => last.epoch - best.epoch >= patience,
+        _ => false,
+    }
 }
 
 fn write_log(path: &Path, history: &[EpochLog]) -> Result<()> {

@@ -2,11 +2,10 @@
 //! token designs for motion in-betweening"): frame and morphology tokens in, frame values out.
 //!
 //! The layers follow PyTorch's `TransformerEncoderLayer` defaults (post-norm, ReLU), which the
-//! paper most likely used. Training uses candle's differentiable composite softmax and layer
-//! norm; inference uses the fused kernels (`softmax_last_dim`, `layer_norm`), which have no
-//! backward pass.
+//! paper most likely used. Layer norm, softmax and the bias adds (with the feed-forward ReLU) are
+//! the fused kernels of [`crate::ops`], which have backward passes, in training and inference.
 
-use candle_core::{DType, Device, Module, Result, Tensor, D};
+use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
 use tokens::{TokenBatch, TokenConfig, WINDOW};
@@ -110,10 +109,6 @@ pub enum Mode<'a> {
 }
 
 impl Mode<'_> {
-    fn training(&self) -> bool {
-        matches!(self, Mode::Train(_))
-    }
-
     fn dropout(&mut self, xs: &Tensor, p: f32) -> Result<Tensor> {
         match self {
             Mode::Train(rng) if p > 0.0 => {
@@ -175,10 +170,17 @@ impl Linear {
     }
 }
 
+impl Linear {
+    /// `xs`: `[N, in]` -> `relu([N, out])`.
+    fn forward_relu(&self, xs: &Tensor) -> Result<Tensor> {
+        crate::ops::add_bias(&xs.matmul(&self.weight.t()?)?, &self.bias, true)
+    }
+}
+
 impl Module for Linear {
     /// `xs`: `[N, in]` -> `[N, out]`.
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        xs.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)
+        crate::ops::add_bias(&xs.matmul(&self.weight.t()?)?, &self.bias, false)
     }
 }
 
@@ -197,12 +199,8 @@ impl LayerNorm {
         })
     }
 
-    fn forward(&self, xs: &Tensor, training: bool) -> Result<Tensor> {
-        if training {
-            candle_nn::ops::layer_norm_slow(xs, &self.weight, &self.bias, self.eps as f32)
-        } else {
-            candle_nn::ops::layer_norm(xs, &self.weight, &self.bias, self.eps as f32)
-        }
+    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
+        crate::ops::layer_norm(xs, &self.weight, &self.bias, self.eps as f32)
     }
 }
 
@@ -239,11 +237,7 @@ impl SelfAttention {
         let k = qkv.get(1)?;
         let v = qkv.get(2)?;
         let scores = q.matmul(&k.t()?)?;
-        let probs = if mode.training() {
-            candle_nn::ops::softmax(&scores, D::Minus1)?
-        } else {
-            candle_nn::ops::softmax_last_dim(&scores)?
-        };
+        let probs = crate::ops::softmax_last_dim(&scores)?;
         let probs = mode.dropout(&probs, self.dropout)?;
         let context = probs
             .matmul(&v)?
@@ -276,15 +270,14 @@ impl EncoderLayer {
 
     /// Post-norm layer: `x = norm1(x + attn(x)); x = norm2(x + ff(x))`, on `[B*T, d]`.
     fn forward(&self, xs: &Tensor, b: usize, t: usize, mode: &mut Mode) -> Result<Tensor> {
-        let training = mode.training();
         let attended = self.attention.forward(xs, b, t, mode)?;
         let attended = mode.dropout(&attended, self.dropout)?;
-        let xs = self.norm1.forward(&(xs + attended)?, training)?;
-        let hidden = self.linear1.forward(&xs)?.relu()?;
+        let xs = self.norm1.forward(&(xs + attended)?)?;
+        let hidden = self.linear1.forward_relu(&xs)?;
         let hidden = mode.dropout(&hidden, self.dropout)?;
         let hidden = self.linear2.forward(&hidden)?;
         let hidden = mode.dropout(&hidden, self.dropout)?;
-        self.norm2.forward(&(xs + hidden)?, training)
+        self.norm2.forward(&(xs + hidden)?)
     }
 }
 

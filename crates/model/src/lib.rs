@@ -27,6 +27,7 @@
 
 mod checkpoint;
 mod encoder;
+pub mod ops;
 mod rng;
 mod train;
 

@@ -1,0 +1,531 @@
+//! Fused CPU kernels with backward passes for the encoder's hot spots: layer norm, softmax over
+//! the last dimension, and the bias add of a dense layer (optionally followed by ReLU).
+//!
+//! candle builds these from many small tensor operations when it must differentiate them (layer
+//! norm is about ten, each allocating its output and, in the backward pass, a zeroed gradient), and
+//! its fused `layer_norm` / `softmax_last_dim` kernels have no backward pass. Each op here is one
+//! pass over rows forward and one backward, spread over rayon's threads for large inputs. On other
+//! devices (the `cuda` feature) and other dtypes the wrappers fall back to candle's composite ops,
+//! so results agree everywhere up to rounding (the tests compare both paths, values and gradients).
+
+use candle_core::{
+    bail, CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Storage,
+    Tensor, D,
+};
+use rayon::prelude::*;
+
+/// Rows per parallel task; below `PARALLEL_MIN` values a kernel runs on the calling thread.
+const CHUNK_ROWS: usize = 32;
+const PARALLEL_MIN: usize = 1 << 15;
+
+fn cpu_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(data) = storage else {
+        bail!("{op}: only f32 is supported")
+    };
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&data[start..end]),
+        None => bail!("{op}: the input must be contiguous"),
+    }
+}
+
+/// Runs `f` on the contiguous f32 values of a CPU tensor.
+fn with_values<R>(tensor: &Tensor, op: &str, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
+    let tensor = tensor.contiguous()?;
+    let (storage, layout) = tensor.storage_and_layout();
+    match &*storage {
+        Storage::Cpu(cpu) => Ok(f(cpu_slice(cpu, layout, op)?)),
+        _ => bail!("{op}: the fused kernel runs on the CPU only"),
+    }
+}
+
+fn on_cpu_f32(tensors: &[&Tensor]) -> bool {
+    tensors
+        .iter()
+        .all(|t| t.device().is_cpu() && t.dtype() == DType::F32)
+}
+
+/// Applies `row_fn(input_rows, output_rows)` to chunks of `width`-wide rows, in parallel when large.
+fn map_rows(
+    input: &[f32],
+    output: &mut [f32],
+    width: usize,
+    row_fn: impl Fn(&[f32], &mut [f32]) + Sync,
+) {
+    let chunk = CHUNK_ROWS * width;
+    if input.len() >= PARALLEL_MIN {
+        output
+            .par_chunks_mut(chunk)
+            .zip(input.par_chunks(chunk))
+            .for_each(|(out, inp)| row_fn(inp, out));
+    } else {
+        row_fn(input, output);
+    }
+}
+
+/// Column sums of `[rows, width]` values, computed by chunks (in parallel when large).
+fn column_sums(values: &[f32], width: usize) -> Vec<f32> {
+    let chunk_sum = |chunk: &[f32]| {
+        let mut sums = vec![0.0f32; width];
+        for row in chunk.chunks_exact(width) {
+            for (s, v) in sums.iter_mut().zip(row) {
+                *s += v;
+            }
+        }
+        sums
+    };
+    let add = |mut a: Vec<f32>, b: Vec<f32>| {
+        for (x, y) in a.iter_mut().zip(&b) {
+            *x += y;
+        }
+        a
+    };
+    if values.len() >= PARALLEL_MIN {
+        values
+            .par_chunks(CHUNK_ROWS * width)
+            .map(chunk_sum)
+            .reduce(|| vec![0.0; width], add)
+    } else {
+        chunk_sum(values)
+    }
+}
+
+fn last_dim(shape: &Shape, op: &str) -> Result<usize> {
+    match shape.dims().last() {
+        Some(&d) if d > 0 => Ok(d),
+        _ => bail!("{op}: needs a non-empty last dimension, got {shape:?}"),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Layer norm over the last dimension.
+
+struct LayerNormOp {
+    eps: f32,
+}
+
+/// Mean and reciprocal standard deviation of a row.
+fn row_moments(row: &[f32], eps: f32) -> (f32, f32) {
+    let n = row.len() as f32;
+    let mean = row.iter().sum::<f32>() / n;
+    let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+    (mean, 1.0 / (var + eps).sqrt())
+}
+
+impl CustomOp3 for LayerNormOp {
+    fn name(&self) -> &'static str {
+        "fused-layer-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = cpu_slice(s1, l1, self.name())?;
+        let weight = cpu_slice(s2, l2, self.name())?;
+        let bias = cpu_slice(s3, l3, self.name())?;
+        let d = last_dim(l1.shape(), self.name())?;
+        if weight.len() != d || bias.len() != d {
+            bail!("{}: weight and bias must have {d} values", self.name());
+        }
+        let mut out = vec![0.0f32; x.len()];
+        map_rows(x, &mut out, d, |inp, outp| {
+            for (row, y) in inp.chunks_exact(d).zip(outp.chunks_exact_mut(d)) {
+                let (mean, rstd) = row_moments(row, self.eps);
+                for i in 0..d {
+                    y[i] = (row[i] - mean) * rstd * weight[i] + bias[i];
+                }
+            }
+        });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        _bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let d = weight.elem_count();
+        let eps = self.eps;
+        let w = weight.flatten_all()?.to_vec1::<f32>()?;
+        let (dx, dw, db) = with_values(x, self.name(), |x| {
+            with_values(grad, self.name(), |g| {
+                let mut dx = vec![0.0f32; x.len()];
+                // Per chunk of rows: writes dx, returns partial sums of dw (g * xhat) and db (g).
+                let chunk_fn = |x: &[f32], g: &[f32], dx: &mut [f32]| {
+                    let mut dw = vec![0.0f32; d];
+                    let mut db = vec![0.0f32; d];
+                    let mut xhat = vec![0.0f32; d];
+                    for ((row, grow), dxrow) in x
+                        .chunks_exact(d)
+                        .zip(g.chunks_exact(d))
+                        .zip(dx.chunks_exact_mut(d))
+                    {
+                        let (mean, rstd) = row_moments(row, eps);
+                        let mut mean_gw = 0.0f32;
+                        let mut mean_gwx = 0.0f32;
+                        for i in 0..d {
+                            xhat[i] = (row[i] - mean) * rstd;
+                            let gw = grow[i] * w[i];
+                            mean_gw += gw;
+                            mean_gwx += gw * xhat[i];
+                            dw[i] += grow[i] * xhat[i];
+                            db[i] += grow[i];
+                        }
+                        mean_gw /= d as f32;
+                        mean_gwx /= d as f32;
+                        for i in 0..d {
+                            dxrow[i] = rstd * (grow[i] * w[i] - mean_gw - xhat[i] * mean_gwx);
+                        }
+                    }
+                    (dw, db)
+                };
+                let add = |(mut a, mut b): (Vec<f32>, Vec<f32>), (c, e): (Vec<f32>, Vec<f32>)| {
+                    a.iter_mut().zip(&c).for_each(|(p, q)| *p += q);
+                    b.iter_mut().zip(&e).for_each(|(p, q)| *p += q);
+                    (a, b)
+                };
+                let chunk = CHUNK_ROWS * d;
+                let (dw, db) = if x.len() >= PARALLEL_MIN {
+                    dx.par_chunks_mut(chunk)
+                        .zip(x.par_chunks(chunk).zip(g.par_chunks(chunk)))
+                        .map(|(dx, (x, g))| chunk_fn(x, g, dx))
+                        .reduce(|| (vec![0.0; d], vec![0.0; d]), add)
+                } else {
+                    chunk_fn(x, g, &mut dx)
+                };
+                (dx, dw, db)
+            })
+        })??;
+        let device = x.device();
+        Ok((
+            Some(Tensor::from_vec(dx, x.shape(), device)?),
+            Some(Tensor::from_vec(dw, weight.shape(), device)?),
+            Some(Tensor::from_vec(db, weight.shape(), device)?),
+        ))
+    }
+}
+
+/// Layer norm over the last dimension, differentiable in `xs`, `weight` and `bias`.
+pub fn layer_norm(xs: &Tensor, weight: &Tensor, bias: &Tensor, eps: f32) -> Result<Tensor> {
+    if on_cpu_f32(&[xs, weight, bias]) {
+        xs.contiguous()?
+            .apply_op3(weight, bias, LayerNormOp { eps })
+    } else {
+        candle_nn::ops::layer_norm_slow(xs, weight, bias, eps)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Softmax over the last dimension.
+
+struct SoftmaxOp;
+
+impl CustomOp1 for SoftmaxOp {
+    fn name(&self) -> &'static str {
+        "fused-softmax"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = cpu_slice(storage, layout, self.name())?;
+        let d = last_dim(layout.shape(), self.name())?;
+        let mut out = vec![0.0f32; x.len()];
+        map_rows(x, &mut out, d, |inp, outp| {
+            for (row, y) in inp.chunks_exact(d).zip(outp.chunks_exact_mut(d)) {
+                let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let mut sum = 0.0f32;
+                for (yi, xi) in y.iter_mut().zip(row) {
+                    *yi = (xi - max).exp();
+                    sum += *yi;
+                }
+                let inv = 1.0 / sum;
+                y.iter_mut().for_each(|v| *v *= inv);
+            }
+        });
+        Ok((CpuStorage::F32(out), layout.shape().clone()))
+    }
+
+    fn bwd(&self, _arg: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let d = last_dim(res.shape(), self.name())?;
+        let dx = with_values(res, self.name(), |y| {
+            with_values(grad, self.name(), |g| {
+                let mut dx = vec![0.0f32; y.len()];
+                let rows = |y: &[f32], g: &[f32], dx: &mut [f32]| {
+                    for ((yr, gr), dr) in y
+                        .chunks_exact(d)
+                        .zip(g.chunks_exact(d))
+                        .zip(dx.chunks_exact_mut(d))
+                    {
+                        let dot: f32 = yr.iter().zip(gr).map(|(a, b)| a * b).sum();
+                        for i in 0..d {
+                            dr[i] = yr[i] * (gr[i] - dot);
+                        }
+                    }
+                };
+                let chunk = CHUNK_ROWS * d;
+                if y.len() >= PARALLEL_MIN {
+                    dx.par_chunks_mut(chunk)
+                        .zip(y.par_chunks(chunk).zip(g.par_chunks(chunk)))
+                        .for_each(|(dx, (y, g))| rows(y, g, dx));
+                } else {
+                    rows(y, g, &mut dx);
+                }
+                dx
+            })
+        })??;
+        Ok(Some(Tensor::from_vec(dx, res.shape(), res.device())?))
+    }
+}
+
+/// Softmax over the last dimension, differentiable.
+pub fn softmax_last_dim(xs: &Tensor) -> Result<Tensor> {
+    if on_cpu_f32(&[xs]) {
+        xs.contiguous()?.apply_op1(SoftmaxOp)
+    } else {
+        candle_nn::ops::softmax(xs, D::Minus1)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Bias add over the last dimension, optionally followed by ReLU.
+
+struct BiasOp {
+    relu: bool,
+}
+
+impl CustomOp2 for BiasOp {
+    fn name(&self) -> &'static str {
+        if self.relu {
+            "fused-bias-relu"
+        } else {
+            "fused-bias"
+        }
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = cpu_slice(s1, l1, self.name())?;
+        let bias = cpu_slice(s2, l2, self.name())?;
+        let d = last_dim(l1.shape(), self.name())?;
+        if bias.len() != d {
+            bail!(
+                "{}: bias must have {d} values, has {}",
+                self.name(),
+                bias.len()
+            );
+        }
+        let relu = self.relu;
+        let mut out = vec![0.0f32; x.len()];
+        map_rows(x, &mut out, d, |inp, outp| {
+            for (row, y) in inp.chunks_exact(d).zip(outp.chunks_exact_mut(d)) {
+                for i in 0..d {
+                    let v = row[i] + bias[i];
+                    y[i] = if relu { v.max(0.0) } else { v };
+                }
+            }
+        });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        bias: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let d = bias.elem_count();
+        let dx = if self.relu {
+            let values = with_values(res, self.name(), |y| {
+                with_values(grad, self.name(), |g| {
+                    let mut dx = vec![0.0f32; y.len()];
+                    let gate = |y: &[f32], g: &[f32], dx: &mut [f32]| {
+                        for ((o, yi), gi) in dx.iter_mut().zip(y).zip(g) {
+                            *o = if *yi > 0.0 { *gi } else { 0.0 };
+                        }
+                    };
+                    let chunk = CHUNK_ROWS * d;
+                    if y.len() >= PARALLEL_MIN {
+                        dx.par_chunks_mut(chunk)
+                            .zip(y.par_chunks(chunk).zip(g.par_chunks(chunk)))
+                            .for_each(|(dx, (y, g))| gate(y, g, dx));
+                    } else {
+                        gate(y, g, &mut dx);
+                    }
+                    dx
+                })
+            })??;
+            Tensor::from_vec(values, res.shape(), res.device())?
+        } else {
+            grad.clone()
+        };
+        let db = with_values(&dx, self.name(), |g| column_sums(g, d))?;
+        Ok((
+            Some(dx),
+            Some(Tensor::from_vec(db, bias.shape(), bias.device())?),
+        ))
+    }
+}
+
+/// `xs + bias` over the last dimension (then ReLU with `relu`), differentiable in both.
+pub fn add_bias(xs: &Tensor, bias: &Tensor, relu: bool) -> Result<Tensor> {
+    if on_cpu_f32(&[xs, bias]) {
+        xs.contiguous()?.apply_op2(bias, BiasOp { relu })
+    } else {
+        let ys = xs.broadcast_add(bias)?;
+        if relu {
+            ys.relu()
+        } else {
+            Ok(ys)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    /// Values in a fixed pseudo-random pattern (no generator needed).
+    fn values(n: usize, scale: f32, phase: f32) -> Vec<f32> {
+        (0..n)
+            .map(|i| scale * ((i as f32 * 0.37 + phase).sin() + 0.3 * (i as f32 * 1.91).cos()))
+            .collect()
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
+    /// Compares the fused op with candle's composite one: values, and gradients of a weighted sum
+    /// (weights that are not all equal, so that every gradient term matters). Sizes on both sides
+    /// of the parallel threshold.
+    fn compare<F, G>(dims: (usize, usize), params: &[usize], fused: F, reference: G)
+    where
+        F: Fn(&Tensor, &[Tensor]) -> Result<Tensor>,
+        G: Fn(&Tensor, &[Tensor]) -> Result<Tensor>,
+    {
+        let dev = Device::Cpu;
+        let (rows, d) = dims;
+        let x = Var::from_vec(values(rows * d, 2.0, 0.1), (rows, d), &dev).unwrap();
+        let ps: Vec<Var> = params
+            .iter()
+            .enumerate()
+            .map(|(k, &n)| Var::from_vec(values(n, 0.8, 1.0 + k as f32), n, &dev).unwrap())
+            .collect();
+        let pt: Vec<Tensor> = ps.iter().map(|p| p.as_tensor().clone()).collect();
+        let w = Tensor::from_vec(values(rows * d, 1.0, 2.5), (rows, d), &dev).unwrap();
+        let a = fused(x.as_tensor(), &pt).unwrap();
+        let b = reference(x.as_tensor(), &pt).unwrap();
+        assert!(
+            max_diff(&a, &b) < 1e-4,
+            "forward differs by {}",
+            max_diff(&a, &b)
+        );
+        let ga = (a * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        let gb = (b * &w).unwrap().sum_all().unwrap().backward().unwrap();
+        for var in std::iter::once(&x).chain(&ps) {
+            let (da, db) = (
+                ga.get(var.as_tensor()).unwrap(),
+                gb.get(var.as_tensor()).unwrap(),
+            );
+            let scale = db.abs().unwrap().flatten_all().unwrap().max(0).unwrap();
+            let scale = scale.to_scalar::<f32>().unwrap().max(1.0);
+            assert!(
+                max_diff(da, db) < 1e-4 * scale,
+                "gradient of a {:?} input differs by {} (scale {scale})",
+                var.dims(),
+                max_diff(da, db)
+            );
+        }
+    }
+
+    #[test]
+    fn layer_norm_matches_candle_forward_and_backward() {
+        for dims in [(5, 8), (300, 256)] {
+            compare(
+                dims,
+                &[dims.1, dims.1],
+                |x, p| layer_norm(x, &p[0], &p[1], 1e-5),
+                |x, p| candle_nn::ops::layer_norm_slow(x, &p[0], &p[1], 1e-5),
+            );
+        }
+    }
+
+    #[test]
+    fn softmax_matches_candle_forward_and_backward() {
+        for dims in [(3, 7), (2000, 41)] {
+            compare(
+                dims,
+                &[],
+                |x, _| softmax_last_dim(x),
+                |x, _| candle_nn::ops::softmax(x, D::Minus1),
+            );
+        }
+    }
+
+    #[test]
+    fn bias_and_bias_relu_match_candle_forward_and_backward() {
+        for dims in [(4, 6), (200, 1024)] {
+            for relu in [false, true] {
+                compare(
+                    dims,
+                    &[dims.1],
+                    |x, p| add_bias(x, &p[0], relu),
+                    |x, p| {
+                        let y = x.broadcast_add(&p[0])?;
+                        if relu {
+                            y.relu()
+                        } else {
+                            Ok(y)
+                        }
+                    },
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn fused_ops_reject_mismatched_parameters() {
+        let dev = Device::Cpu;
+        let x = Tensor::zeros((2, 4), DType::F32, &dev).unwrap();
+        let short = Tensor::zeros(3, DType::F32, &dev).unwrap();
+        let err = add_bias(&x, &short, false).unwrap_err().to_string();
+        assert!(err.contains("bias must have 4 values"), "{err}");
+        let err = layer_norm(&x, &short, &short, 1e-5)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("weight and bias must have 4 values"), "{err}");
+    }
+
+    #[test]
+    fn non_contiguous_inputs_are_handled() {
+        let dev = Device::Cpu;
+        let x = Tensor::from_vec(values(24, 1.0, 0.0), (4, 6), &dev).unwrap();
+        let xt = x.t().unwrap();
+        let fused = softmax_last_dim(&xt).unwrap();
+        let reference = candle_nn::ops::softmax(&xt, D::Minus1).unwrap();
+        assert!(max_diff(&fused, &reference) < 1e-6);
+    }
+}
