@@ -180,6 +180,17 @@ pub fn run(args: Args) -> Result<()> {
     let mut rows = Vec::new();
     let mut losses_by_config = Vec::new();
     let mut trained_epochs = Vec::new();
+    let swap_pairs = match eval::SwapPairs::find(&dataset, &splits.test, SWAP.0, SWAP.1) {
+        Ok(pairs) => Some(pairs),
+        Err(err) => {
+            eprintln!("note: the radius-swap report is left out: {err}");
+            None
+        }
+    };
+    let mut swap_report = match &swap_pairs {
+        Some(pairs) => Some(eval::SwapReport::new(&dataset, pairs)?),
+        None => None,
+    };
     for &design in &designs {
         for radius in [false, true] {
             let tokens = TokenConfig { design, radius };
@@ -187,6 +198,7 @@ pub fn run(args: Args) -> Result<()> {
             let mut curves = Vec::new();
             let mut runtime = Vec::new();
             let mut minutes = Vec::new();
+            let mut swaps = Vec::new();
             for seed in 0..n_seeds as u64 {
                 let spec = RunSpec {
                     dataset: &dataset,
@@ -226,6 +238,17 @@ pub fn run(args: Args) -> Result<()> {
                     &position_stats,
                     meter,
                 )?);
+                if let (true, Some(pairs)) = (radius, &swap_pairs) {
+                    swaps.push(measure_swap(
+                        &dataset,
+                        pairs,
+                        &result.best,
+                        &splits.test,
+                        &predictions,
+                        &position_stats,
+                        meter,
+                    )?);
+                }
                 runtime.push(batch1_ms(&result.best, &test_samples[..1])?);
                 curves.push(CurveSeries {
                     label: format!("S{seed} TRAIN"),
@@ -254,6 +277,12 @@ pub fn run(args: Args) -> Result<()> {
                 design.paper_name(),
                 if radius { " + radius" } else { "" }
             );
+            if let (false, Some(report)) = (swaps.is_empty(), swap_report.as_mut()) {
+                report.rows.push(eval::SwapRow {
+                    name: label.clone(),
+                    measures: swaps,
+                });
+            }
             let mut row = summarise(label, &metrics);
             runtime.sort_by(|a, b| a.total_cmp(b));
             row.runtime_ms = Some(runtime[runtime.len() / 2]);
@@ -319,8 +348,15 @@ pub fn run(args: Args) -> Result<()> {
         ],
     };
     let stem = format!("ablation{suffix}{}", if args.quick { "-quick" } else { "" });
-    let paths = eval::write_tables(&out, &stem, &summary)?;
-    let markdown = summary.markdown();
+    let mut paths = eval::write_tables(&out, &stem, &summary)?;
+    let mut markdown = summary.markdown();
+    if let Some(report) = &swap_report {
+        markdown.push('\n');
+        markdown.push_str(&report.markdown());
+        let path = out.join(format!("{stem}-swap.json"));
+        makehuman::write_atomically(&path, serde_json::to_string_pretty(report)?.as_bytes())?;
+        paths.push(path);
+    }
     println!("{markdown}");
     if args.results.as_os_str() != "none" {
         crate::results::update_section(&args.results, &format!("{stem}-{name}"), &markdown)?;
@@ -330,6 +366,62 @@ pub fn run(args: Args) -> Result<()> {
         println!("wrote {}", path.display());
     }
     Ok(())
+}
+
+/// The characters of the radius-swap report: heavy's test windows predicted with slim's radii.
+const SWAP: (&str, &str) = ("heavy", "slim");
+
+/// One model's radius-swap measurements; `predictions` are its predictions of `test`.
+fn measure_swap(
+    dataset: &motion_data::Dataset,
+    pairs: &eval::SwapPairs,
+    model: &model::Model,
+    test: &[usize],
+    predictions: &[Motion],
+    position_stats: &PositionStats,
+    meter: Option<&dyn eval::PenetrationMeter>,
+) -> Result<eval::SwapMeasure> {
+    let own = |w: usize| -> Result<Motion> {
+        let i = test
+            .iter()
+            .position(|&t| t == w)
+            .ok_or_else(|| anyhow::anyhow!("window {w} is not a test window"))?;
+        Ok(predictions[i].clone())
+    };
+    let heavy: Vec<usize> = pairs.pairs.iter().map(|p| p.0).collect();
+    let light: Vec<usize> = pairs.pairs.iter().map(|p| p.1).collect();
+    let light_radii = &dataset.manifest.characters[pairs.light].radii_m;
+    let swapped_samples: Vec<tokens::Sample> = heavy
+        .iter()
+        .map(|&w| tokens::Sample {
+            radii_m: light_radii,
+            ..tokens::Sample::from_dataset(dataset, w)
+        })
+        .collect();
+    let swapped: Vec<Motion> = model
+        .predict(&swapped_samples)?
+        .into_iter()
+        .map(to_motion)
+        .collect();
+    let own_heavy: Vec<Motion> = heavy.iter().map(|&w| own(w)).collect::<Result<_>>()?;
+    let own_light: Vec<Motion> = light.iter().map(|&w| own(w)).collect::<Result<_>>()?;
+    let elevation = |windows: &[usize], motions: &[Motion]| -> Result<f64> {
+        let mut total = 0.0;
+        for (&w, m) in windows.iter().zip(motions) {
+            total += eval::arm_elevation_deg(dataset, w, m)?;
+        }
+        Ok(total / windows.len().max(1) as f64)
+    };
+    let penetration = |motions: &[Motion]| -> Result<Option<f64>> {
+        Ok(eval::evaluate(dataset, &heavy, motions, position_stats, meter)?.penetration_mm)
+    };
+    Ok(eval::SwapMeasure {
+        own_deg: elevation(&heavy, &own_heavy)?,
+        swapped_deg: elevation(&heavy, &swapped)?,
+        light_deg: elevation(&light, &own_light)?,
+        own_penetration_mm: penetration(&own_heavy)?,
+        swapped_penetration_mm: penetration(&swapped)?,
+    })
 }
 
 /// The epoch of the lowest validation loss (the last epoch without validation windows).
@@ -402,6 +494,18 @@ mod tests {
         assert!(dir.path().join("results/curves-one-radius.png").exists());
         let results = std::fs::read_to_string(dir.path().join("RESULTS.md")).unwrap();
         assert!(results.contains("BEGIN ablation-synthetic"));
+        // The swap report: a row per configuration with radius, measured on heavy's windows.
+        assert!(results.contains("Radius swap ("), "{results}");
+        assert!(results.contains("| One-token + radius | "), "{results}");
+        let swap: eval::SwapReport = serde_json::from_str(
+            &std::fs::read_to_string(dir.path().join("results/ablation-swap.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(swap.rows.len(), 2);
+        assert!(swap.rows.iter().all(|r| r.measures.len() == 2
+            && r.measures
+                .iter()
+                .all(|m| m.own_deg.is_finite() && m.swapped_deg.is_finite())));
         let log =
             std::fs::read_to_string(dir.path().join("runs/one-radius-seed1/log.csv")).unwrap();
         assert_eq!(log.lines().count(), 3);

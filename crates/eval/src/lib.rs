@@ -11,6 +11,8 @@
 //!   `motion-data`, so the caller passes a meter (or `None`, and the metric is left out).
 //! - [`Summary`] and [`write_tables`] render rows of mean and standard deviation over seeds;
 //!   [`plot_loss_curves`] draws training and validation curves.
+//! - [`SwapPairs`], [`SwapReport`] and [`arm_elevation_deg`] are the radius-swap test of the
+//!   paper's Figure 6 over the test windows (a heavy body predicted with a light body's radii).
 //! - [`synthetic_dataset`] is a tiny deterministic dataset for tests and smoke runs.
 //!
 //! Design choices: everything is plain `f32` data and `glam` quaternions, no candle; predicted
@@ -21,6 +23,7 @@
 
 mod metrics;
 mod plot;
+mod swap;
 mod synthetic;
 mod table;
 
@@ -29,6 +32,7 @@ pub use metrics::{
     Skeleton,
 };
 pub use plot::{plot_loss_curves, CurveSeries};
+pub use swap::{arm_elevation_deg, SwapMeasure, SwapPairs, SwapReport, SwapRow};
 pub use synthetic::synthetic_dataset;
 pub use table::{write_tables, MeanStd, Summary, SummaryRow};
 

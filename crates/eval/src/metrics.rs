@@ -13,7 +13,7 @@ const BEFORE: usize = 9;
 /// First observed frame after the gap.
 const AFTER: usize = 30;
 
-fn masked_frames() -> std::ops::Range<usize> {
+pub(crate) fn masked_frames() -> std::ops::Range<usize> {
     BEFORE + 1..AFTER
 }
 

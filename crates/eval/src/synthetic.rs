@@ -6,7 +6,7 @@ use motion_data::{CharacterInfo, Dataset, JointInfo, Manifest, Split, TakeInfo, 
 
 /// `n_takes` takes (every fourth is a test take), `windows_per_take` windows each, per character.
 pub fn synthetic_dataset(n_takes: usize, windows_per_take: usize) -> Dataset {
-    let names = ["hips", "spine", "neck", "upperarm_l", "lowerarm_l"];
+    let names = ["hips", "spine", "neck", "upperarm_l", "forearm_l"];
     let parents = [None, Some(0), Some(1), Some(1), Some(3)];
     let depths = [0, 1, 2, 2, 3];
     let joints: Vec<JointInfo> = names

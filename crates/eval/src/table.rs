@@ -33,7 +33,7 @@ impl MeanStd {
         MeanStd { mean, std, n }
     }
 
-    fn show(&self, digits: usize) -> String {
+    pub(crate) fn show(&self, digits: usize) -> String {
         if self.n > 1 {
             format!("{:.*} ± {:.*}", digits, self.mean, digits, self.std)
         } else {
