@@ -173,14 +173,14 @@ impl Linear {
 impl Linear {
     /// `xs`: `[N, in]` -> `relu([N, out])`.
     fn forward_relu(&self, xs: &Tensor) -> Result<Tensor> {
-        crate::ops::add_bias(&xs.matmul(&self.weight.t()?)?, &self.bias, true)
+        crate::ops::linear(xs, &self.weight, &self.bias, true)
     }
 }
 
 impl Module for Linear {
-    /// `xs`: `[N, in]` -> `[N, out]`.
+    /// `xs`: `[N, in]` -> `[N, out]`: one gemm with the bias folded in.
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        crate::ops::add_bias(&xs.matmul(&self.weight.t()?)?, &self.bias, false)
+        crate::ops::linear(xs, &self.weight, &self.bias, false)
     }
 }
 

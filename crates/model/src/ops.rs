@@ -393,6 +393,199 @@ pub fn add_bias(xs: &Tensor, bias: &Tensor, relu: bool) -> Result<Tensor> {
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// Dense layer: `x · wᵀ + b` as one gemm (bias pre-filled into the destination), and its backward
+// as two gemms and a column sum.
+
+/// Matrices smaller than this many multiply-adds run on the calling thread.
+const GEMM_PARALLEL_MIN: usize = 1 << 22;
+
+/// `dst[m, n] (+)= lhs[m, k] · rhs[k, n]` with explicit row and column strides.
+#[allow(clippy::too_many_arguments)]
+fn gemm_f32(
+    (m, n, k): (usize, usize, usize),
+    dst: &mut [f32],
+    (dst_rs, dst_cs): (usize, usize),
+    accumulate: bool,
+    lhs: &[f32],
+    (lhs_rs, lhs_cs): (usize, usize),
+    rhs: &[f32],
+    (rhs_rs, rhs_cs): (usize, usize),
+) {
+    let last = |rs: usize, cs: usize, rows: usize, cols: usize| {
+        if rows == 0 || cols == 0 {
+            0
+        } else {
+            (rows - 1) * rs + (cols - 1) * cs + 1
+        }
+    };
+    assert!(
+        dst.len() >= last(dst_rs, dst_cs, m, n),
+        "gemm: destination too small"
+    );
+    assert!(
+        lhs.len() >= last(lhs_rs, lhs_cs, m, k),
+        "gemm: left matrix too small"
+    );
+    assert!(
+        rhs.len() >= last(rhs_rs, rhs_cs, k, n),
+        "gemm: right matrix too small"
+    );
+    let threads = candle_core::utils::get_num_threads();
+    let parallelism = if threads > 1 && m * n * k >= GEMM_PARALLEL_MIN {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // Safety: the asserts above keep every index the strides reach inside the slices, and `dst`
+    // does not alias `lhs` or `rhs` (it is borrowed mutably).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            dst_cs as isize,
+            dst_rs as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            1.0f32,
+            1.0f32,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+struct LinearOp {
+    relu: bool,
+}
+
+impl CustomOp3 for LinearOp {
+    fn name(&self) -> &'static str {
+        if self.relu {
+            "fused-linear-relu"
+        } else {
+            "fused-linear"
+        }
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = cpu_slice(s1, l1, self.name())?;
+        let w = cpu_slice(s2, l2, self.name())?;
+        let bias = cpu_slice(s3, l3, self.name())?;
+        let k = last_dim(l1.shape(), self.name())?;
+        let (out, w_in) = l2.shape().dims2()?;
+        if w_in != k || bias.len() != out {
+            bail!(
+                "{}: input width {k}, weight {:?}, bias {}",
+                self.name(),
+                l2.shape(),
+                bias.len()
+            );
+        }
+        let rows = x.len() / k;
+        let mut y = Vec::with_capacity(rows * out);
+        for _ in 0..rows {
+            y.extend_from_slice(bias);
+        }
+        gemm_f32((rows, out, k), &mut y, (out, 1), true, x, (k, 1), w, (1, k));
+        if self.relu {
+            y.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+        let mut dims = l1.shape().dims().to_vec();
+        *dims.last_mut().unwrap_or(&mut 0) = out;
+        Ok((CpuStorage::F32(y), Shape::from(dims)))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        weight: &Tensor,
+        bias: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (out, k) = weight.dims2()?;
+        // Through the ReLU: the gradient where the output is positive.
+        let gated;
+        let grad = if self.relu {
+            gated = grad.mul(&res.gt(0.0)?.to_dtype(DType::F32)?)?;
+            &gated
+        } else {
+            grad
+        };
+        let (dx, dw, db) = with_values(x, self.name(), |x| {
+            with_values(weight, self.name(), |w| {
+                with_values(grad, self.name(), |g| {
+                    let rows = x.len() / k;
+                    // dx[rows, k] = g[rows, out] · w[out, k]
+                    let mut dx = vec![0.0f32; rows * k];
+                    gemm_f32(
+                        (rows, k, out),
+                        &mut dx,
+                        (k, 1),
+                        false,
+                        g,
+                        (out, 1),
+                        w,
+                        (k, 1),
+                    );
+                    // dw[out, k] = gᵀ[out, rows] · x[rows, k]
+                    let mut dw = vec![0.0f32; out * k];
+                    gemm_f32(
+                        (out, k, rows),
+                        &mut dw,
+                        (k, 1),
+                        false,
+                        g,
+                        (1, out),
+                        x,
+                        (k, 1),
+                    );
+                    (dx, dw, column_sums(g, out))
+                })
+            })
+        })???;
+        let device = x.device();
+        Ok((
+            Some(Tensor::from_vec(dx, x.shape(), device)?),
+            Some(Tensor::from_vec(dw, weight.shape(), device)?),
+            Some(Tensor::from_vec(db, bias.shape(), device)?),
+        ))
+    }
+}
+
+/// A dense layer `xs · weightᵀ + bias` over the last dimension (weight `[out, in]`, as PyTorch
+/// stores it), then ReLU with `relu`; differentiable in all three.
+pub fn linear(xs: &Tensor, weight: &Tensor, bias: &Tensor, relu: bool) -> Result<Tensor> {
+    if on_cpu_f32(&[xs, weight, bias]) {
+        xs.contiguous()?
+            .apply_op3(&weight.contiguous()?, bias, LinearOp { relu })
+    } else {
+        let (dims, k) = (xs.dims().to_vec(), weight.dim(1)?);
+        let flat = xs.reshape(((), k))?.matmul(&weight.t()?)?;
+        let mut out_dims = dims;
+        *out_dims.last_mut().unwrap_or(&mut 0) = weight.dim(0)?;
+        add_bias(&flat.reshape(out_dims)?, bias, relu)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -435,8 +628,8 @@ mod tests {
             .map(|(k, &n)| Var::from_vec(values(n, 0.8, 1.0 + k as f32), n, &dev).unwrap())
             .collect();
         let pt: Vec<Tensor> = ps.iter().map(|p| p.as_tensor().clone()).collect();
-        let w = Tensor::from_vec(values(rows * d, 1.0, 2.5), (rows, d), &dev).unwrap();
         let a = fused(x.as_tensor(), &pt).unwrap();
+        let w = Tensor::from_vec(values(a.elem_count(), 1.0, 2.5), a.shape(), &dev).unwrap();
         let b = reference(x.as_tensor(), &pt).unwrap();
         assert!(
             max_diff(&a, &b) < 1e-4,
@@ -495,6 +688,30 @@ mod tests {
                     |x, p| add_bias(x, &p[0], relu),
                     |x, p| {
                         let y = x.broadcast_add(&p[0])?;
+                        if relu {
+                            y.relu()
+                        } else {
+                            Ok(y)
+                        }
+                    },
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn linear_matches_candle_forward_and_backward() {
+        // Sizes below and above the threaded-gemm threshold.
+        for (rows, k, out) in [(5, 7, 3), (300, 256, 128)] {
+            for relu in [false, true] {
+                compare(
+                    (rows, k),
+                    &[out * k, out],
+                    |x, p| linear(x, &p[0].reshape((out, k))?, &p[1], relu),
+                    |x, p| {
+                        let y = x
+                            .matmul(&p[0].reshape((out, k))?.t()?)?
+                            .broadcast_add(&p[1])?;
                         if relu {
                             y.relu()
                         } else {
