@@ -208,7 +208,6 @@ struct SelfAttention {
     qkv: Linear,
     out: Linear,
     n_heads: usize,
-    d_model: usize,
     dropout: f32,
 }
 
@@ -218,7 +217,6 @@ impl SelfAttention {
             qkv: Linear::new(cfg.d_model, 3 * cfg.d_model, vb.pp("qkv"))?,
             out: Linear::new(cfg.d_model, cfg.d_model, vb.pp("out"))?,
             n_heads: cfg.n_heads,
-            d_model: cfg.d_model,
             dropout: cfg.dropout,
         })
     }
@@ -226,23 +224,14 @@ impl SelfAttention {
     /// `xs`: `[B*T, d]` -> `[B*T, d]`.
     fn forward(&self, xs: &Tensor, b: usize, t: usize, mode: &mut Mode) -> Result<Tensor> {
         let h = self.n_heads;
-        let dh = self.d_model / h;
-        let qkv = self
-            .qkv
-            .forward(xs)?
-            .reshape((b, t, 3, h, dh))?
-            .permute((2, 0, 3, 1, 4))?
-            .contiguous()?;
-        let q = (qkv.get(0)? * (1.0 / (dh as f64).sqrt()))?;
-        let k = qkv.get(1)?;
-        let v = qkv.get(2)?;
-        let scores = q.matmul(&k.t()?)?;
-        let probs = crate::ops::softmax_last_dim(&scores)?;
-        let probs = mode.dropout(&probs, self.dropout)?;
-        let context = probs
-            .matmul(&v)?
-            .transpose(1, 2)?
-            .reshape((b * t, self.d_model))?;
+        // Dropout on the attention weights, drawn as before the fused op: `[B, H, T, T]`.
+        let dropout = match mode {
+            Mode::Train(rng) if self.dropout > 0.0 => {
+                Some(rng.dropout_mask(b * h * t * t, self.dropout))
+            }
+            _ => None,
+        };
+        let context = crate::ops::attention(&self.qkv.forward(xs)?, b, t, h, dropout)?;
         self.out.forward(&context)
     }
 }

@@ -432,36 +432,66 @@ fn gemm_f32(
         "gemm: right matrix too small"
     );
     let threads = candle_core::utils::get_num_threads();
-    let parallelism = if threads > 1 && m * n * k >= GEMM_PARALLEL_MIN {
+    let threaded = threads > 1 && m * n * k >= GEMM_PARALLEL_MIN;
+    // Safety: the asserts above keep every index the strides reach inside the slices, and `dst`
+    // does not alias `lhs` or `rhs` (it is borrowed mutably).
+    unsafe {
+        gemm_raw(
+            (m, n, k),
+            dst.as_mut_ptr(),
+            (dst_rs, dst_cs),
+            accumulate,
+            (lhs.as_ptr(), lhs_rs, lhs_cs),
+            (rhs.as_ptr(), rhs_rs, rhs_cs),
+            1.0,
+            if threaded { threads } else { 1 },
+        )
+    }
+}
+
+/// `dst = (accumulate ? dst : 0) + beta · lhs · rhs` on raw strided matrices.
+///
+/// # Safety
+///
+/// Every element the sizes and strides reach must lie inside live allocations, and `dst` must not
+/// overlap `lhs`, `rhs`, or anything another thread writes meanwhile.
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_raw(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    (dst_rs, dst_cs): (usize, usize),
+    accumulate: bool,
+    (lhs, lhs_rs, lhs_cs): (*const f32, usize, usize),
+    (rhs, rhs_rs, rhs_cs): (*const f32, usize, usize),
+    beta: f32,
+    threads: usize,
+) {
+    let parallelism = if threads > 1 {
         gemm::Parallelism::Rayon(threads)
     } else {
         gemm::Parallelism::None
     };
-    // Safety: the asserts above keep every index the strides reach inside the slices, and `dst`
-    // does not alias `lhs` or `rhs` (it is borrowed mutably).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            dst_cs as isize,
-            dst_rs as isize,
-            accumulate,
-            lhs.as_ptr(),
-            lhs_cs as isize,
-            lhs_rs as isize,
-            rhs.as_ptr(),
-            rhs_cs as isize,
-            rhs_rs as isize,
-            1.0f32,
-            1.0f32,
-            false,
-            false,
-            false,
-            parallelism,
-        );
-    }
+    gemm::gemm(
+        m,
+        n,
+        k,
+        dst,
+        dst_cs as isize,
+        dst_rs as isize,
+        accumulate,
+        lhs,
+        lhs_cs as isize,
+        lhs_rs as isize,
+        rhs,
+        rhs_cs as isize,
+        rhs_rs as isize,
+        1.0f32,
+        beta,
+        false,
+        false,
+        false,
+        parallelism,
+    );
 }
 
 struct LinearOp {
@@ -584,6 +614,277 @@ pub fn linear(xs: &Tensor, weight: &Tensor, bias: &Tensor, relu: bool) -> Result
         *out_dims.last_mut().unwrap_or(&mut 0) = weight.dim(0)?;
         add_bias(&flat.reshape(out_dims)?, bias, relu)
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Multi-head self-attention on the packed `[B*T, 3*d]` output of the query/key/value layer
+// (columns: q heads, then k heads, then v heads, each head `dh` wide), straight into the
+// `[B*T, d]` context, without the permute/transpose copies: one task per (batch, head), each
+// with small strided gemms on views of the packed buffer.
+
+/// A raw pointer that may cross threads: each task writes a disjoint block of the buffer.
+#[derive(Clone, Copy)]
+struct SharedMut(*mut f32);
+// Safety: the tasks that receive it write disjoint (batch, head) blocks only.
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+
+struct AttentionOp {
+    batch: usize,
+    tokens: usize,
+    heads: usize,
+    /// `[B, H, T, T]` dropout factors on the attention weights (0 or `1 / (1 - p)`), training only.
+    dropout: Option<std::sync::Arc<Vec<f32>>>,
+}
+
+impl AttentionOp {
+    fn check(&self, len: usize) -> Result<(usize, usize)> {
+        let (b, t, h) = (self.batch, self.tokens, self.heads);
+        if b * t == 0 || h == 0 || !len.is_multiple_of(b * t * 3 * h) {
+            bail!("fused-attention: {len} values do not make [{b}*{t}, 3*{h}*dh]");
+        }
+        let dh = len / (b * t * 3 * h);
+        if let Some(mask) = &self.dropout {
+            if mask.len() != b * h * t * t {
+                bail!(
+                    "fused-attention: dropout mask of {} values, expected {}",
+                    mask.len(),
+                    b * h * t * t
+                );
+            }
+        }
+        Ok((dh, h * dh))
+    }
+
+    /// Softmax of the scaled scores of (batch `bi`, head `hi`) into `probs` `[T, T]`.
+    ///
+    /// # Safety
+    ///
+    /// `qkv` must hold `[B*T, 3*d]` values.
+    unsafe fn probs(&self, qkv: *const f32, bi: usize, hi: usize, dh: usize, probs: &mut [f32]) {
+        let t = self.tokens;
+        let d = self.heads * dh;
+        let row0 = bi * t * 3 * d;
+        let q = qkv.add(row0 + hi * dh);
+        let k = qkv.add(row0 + d + hi * dh);
+        let scale = 1.0 / (dh as f32).sqrt();
+        gemm_raw(
+            (t, t, dh),
+            probs.as_mut_ptr(),
+            (t, 1),
+            false,
+            (q, 3 * d, 1),
+            (k, 1, 3 * d),
+            scale,
+            1,
+        );
+        for row in probs.chunks_exact_mut(t) {
+            let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let mut sum = 0.0;
+            for v in row.iter_mut() {
+                *v = (*v - max).exp();
+                sum += *v;
+            }
+            let inv = 1.0 / sum;
+            row.iter_mut().for_each(|v| *v *= inv);
+        }
+    }
+
+    fn mask(&self, bi: usize, hi: usize) -> Option<&[f32]> {
+        let tt = self.tokens * self.tokens;
+        let start = (bi * self.heads + hi) * tt;
+        self.dropout.as_ref().map(|m| &m[start..start + tt])
+    }
+}
+
+impl CustomOp1 for AttentionOp {
+    fn name(&self) -> &'static str {
+        "fused-attention"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let qkv = cpu_slice(storage, layout, self.name())?;
+        let (dh, d) = self.check(qkv.len())?;
+        let (b, t, h) = (self.batch, self.tokens, self.heads);
+        let mut out = vec![0.0f32; b * t * d];
+        let out_ptr = SharedMut(out.as_mut_ptr());
+        let qkv_ptr = qkv.as_ptr() as usize;
+        let task = |job: usize| {
+            let (bi, hi) = (job / h, job % h);
+            let qkv = qkv_ptr as *const f32;
+            let mut probs = vec![0.0f32; t * t];
+            // Safety: `check` validated the sizes; task (bi, hi) writes only rows bi*T..(bi+1)*T,
+            // columns hi*dh..(hi+1)*dh of `out`, which no other task touches.
+            unsafe {
+                self.probs(qkv, bi, hi, dh, &mut probs);
+                if let Some(mask) = self.mask(bi, hi) {
+                    probs.iter_mut().zip(mask).for_each(|(p, m)| *p *= m);
+                }
+                let v = qkv.add(bi * t * 3 * d + 2 * d + hi * dh);
+                let dst = { out_ptr }.0.add(bi * t * d + hi * dh);
+                gemm_raw(
+                    (t, dh, t),
+                    dst,
+                    (d, 1),
+                    false,
+                    (probs.as_ptr(), t, 1),
+                    (v, 3 * d, 1),
+                    1.0,
+                    1,
+                );
+            }
+        };
+        if b * h > 1 && b * t * d * t >= PARALLEL_MIN {
+            (0..b * h).into_par_iter().for_each(task);
+        } else {
+            (0..b * h).for_each(task);
+        }
+        Ok((CpuStorage::F32(out), Shape::from((b * t, d))))
+    }
+
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let dqkv = with_values(arg, self.name(), |qkv| {
+            with_values(grad, self.name(), |g| -> Result<Vec<f32>> {
+                let (dh, d) = self.check(qkv.len())?;
+                let (b, t, h) = (self.batch, self.tokens, self.heads);
+                if g.len() != b * t * d {
+                    bail!(
+                        "fused-attention: gradient of {} values, expected {}",
+                        g.len(),
+                        b * t * d
+                    );
+                }
+                let mut dqkv = vec![0.0f32; qkv.len()];
+                let dst_ptr = SharedMut(dqkv.as_mut_ptr());
+                let (qkv_ptr, g_ptr) = (qkv.as_ptr() as usize, g.as_ptr() as usize);
+                let scale = 1.0 / (dh as f32).sqrt();
+                let task = |job: usize| {
+                    let (bi, hi) = (job / h, job % h);
+                    let qkv = qkv_ptr as *const f32;
+                    let g = g_ptr as *const f32;
+                    let mut probs = vec![0.0f32; t * t];
+                    let mut dprobs = vec![0.0f32; t * t];
+                    // Safety: sizes checked above; task (bi, hi) writes only its own rows and
+                    // head columns of the q, k and v blocks of `dqkv`.
+                    unsafe {
+                        self.probs(qkv, bi, hi, dh, &mut probs);
+                        let row0 = bi * t * 3 * d;
+                        let (q, k, v) = (
+                            qkv.add(row0 + hi * dh),
+                            qkv.add(row0 + d + hi * dh),
+                            qkv.add(row0 + 2 * d + hi * dh),
+                        );
+                        let go = g.add(bi * t * d + hi * dh);
+                        let dst = { dst_ptr }.0;
+                        let (dq, dk, dv) = (
+                            dst.add(row0 + hi * dh),
+                            dst.add(row0 + d + hi * dh),
+                            dst.add(row0 + 2 * d + hi * dh),
+                        );
+                        // Dropped-out weights `pd = p * mask`; d(pd) = dO · vᵀ; dv = pdᵀ · dO.
+                        let mask = self.mask(bi, hi);
+                        let dropped: Vec<f32> = match mask {
+                            Some(m) => probs.iter().zip(m).map(|(p, m)| p * m).collect(),
+                            None => probs.clone(),
+                        };
+                        gemm_raw(
+                            (t, t, dh),
+                            dprobs.as_mut_ptr(),
+                            (t, 1),
+                            false,
+                            (go, d, 1),
+                            (v, 1, 3 * d),
+                            1.0,
+                            1,
+                        );
+                        gemm_raw(
+                            (t, dh, t),
+                            dv,
+                            (3 * d, 1),
+                            false,
+                            (dropped.as_ptr(), 1, t),
+                            (go, d, 1),
+                            1.0,
+                            1,
+                        );
+                        if let Some(m) = mask {
+                            dprobs.iter_mut().zip(m).for_each(|(x, m)| *x *= m);
+                        }
+                        // Through the softmax: ds = p * (dp - sum(p * dp)), in place.
+                        for (pr, dr) in probs.chunks_exact(t).zip(dprobs.chunks_exact_mut(t)) {
+                            let dot: f32 = pr.iter().zip(dr.iter()).map(|(a, b)| a * b).sum();
+                            for (x, p) in dr.iter_mut().zip(pr) {
+                                *x = p * (*x - dot);
+                            }
+                        }
+                        // dq = scale · ds · k; dk = scale · dsᵀ · q.
+                        gemm_raw(
+                            (t, dh, t),
+                            dq,
+                            (3 * d, 1),
+                            false,
+                            (dprobs.as_ptr(), t, 1),
+                            (k, 3 * d, 1),
+                            scale,
+                            1,
+                        );
+                        gemm_raw(
+                            (t, dh, t),
+                            dk,
+                            (3 * d, 1),
+                            false,
+                            (dprobs.as_ptr(), 1, t),
+                            (q, 3 * d, 1),
+                            scale,
+                            1,
+                        );
+                    }
+                };
+                if b * h > 1 && b * t * d * t >= PARALLEL_MIN {
+                    (0..b * h).into_par_iter().for_each(task);
+                } else {
+                    (0..b * h).for_each(task);
+                }
+                Ok(dqkv)
+            })
+        })???;
+        Ok(Some(Tensor::from_vec(dqkv, arg.shape(), arg.device())?))
+    }
+}
+
+/// Multi-head self-attention of `[B*T, 3*d]` packed queries, keys and values (the output of one
+/// dense layer; per token: all query heads, then key heads, then value heads) into the `[B*T, d]`
+/// context: `softmax(q·kᵀ/√dh) · v` per batch and head, with the attention weights multiplied by
+/// `dropout` (`[B, H, T, T]` factors) when given. Differentiable in `qkv`.
+pub fn attention(
+    qkv: &Tensor,
+    batch: usize,
+    tokens: usize,
+    heads: usize,
+    dropout: Option<Vec<f32>>,
+) -> Result<Tensor> {
+    if on_cpu_f32(&[qkv]) {
+        return qkv.contiguous()?.apply_op1(AttentionOp {
+            batch,
+            tokens,
+            heads,
+            dropout: dropout.map(std::sync::Arc::new),
+        });
+    }
+    let (n, width) = qkv.dims2()?;
+    let d = width / 3;
+    let dh = d / heads;
+    let qkv = qkv
+        .reshape((batch, tokens, 3, heads, dh))?
+        .permute((2, 0, 3, 1, 4))?
+        .contiguous()?;
+    let q = (qkv.get(0)? * (1.0 / (dh as f64).sqrt()))?;
+    let probs = candle_nn::ops::softmax(&q.matmul(&qkv.get(1)?.t()?)?, D::Minus1)?;
+    let probs = match dropout {
+        Some(mask) => (probs.clone() * Tensor::from_vec(mask, probs.shape(), probs.device())?)?,
+        None => probs,
+    };
+    probs.matmul(&qkv.get(2)?)?.transpose(1, 2)?.reshape((n, d))
 }
 
 #[cfg(test)]
@@ -718,6 +1019,51 @@ mod tests {
                             Ok(y)
                         }
                     },
+                );
+            }
+        }
+    }
+
+    /// The composite attention of candle ops, as the encoder computed it before the fused op.
+    fn reference_attention(
+        qkv: &Tensor,
+        (b, t, h): (usize, usize, usize),
+        mask: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let d = qkv.dim(1)? / 3;
+        let dh = d / h;
+        let qkv = qkv
+            .reshape((b, t, 3, h, dh))?
+            .permute((2, 0, 3, 1, 4))?
+            .contiguous()?;
+        let q = (qkv.get(0)? * (1.0 / (dh as f64).sqrt()))?;
+        let mut probs = candle_nn::ops::softmax(&q.matmul(&qkv.get(1)?.t()?)?, D::Minus1)?;
+        if let Some(mask) = mask {
+            probs = (probs * mask)?;
+        }
+        probs
+            .matmul(&qkv.get(2)?)?
+            .transpose(1, 2)?
+            .reshape((b * t, d))
+    }
+
+    #[test]
+    fn attention_matches_candle_forward_and_backward() {
+        // Small (one thread) and large enough to run in parallel; with and without dropout.
+        for (b, t, h, dh) in [(2, 5, 2, 3), (6, 41, 8, 32)] {
+            let n = b * h * t * t;
+            let mask: Vec<f32> = (0..n)
+                .map(|i| if i % 7 == 3 { 0.0 } else { 1.0 / 0.9 })
+                .collect();
+            for dropout in [None, Some(mask)] {
+                let mask_tensor = dropout
+                    .clone()
+                    .map(|m| Tensor::from_vec(m, (b, h, t, t), &Device::Cpu).unwrap());
+                compare(
+                    (b * t, 3 * h * dh),
+                    &[],
+                    |x, _| attention(x, b, t, h, dropout.clone()),
+                    |x, _| reference_attention(x, (b, t, h), mask_tensor.as_ref()),
                 );
             }
         }
