@@ -160,11 +160,19 @@ pub fn run(args: Args) -> Result<()> {
     if splits.test.is_empty() {
         bail!("the dataset has no test windows for this protocol");
     }
-    let suffix = args
-        .holdout_character
-        .as_ref()
-        .map(|c| format!("-holdout-{c}"))
-        .unwrap_or_default();
+    // Tables and runs of other protocols and held-out characters live beside the default ones.
+    let suffix = format!(
+        "{}{}",
+        if args.protocol == Protocol::Full {
+            "-full"
+        } else {
+            ""
+        },
+        args.holdout_character
+            .as_ref()
+            .map(|c| format!("-holdout-{c}"))
+            .unwrap_or_default()
+    );
     let out = args
         .out
         .clone()
@@ -484,21 +492,24 @@ mod tests {
             arch: tiny_arch(),
         };
         run(args).unwrap();
-        let md = std::fs::read_to_string(dir.path().join("results/ablation.md")).unwrap();
+        let md = std::fs::read_to_string(dir.path().join("results/ablation-full.md")).unwrap();
         assert!(
             md.contains("| One-token + radius |") && md.contains("SLERP baseline"),
             "{md}"
         );
-        let csv = std::fs::read_to_string(dir.path().join("results/ablation.csv")).unwrap();
+        let csv = std::fs::read_to_string(dir.path().join("results/ablation-full.csv")).unwrap();
         assert_eq!(csv.lines().count(), 1 + 4 + 1);
-        assert!(dir.path().join("results/curves-one-radius.png").exists());
+        assert!(dir
+            .path()
+            .join("results/curves-one-radius-full.png")
+            .exists());
         let results = std::fs::read_to_string(dir.path().join("RESULTS.md")).unwrap();
-        assert!(results.contains("BEGIN ablation-synthetic"));
+        assert!(results.contains("BEGIN ablation-full-synthetic"));
         // The swap report: a row per configuration with radius, measured on heavy's windows.
         assert!(results.contains("Radius swap ("), "{results}");
         assert!(results.contains("| One-token + radius | "), "{results}");
         let swap: eval::SwapReport = serde_json::from_str(
-            &std::fs::read_to_string(dir.path().join("results/ablation-swap.json")).unwrap(),
+            &std::fs::read_to_string(dir.path().join("results/ablation-full-swap.json")).unwrap(),
         )
         .unwrap();
         assert_eq!(swap.rows.len(), 2);
