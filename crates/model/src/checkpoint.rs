@@ -138,20 +138,21 @@ impl Model {
             path: dir.join(WEIGHTS_FILE),
             problem: format!("weights do not fit config.json: {err}"),
         })?;
-        Ok(Model {
-            config,
-            encoder,
-            device: device.clone(),
-        })
+        Model::from_parts(config, encoder, device.clone())
     }
 
     /// Builds a model from parts (used by the trainer).
-    pub(crate) fn from_parts(config: CheckpointConfig, encoder: Encoder, device: Device) -> Model {
-        Model {
+    pub(crate) fn from_parts(
+        config: CheckpointConfig,
+        mut encoder: Encoder,
+        device: Device,
+    ) -> Result<Model, Error> {
+        encoder.freeze()?;
+        Ok(Model {
             config,
             encoder,
             device,
-        }
+        })
     }
 
     /// The encoder.

@@ -159,6 +159,8 @@ impl BatchTensors {
 struct Linear {
     weight: Tensor,
     bias: Tensor,
+    /// `[in, out]` copy of the weight for inference, made by [`Encoder::freeze`].
+    weight_t: Option<Tensor>,
 }
 
 impl Linear {
@@ -166,21 +168,34 @@ impl Linear {
         Ok(Linear {
             weight: vb.get((out_dim, in_dim), "weight")?,
             bias: vb.get(out_dim, "bias")?,
+            weight_t: None,
         })
+    }
+
+    fn freeze(&mut self) -> Result<()> {
+        self.weight_t = Some(self.weight.t()?.contiguous()?);
+        Ok(())
+    }
+
+    fn apply(&self, xs: &Tensor, relu: bool) -> Result<Tensor> {
+        match &self.weight_t {
+            Some(weight_t) => crate::ops::linear_transposed(xs, weight_t, &self.bias, relu),
+            None => crate::ops::linear(xs, &self.weight, &self.bias, relu),
+        }
     }
 }
 
 impl Linear {
     /// `xs`: `[N, in]` -> `relu([N, out])`.
     fn forward_relu(&self, xs: &Tensor) -> Result<Tensor> {
-        crate::ops::linear(xs, &self.weight, &self.bias, true)
+        self.apply(xs, true)
     }
 }
 
 impl Module for Linear {
     /// `xs`: `[N, in]` -> `[N, out]`: one gemm with the bias folded in.
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        crate::ops::linear(xs, &self.weight, &self.bias, false)
+        self.apply(xs, false)
     }
 }
 
@@ -342,6 +357,26 @@ impl Encoder {
             layers,
             head: Linear::new(d, cfg.n_outputs(), vb.pp("head"))?,
         })
+    }
+
+    /// Prepares the weights for inference (transposed copies of the dense layers, so that the
+    /// matrix products read them in place). The encoder can no longer be trained afterwards: call
+    /// it only on weights that will not change.
+    pub fn freeze(&mut self) -> Result<()> {
+        let mut linears: Vec<&mut Linear> = vec![&mut self.frame_in, &mut self.head];
+        linears.extend(self.morph_in.as_mut());
+        for layer in &mut self.layers {
+            linears.extend([
+                &mut layer.attention.qkv,
+                &mut layer.attention.out,
+                &mut layer.linear1,
+                &mut layer.linear2,
+            ]);
+        }
+        for linear in linears {
+            linear.freeze()?;
+        }
+        Ok(())
     }
 
     /// The configuration.

@@ -16,7 +16,7 @@ use rayon::prelude::*;
 
 /// Rows per parallel task; below `PARALLEL_MIN` values a kernel runs on the calling thread.
 const CHUNK_ROWS: usize = 32;
-const PARALLEL_MIN: usize = 1 << 15;
+const PARALLEL_MIN: usize = 1 << 17;
 
 fn cpu_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
     let CpuStorage::F32(data) = storage else {
@@ -398,7 +398,14 @@ pub fn add_bias(xs: &Tensor, bias: &Tensor, relu: bool) -> Result<Tensor> {
 // as two gemms and a column sum.
 
 /// Matrices smaller than this many multiply-adds run on the calling thread.
-const GEMM_PARALLEL_MIN: usize = 1 << 22;
+const GEMM_PARALLEL_MIN: usize = 1 << 25;
+
+/// candle's thread count (`RAYON_NUM_THREADS`, else the physical cores), read once: finding the
+/// physical cores parses `/proc/cpuinfo`, which costs more than a small matrix product.
+fn num_threads() -> usize {
+    static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *THREADS.get_or_init(candle_core::utils::get_num_threads)
+}
 
 /// `dst[m, n] (+)= lhs[m, k] · rhs[k, n]` with explicit row and column strides.
 #[allow(clippy::too_many_arguments)]
@@ -431,7 +438,7 @@ fn gemm_f32(
         rhs.len() >= last(rhs_rs, rhs_cs, k, n),
         "gemm: right matrix too small"
     );
-    let threads = candle_core::utils::get_num_threads();
+    let threads = num_threads();
     let threaded = threads > 1 && m * n * k >= GEMM_PARALLEL_MIN;
     // Safety: the asserts above keep every index the strides reach inside the slices, and `dst`
     // does not alias `lhs` or `rhs` (it is borrowed mutably).
@@ -496,6 +503,9 @@ unsafe fn gemm_raw(
 
 struct LinearOp {
     relu: bool,
+    /// The weight comes as `[in, out]` (pre-transposed for inference: gemm then reads it in
+    /// place instead of packing it on every call, which dominates at batch 1). Forward only.
+    transposed: bool,
 }
 
 impl CustomOp3 for LinearOp {
@@ -520,7 +530,12 @@ impl CustomOp3 for LinearOp {
         let w = cpu_slice(s2, l2, self.name())?;
         let bias = cpu_slice(s3, l3, self.name())?;
         let k = last_dim(l1.shape(), self.name())?;
-        let (out, w_in) = l2.shape().dims2()?;
+        let (out, w_in) = if self.transposed {
+            let (w_in, out) = l2.shape().dims2()?;
+            (out, w_in)
+        } else {
+            l2.shape().dims2()?
+        };
         if w_in != k || bias.len() != out {
             bail!(
                 "{}: input width {k}, weight {:?}, bias {}",
@@ -534,7 +549,17 @@ impl CustomOp3 for LinearOp {
         for _ in 0..rows {
             y.extend_from_slice(bias);
         }
-        gemm_f32((rows, out, k), &mut y, (out, 1), true, x, (k, 1), w, (1, k));
+        let w_strides = if self.transposed { (out, 1) } else { (1, k) };
+        gemm_f32(
+            (rows, out, k),
+            &mut y,
+            (out, 1),
+            true,
+            x,
+            (k, 1),
+            w,
+            w_strides,
+        );
         if self.relu {
             y.iter_mut().for_each(|v| *v = v.max(0.0));
         }
@@ -551,6 +576,12 @@ impl CustomOp3 for LinearOp {
         res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        if self.transposed {
+            bail!(
+                "{}: pre-transposed weights are for inference only",
+                self.name()
+            );
+        }
         let (out, k) = weight.dims2()?;
         // Through the ReLU: the gradient where the output is positive.
         let gated;
@@ -605,14 +636,42 @@ impl CustomOp3 for LinearOp {
 /// stores it), then ReLU with `relu`; differentiable in all three.
 pub fn linear(xs: &Tensor, weight: &Tensor, bias: &Tensor, relu: bool) -> Result<Tensor> {
     if on_cpu_f32(&[xs, weight, bias]) {
-        xs.contiguous()?
-            .apply_op3(&weight.contiguous()?, bias, LinearOp { relu })
+        xs.contiguous()?.apply_op3(
+            &weight.contiguous()?,
+            bias,
+            LinearOp {
+                relu,
+                transposed: false,
+            },
+        )
     } else {
         let (dims, k) = (xs.dims().to_vec(), weight.dim(1)?);
         let flat = xs.reshape(((), k))?.matmul(&weight.t()?)?;
         let mut out_dims = dims;
         *out_dims.last_mut().unwrap_or(&mut 0) = weight.dim(0)?;
         add_bias(&flat.reshape(out_dims)?, bias, relu)
+    }
+}
+
+/// [`linear`] for inference with the weight given transposed, `[in, out]` contiguous (no
+/// backward pass).
+pub fn linear_transposed(
+    xs: &Tensor,
+    weight_t: &Tensor,
+    bias: &Tensor,
+    relu: bool,
+) -> Result<Tensor> {
+    if on_cpu_f32(&[xs, weight_t, bias]) {
+        xs.contiguous()?.apply_op3_no_bwd(
+            &weight_t.contiguous()?,
+            bias,
+            &LinearOp {
+                relu,
+                transposed: true,
+            },
+        )
+    } else {
+        linear(xs, &weight_t.t()?, bias, relu)
     }
 }
 
@@ -1066,6 +1125,21 @@ mod tests {
                     |x, _| reference_attention(x, (b, t, h), mask_tensor.as_ref()),
                 );
             }
+        }
+    }
+
+    #[test]
+    fn linear_with_transposed_weights_matches() {
+        let dev = Device::Cpu;
+        let (rows, k, out) = (9, 16, 24);
+        let x = Tensor::from_vec(values(rows * k, 1.0, 0.3), (rows, k), &dev).unwrap();
+        let w = Tensor::from_vec(values(out * k, 0.5, 1.3), (out, k), &dev).unwrap();
+        let b = Tensor::from_vec(values(out, 0.5, 2.0), out, &dev).unwrap();
+        for relu in [false, true] {
+            let plain = linear(&x, &w, &b, relu).unwrap();
+            let wt = w.t().unwrap().contiguous().unwrap();
+            let fast = linear_transposed(&x, &wt, &b, relu).unwrap();
+            assert!(max_diff(&plain, &fast) < 1e-5);
         }
     }
 

@@ -311,11 +311,7 @@ impl Trainer {
             .collect::<candle_core::Result<_>>()?;
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &self.device);
         let encoder = Encoder::new(&self.config.model, vb)?;
-        Ok(Model::from_parts(
-            self.config.clone(),
-            encoder,
-            self.device.clone(),
-        ))
+        Model::from_parts(self.config.clone(), encoder, self.device.clone())
     }
 }
 
