@@ -5,6 +5,7 @@ mod bench;
 mod characters;
 mod dataset;
 mod figures;
+mod gap;
 mod meter;
 mod predict;
 mod proxies;
@@ -41,6 +42,8 @@ enum Command {
     Ablation(ablation::Args),
     /// Time inference and training steps of every token design.
     Bench(bench::Args),
+    /// How much of the body adaptation inside the gap the observed frames already show.
+    CorrectionGap(gap::Args),
     /// Fill in the middle of a 40-frame window of a clip on any character with a trained model.
     Predict(predict::Args),
 }
@@ -63,6 +66,7 @@ fn main() {
         Command::Train(args) => train::run(args),
         Command::Ablation(args) => ablation::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::CorrectionGap(args) => gap::run(args),
         Command::Predict(args) => predict::run(args),
     };
     if let Err(err) = result {
