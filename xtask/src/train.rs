@@ -140,21 +140,8 @@ pub fn make_splits(dataset: &Dataset, protocol: Protocol, holdout: Option<&str>)
         Some(name) => Some(
             dataset
                 .manifest
-                .characters
-                .iter()
-                .position(|c| c.name == name)
-                .with_context(|| {
-                    format!(
-                        "no character '{name}' in the dataset (it has {})",
-                        dataset
-                            .manifest
-                            .characters
-                            .iter()
-                            .map(|c| c.name.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    )
-                })?,
+                .character_index(name)
+                .map_err(anyhow::Error::msg)?,
         ),
         None => None,
     };

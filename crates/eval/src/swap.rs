@@ -33,21 +33,8 @@ impl SwapPairs {
         let index = |name: &str| {
             dataset
                 .manifest
-                .characters
-                .iter()
-                .position(|c| c.name == name)
-                .ok_or_else(|| {
-                    Error::Mismatch(format!(
-                        "the dataset has no character '{name}' (it has {})",
-                        dataset
-                            .manifest
-                            .characters
-                            .iter()
-                            .map(|c| c.name.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    ))
-                })
+                .character_index(name)
+                .map_err(Error::Mismatch)
         };
         let (h, l) = (index(heavy)?, index(light)?);
         let pairs: Vec<(usize, usize)> = windows

@@ -62,6 +62,26 @@ fn map_rows(
     }
 }
 
+/// `row_fn(a_rows, b_rows, out_rows)` over aligned chunks of `width`-wide rows of two inputs and a
+/// fresh output, in parallel when large.
+fn map_rows2(
+    a: &[f32],
+    b: &[f32],
+    width: usize,
+    row_fn: impl Fn(&[f32], &[f32], &mut [f32]) + Sync,
+) -> Vec<f32> {
+    let mut out = vec![0.0f32; a.len()];
+    let chunk = CHUNK_ROWS * width;
+    if a.len() >= PARALLEL_MIN {
+        out.par_chunks_mut(chunk)
+            .zip(a.par_chunks(chunk).zip(b.par_chunks(chunk)))
+            .for_each(|(out, (a, b))| row_fn(a, b, out));
+    } else {
+        row_fn(a, b, &mut out);
+    }
+    out
+}
+
 /// Column sums of `[rows, width]` values, computed by chunks (in parallel when large).
 fn column_sums(values: &[f32], width: usize) -> Vec<f32> {
     let chunk_sum = |chunk: &[f32]| {
@@ -256,8 +276,7 @@ impl CustomOp1 for SoftmaxOp {
         let d = last_dim(res.shape(), self.name())?;
         let dx = with_values(res, self.name(), |y| {
             with_values(grad, self.name(), |g| {
-                let mut dx = vec![0.0f32; y.len()];
-                let rows = |y: &[f32], g: &[f32], dx: &mut [f32]| {
+                map_rows2(y, g, d, |y, g, dx| {
                     for ((yr, gr), dr) in y
                         .chunks_exact(d)
                         .zip(g.chunks_exact(d))
@@ -268,16 +287,7 @@ impl CustomOp1 for SoftmaxOp {
                             dr[i] = yr[i] * (gr[i] - dot);
                         }
                     }
-                };
-                let chunk = CHUNK_ROWS * d;
-                if y.len() >= PARALLEL_MIN {
-                    dx.par_chunks_mut(chunk)
-                        .zip(y.par_chunks(chunk).zip(g.par_chunks(chunk)))
-                        .for_each(|(dx, (y, g))| rows(y, g, dx));
-                } else {
-                    rows(y, g, &mut dx);
-                }
-                dx
+                })
             })
         })??;
         Ok(Some(Tensor::from_vec(dx, res.shape(), res.device())?))
@@ -350,21 +360,11 @@ impl CustomOp2 for BiasOp {
         let dx = if self.relu {
             let values = with_values(res, self.name(), |y| {
                 with_values(grad, self.name(), |g| {
-                    let mut dx = vec![0.0f32; y.len()];
-                    let gate = |y: &[f32], g: &[f32], dx: &mut [f32]| {
+                    map_rows2(y, g, d, |y, g, dx| {
                         for ((o, yi), gi) in dx.iter_mut().zip(y).zip(g) {
                             *o = if *yi > 0.0 { *gi } else { 0.0 };
                         }
-                    };
-                    let chunk = CHUNK_ROWS * d;
-                    if y.len() >= PARALLEL_MIN {
-                        dx.par_chunks_mut(chunk)
-                            .zip(y.par_chunks(chunk).zip(g.par_chunks(chunk)))
-                            .for_each(|(dx, (y, g))| gate(y, g, dx));
-                    } else {
-                        gate(y, g, &mut dx);
-                    }
-                    dx
+                    })
                 })
             })??;
             Tensor::from_vec(values, res.shape(), res.device())?

@@ -111,6 +111,25 @@ pub struct Manifest {
     pub correction: Vec<CorrectionStats>,
 }
 
+impl Manifest {
+    /// Index of the character called `name`, or an error message that lists the characters.
+    pub fn character_index(&self, name: &str) -> Result<usize, String> {
+        self.characters
+            .iter()
+            .position(|c| c.name == name)
+            .ok_or_else(|| {
+                format!(
+                    "no character '{name}' in the dataset (it has {})",
+                    self.characters
+                        .iter()
+                        .map(|c| c.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })
+    }
+}
+
 /// A dataset in memory. Tensors are row-major.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Dataset {
