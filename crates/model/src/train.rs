@@ -71,23 +71,74 @@ pub struct TrainerState {
     pub history: Vec<EpochLog>,
 }
 
-/// Adam (Kingma and Ba), written out so that its moments can be saved and resumed.
+/// Adam (Kingma and Ba), written out so that its moments can be saved and resumed. The moments
+/// live on the host and each variable is updated in place in one pass (candle would spend a dozen
+/// whole-tensor operations per variable); other devices take the tensor-op path.
 struct Adam {
     vars: Vec<(String, Var)>,
-    m: Vec<Tensor>,
-    v: Vec<Tensor>,
+    m: Vec<Vec<f32>>,
+    v: Vec<Vec<f32>>,
     learning_rate: f64,
     beta1: f64,
     beta2: f64,
     eps: f64,
 }
 
+/// One Adam update of a variable in place, from its gradient and its moments.
+struct AdamUpdate<'a> {
+    m: std::cell::RefCell<&'a mut [f32]>,
+    v: std::cell::RefCell<&'a mut [f32]>,
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    /// `learning_rate / (1 - beta1^t)`.
+    step_size: f32,
+    /// `1 / (1 - beta2^t)`.
+    inv_bias2: f32,
+}
+
+impl candle_core::InplaceOp2 for AdamUpdate<'_> {
+    fn name(&self) -> &'static str {
+        "adam-update"
+    }
+
+    fn cpu_fwd(
+        &self,
+        dst: &mut candle_core::CpuStorage,
+        dst_l: &candle_core::Layout,
+        grad: &candle_core::CpuStorage,
+        grad_l: &candle_core::Layout,
+    ) -> candle_core::Result<()> {
+        let (candle_core::CpuStorage::F32(w), candle_core::CpuStorage::F32(g)) = (dst, grad) else {
+            candle_core::bail!("adam-update: f32 only");
+        };
+        let (Some((w0, w1)), Some((g0, g1))) =
+            (dst_l.contiguous_offsets(), grad_l.contiguous_offsets())
+        else {
+            candle_core::bail!("adam-update: needs contiguous tensors");
+        };
+        let (w, g) = (&mut w[w0..w1], &g[g0..g1]);
+        let mut m = self.m.borrow_mut();
+        let mut v = self.v.borrow_mut();
+        if w.len() != g.len() || m.len() != w.len() || v.len() != w.len() {
+            candle_core::bail!("adam-update: sizes differ");
+        }
+        let (b1, b2) = (self.beta1, self.beta2);
+        for i in 0..w.len() {
+            m[i] = b1 * m[i] + (1.0 - b1) * g[i];
+            v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
+            w[i] -= self.step_size * m[i] / ((v[i] * self.inv_bias2).sqrt() + self.eps);
+        }
+        Ok(())
+    }
+}
+
 impl Adam {
     fn new(vars: Vec<(String, Var)>, learning_rate: f64) -> candle_core::Result<Adam> {
-        let m = vars
+        let m: Vec<Vec<f32>> = vars
             .iter()
-            .map(|(_, var)| var.zeros_like())
-            .collect::<candle_core::Result<Vec<_>>>()?;
+            .map(|(_, var)| vec![0.0; var.elem_count()])
+            .collect();
         let v = m.clone();
         Ok(Adam {
             vars,
@@ -107,13 +158,30 @@ impl Adam {
             let Some(grad) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let m = ((&self.m[idx] * self.beta1)? + (grad * (1.0 - self.beta1))?)?;
-            let v = ((&self.v[idx] * self.beta2)? + (grad.sqr()? * (1.0 - self.beta2))?)?;
+            if var.device().is_cpu() && var.dtype() == DType::F32 {
+                let update = AdamUpdate {
+                    m: std::cell::RefCell::new(&mut self.m[idx]),
+                    v: std::cell::RefCell::new(&mut self.v[idx]),
+                    beta1: self.beta1 as f32,
+                    beta2: self.beta2 as f32,
+                    eps: self.eps as f32,
+                    step_size: (self.learning_rate / bias1) as f32,
+                    inv_bias2: (1.0 / bias2) as f32,
+                };
+                var.as_tensor().inplace_op2(&grad.contiguous()?, &update)?;
+                continue;
+            }
+            let shape = var.shape();
+            let device = var.device();
+            let m_prev = Tensor::from_slice(&self.m[idx], shape, device)?;
+            let v_prev = Tensor::from_slice(&self.v[idx], shape, device)?;
+            let m = ((m_prev * self.beta1)? + (grad * (1.0 - self.beta1))?)?;
+            let v = ((v_prev * self.beta2)? + (grad.sqr()? * (1.0 - self.beta2))?)?;
             let denom = ((&v / bias2)?.sqrt()? + self.eps)?;
             let update = ((&m / denom)? * (self.learning_rate / bias1))?;
             var.set(&var.as_tensor().sub(&update)?)?;
-            self.m[idx] = m;
-            self.v[idx] = v;
+            self.m[idx] = m.flatten_all()?.to_vec1()?;
+            self.v[idx] = v.flatten_all()?.to_vec1()?;
         }
         Ok(())
     }
@@ -198,14 +266,25 @@ impl Trainer {
                 });
             }
             var.set(value)?;
-            trainer.adam.m[idx] = moments
-                .get(&format!("m.{name}"))
-                .ok_or_else(|| missing(OPTIMIZER_FILE))?
-                .clone();
-            trainer.adam.v[idx] = moments
-                .get(&format!("v.{name}"))
-                .ok_or_else(|| missing(OPTIMIZER_FILE))?
-                .clone();
+            for (moment, target) in [
+                ("m", &mut trainer.adam.m[idx]),
+                ("v", &mut trainer.adam.v[idx]),
+            ] {
+                let tensor = moments
+                    .get(&format!("{moment}.{name}"))
+                    .ok_or_else(|| missing(OPTIMIZER_FILE))?;
+                if tensor.elem_count() != target.len() {
+                    return Err(Error::Checkpoint {
+                        path: dir.join(OPTIMIZER_FILE),
+                        problem: format!(
+                            "moment '{moment}.{name}' has {} values, expected {}",
+                            tensor.elem_count(),
+                            target.len()
+                        ),
+                    });
+                }
+                *target = tensor.flatten_all()?.to_vec1()?;
+            }
         }
         trainer.state = state;
         Ok(trainer)
@@ -291,8 +370,12 @@ impl Trainer {
         let mut moments = BTreeMap::new();
         for (idx, (name, var)) in self.adam.vars.iter().enumerate() {
             weights.insert(name.clone(), var.as_tensor().clone());
-            moments.insert(format!("m.{name}"), self.adam.m[idx].clone());
-            moments.insert(format!("v.{name}"), self.adam.v[idx].clone());
+            for (moment, values) in [("m", &self.adam.m[idx]), ("v", &self.adam.v[idx])] {
+                moments.insert(
+                    format!("{moment}.{name}"),
+                    Tensor::from_slice(values, var.shape(), &self.device)?,
+                );
+            }
         }
         write_tensors(&dir.join(WEIGHTS_FILE), &weights)?;
         write_tensors(&dir.join(OPTIMIZER_FILE), &moments)?;
@@ -343,4 +426,36 @@ fn initial_value(name: &str, like: &Tensor, rng: &mut Rng) -> candle_core::Resul
         (0..n).map(|_| rng.uniform(-bound, bound)).collect()
     };
     Tensor::from_vec(values, dims, like.device())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn in_place_adam_follows_the_formula() {
+        let device = Device::Cpu;
+        let var = Var::from_vec(vec![1.0f32, -2.0, 0.5], 3, &device).unwrap();
+        let mut adam = Adam::new(vec![("w".into(), var.clone())], 0.1).unwrap();
+        let grads_per_step = [[0.5f64, -1.0, 0.0], [0.25, 2.0, -0.5]];
+        let (mut w, mut m, mut v) = ([1.0f64, -2.0, 0.5], [0.0f64; 3], [0.0f64; 3]);
+        for (t, g) in grads_per_step.iter().enumerate() {
+            // The gradient of sum(w * g) is g.
+            let coeffs = Tensor::from_vec(g.map(|x| x as f32).to_vec(), 3, &device).unwrap();
+            let loss = (var.as_tensor() * &coeffs).unwrap().sum_all().unwrap();
+            adam.step(&loss.backward().unwrap(), t + 1).unwrap();
+            let (b1, b2) = (1.0 - 0.9f64.powi(t as i32 + 1), 1.0 - 0.999f64.powi(t as i32 + 1));
+            for i in 0..3 {
+                m[i] = 0.9 * m[i] + 0.1 * g[i];
+                v[i] = 0.999 * v[i] + 0.001 * g[i] * g[i];
+                w[i] -= 0.1 / b1 * m[i] / ((v[i] / b2).sqrt() + 1e-8);
+            }
+        }
+        let got = var.as_tensor().to_vec1::<f32>().unwrap();
+        for i in 0..3 {
+            assert!((got[i] as f64 - w[i]).abs() < 1e-5, "{got:?} vs {w:?}");
+        }
+        // Two steps of 0.1 move the first weight by about 0.2: the comparison is not vacuous.
+        assert!((w[0] - 1.0).abs() > 0.1);
+    }
 }
