@@ -63,14 +63,41 @@ impl Rng {
     pub fn dropout_mask(&mut self, len: usize, p: f32) -> Vec<f32> {
         let keep = 1.0 / (1.0 - p);
         let threshold = (p as f64 * u32::MAX as f64) as u32;
-        let mut mask = Vec::with_capacity(len + 1);
-        while mask.len() < len {
+        let mut mask = vec![0.0f32; len];
+        // Two draws per generator step, low half first (the order the checkpoints were made with).
+        for pair in mask.chunks_mut(2) {
             let bits = self.next_u64();
-            for half in [bits as u32, (bits >> 32) as u32] {
-                mask.push(if half < threshold { 0.0 } else { keep });
+            for (slot, half) in pair.iter_mut().zip([bits as u32, (bits >> 32) as u32]) {
+                *slot = if half < threshold { 0.0 } else { keep };
             }
         }
-        mask.truncate(len);
         mask
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dropout_masks_drop_about_p_and_use_two_draws_per_step() {
+        let mut rng = Rng::new(7);
+        let mask = rng.dropout_mask(20_001, 0.1);
+        let dropped = mask.iter().filter(|&&m| m == 0.0).count() as f64 / mask.len() as f64;
+        assert!((dropped - 0.1).abs() < 0.01, "{dropped}");
+        assert!(mask.iter().all(|&m| m == 0.0 || (m - 1.0 / 0.9).abs() < 1e-6));
+        // 20001 values take 10001 steps of the generator: the next draw is the 10002nd.
+        let mut reference = Rng::new(7);
+        for _ in 0..10_001 {
+            reference.next_u64();
+        }
+        assert_eq!(rng.next_u64(), reference.next_u64());
+        // Entry 2k comes from the low half of step k, entry 2k+1 from its high half.
+        let mut a = Rng::new(3);
+        let first = a.next_u64();
+        let threshold = (0.5f64 * u32::MAX as f64) as u32;
+        let expect = |half: u32| if half < threshold { 0.0 } else { 2.0 };
+        let mask = Rng::new(3).dropout_mask(2, 0.5);
+        assert_eq!(mask, vec![expect(first as u32), expect((first >> 32) as u32)]);
     }
 }
