@@ -188,6 +188,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut rows = Vec::new();
     let mut losses_by_config = Vec::new();
     let mut trained_epochs = Vec::new();
+    let (mut n_runs, mut n_reused, mut reused_seconds) = (0usize, 0usize, 0.0f64);
     let swap_pairs = match eval::SwapPairs::find(&dataset, &splits.test, SWAP.0, SWAP.1) {
         Ok(pairs) => Some(pairs),
         Err(err) => {
@@ -219,9 +220,12 @@ pub fn run(args: Args) -> Result<()> {
                     resume: false,
                     label: format!("{} s{seed}", tokens.name()),
                 };
+                n_runs += 1;
                 let result = match finished_run(&spec, epochs).filter(|_| args.reuse) {
                     Some(result) => {
                         eprintln!("reusing {}", spec.out.display());
+                        n_reused += 1;
+                        reused_seconds += result.seconds;
                         result
                     }
                     None => train_run(&spec)?,
@@ -347,12 +351,20 @@ pub fn run(args: Args) -> Result<()> {
         protocol,
         rows,
         notes: vec![
-            "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm, and the share of masked frames above 1 mm.".into(),
+            "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm.".into(),
             format!(
                 "Best validation epoch / epochs trained: {}.",
                 trained_epochs.join(", ")
             ),
-            format!("Total wall time {:.1} min.", started.elapsed().as_secs_f64() / 60.0),
+            if n_reused > 0 {
+                format!(
+                    "Total wall time {:.1} min; {n_reused} of {n_runs} runs were reused from earlier training (`--reuse`; their logged epochs took {:.1} min).",
+                    started.elapsed().as_secs_f64() / 60.0,
+                    reused_seconds / 60.0
+                )
+            } else {
+                format!("Total wall time {:.1} min.", started.elapsed().as_secs_f64() / 60.0)
+            },
         ],
     };
     let stem = format!("ablation{suffix}{}", if args.quick { "-quick" } else { "" });

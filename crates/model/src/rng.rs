@@ -85,7 +85,9 @@ mod tests {
         let mask = rng.dropout_mask(20_001, 0.1);
         let dropped = mask.iter().filter(|&&m| m == 0.0).count() as f64 / mask.len() as f64;
         assert!((dropped - 0.1).abs() < 0.01, "{dropped}");
-        assert!(mask.iter().all(|&m| m == 0.0 || (m - 1.0 / 0.9).abs() < 1e-6));
+        assert!(mask
+            .iter()
+            .all(|&m| m == 0.0 || (m - 1.0 / 0.9).abs() < 1e-6));
         // 20001 values take 10001 steps of the generator: the next draw is the 10002nd.
         let mut reference = Rng::new(7);
         for _ in 0..10_001 {
@@ -98,6 +100,9 @@ mod tests {
         let threshold = (0.5f64 * u32::MAX as f64) as u32;
         let expect = |half: u32| if half < threshold { 0.0 } else { 2.0 };
         let mask = Rng::new(3).dropout_mask(2, 0.5);
-        assert_eq!(mask, vec![expect(first as u32), expect((first >> 32) as u32)]);
+        assert_eq!(
+            mask,
+            vec![expect(first as u32), expect((first >> 32) as u32)]
+        );
     }
 }

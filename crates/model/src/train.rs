@@ -444,7 +444,10 @@ mod tests {
             let coeffs = Tensor::from_vec(g.map(|x| x as f32).to_vec(), 3, &device).unwrap();
             let loss = (var.as_tensor() * &coeffs).unwrap().sum_all().unwrap();
             adam.step(&loss.backward().unwrap(), t + 1).unwrap();
-            let (b1, b2) = (1.0 - 0.9f64.powi(t as i32 + 1), 1.0 - 0.999f64.powi(t as i32 + 1));
+            let (b1, b2) = (
+                1.0 - 0.9f64.powi(t as i32 + 1),
+                1.0 - 0.999f64.powi(t as i32 + 1),
+            );
             for i in 0..3 {
                 m[i] = 0.9 * m[i] + 0.1 * g[i];
                 v[i] = 0.999 * v[i] + 0.001 * g[i] * g[i];
