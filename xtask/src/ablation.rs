@@ -69,6 +69,7 @@ fn summarise(name: String, metrics: &[Metrics]) -> SummaryRow {
         loss: of(|m| m.paper_loss),
         rotation_deg: of(|m| m.rotation_error_deg),
         position_cm: of(|m| m.position_error_cm),
+        root_cm: of(|m| m.root_error_cm),
         l2q: of(|m| m.l2q),
         l2p: of(|m| m.l2p),
         npss: of(|m| m.npss),
@@ -351,7 +352,7 @@ pub fn run(args: Args) -> Result<()> {
         protocol,
         rows,
         notes: vec![
-            "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm.".into(),
+            "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Position: mean distance of global joint positions; Root: of the root (hips) position alone. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm.".into(),
             format!(
                 "Best validation epoch / epochs trained: {}.",
                 trained_epochs.join(", ")

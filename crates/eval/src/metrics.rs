@@ -158,6 +158,10 @@ pub struct Metrics {
     pub rotation_error_deg: f64,
     /// Mean distance between predicted and true global joint positions, centimetres.
     pub position_error_cm: f64,
+    /// Mean distance between predicted and true root positions, centimetres (the part of the
+    /// position error that the root's translation makes).
+    #[serde(default)]
+    pub root_error_cm: f64,
     /// LAFAN1 L2Q: per frame, the L2 norm over joints of global quaternion differences; mean.
     pub l2q: f64,
     /// LAFAN1 L2P: the same on normalised global positions.
@@ -213,6 +217,7 @@ pub fn evaluate(
         let mut loss = 0.0f64;
         let mut rot = 0.0f64;
         let mut pos = 0.0f64;
+        let mut root = 0.0f64;
         let mut l2q = 0.0f64;
         let mut l2p = 0.0f64;
         let mut true_quats: Vec<Vec<f32>> = Vec::with_capacity(n_masked);
@@ -228,6 +233,7 @@ pub fn evaluate(
                 let b = truth.local(frame, joint, n);
                 rot += geodesic_deg(a, b);
             }
+            root += (predicted.root_at(frame) - truth.root_at(frame)).length() as f64 * 100.0;
             let (true_rot, true_pos) = forward_kinematics(&skeleton, offsets, &truth, frame);
             let (pred_rot, pred_pos) = forward_kinematics(&skeleton, offsets, predicted, frame);
             let mut q_sq = 0.0f64;
@@ -267,6 +273,7 @@ pub fn evaluate(
         total.paper_loss += loss / (n_masked * n * 3) as f64;
         total.rotation_error_deg += rot / (n_masked * n) as f64;
         total.position_error_cm += pos / (n_masked * n) as f64;
+        total.root_error_cm += root / n_masked as f64;
         total.l2q += l2q / n_masked as f64;
         total.l2p += l2p / n_masked as f64;
         let (emd, weight) = npss_terms(&true_quats, &pred_quats);
@@ -278,6 +285,7 @@ pub fn evaluate(
     total.paper_loss /= count;
     total.rotation_error_deg /= count;
     total.position_error_cm /= count;
+    total.root_error_cm /= count;
     total.l2q /= count;
     total.l2p /= count;
     total.npss = if npss_weight > 0.0 {

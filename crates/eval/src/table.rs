@@ -57,6 +57,9 @@ pub struct SummaryRow {
     pub rotation_deg: MeanStd,
     /// Global position error, centimetres.
     pub position_cm: MeanStd,
+    /// Root position error, centimetres.
+    #[serde(default)]
+    pub root_cm: MeanStd,
     /// LAFAN1 L2Q.
     pub l2q: MeanStd,
     /// LAFAN1 L2P.
@@ -86,12 +89,12 @@ impl Summary {
     /// The table as Markdown (like the paper's Table 1, plus the other metrics).
     pub fn markdown(&self) -> String {
         let mut out = format!(
-            "Dataset `{}`; {}.\n\n| Design | Loss | Decrement with radius | Runtime (ms/seq) | Rotation (deg) | Position (cm) | L2Q | L2P | NPSS | Penetration (mm) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+            "Dataset `{}`; {}.\n\n| Design | Loss | Decrement with radius | Runtime (ms/seq) | Rotation (deg) | Position (cm) | Root (cm) | L2Q | L2P | NPSS | Penetration (mm) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
             self.dataset, self.protocol
         );
         for row in &self.rows {
             out.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
                 row.name,
                 row.loss.show(4),
                 row.decrement_pct
@@ -102,6 +105,7 @@ impl Summary {
                     .unwrap_or_else(|| "".into()),
                 row.rotation_deg.show(2),
                 row.position_cm.show(2),
+                row.root_cm.show(2),
                 row.l2q.show(3),
                 row.l2p.show(3),
                 row.npss.show(4),
@@ -118,11 +122,11 @@ impl Summary {
 
     /// The table as CSV (means and standard deviations in separate columns).
     pub fn csv(&self) -> String {
-        let mut out = String::from("name,loss_mean,loss_std,decrement_pct,runtime_ms,rotation_deg_mean,rotation_deg_std,position_cm_mean,position_cm_std,l2q_mean,l2q_std,l2p_mean,l2p_std,npss_mean,npss_std,penetration_mm_mean,train_minutes,n_seeds\n");
+        let mut out = String::from("name,loss_mean,loss_std,decrement_pct,runtime_ms,rotation_deg_mean,rotation_deg_std,position_cm_mean,position_cm_std,root_cm_mean,root_cm_std,l2q_mean,l2q_std,l2p_mean,l2p_std,npss_mean,npss_std,penetration_mm_mean,train_minutes,n_seeds\n");
         let opt = |v: Option<f64>| v.map(|v| format!("{v}")).unwrap_or_default();
         for row in &self.rows {
             out.push_str(&format!(
-                "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                "\"{}\",{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
                 row.name,
                 row.loss.mean,
                 row.loss.std,
@@ -132,6 +136,8 @@ impl Summary {
                 row.rotation_deg.std,
                 row.position_cm.mean,
                 row.position_cm.std,
+                row.root_cm.mean,
+                row.root_cm.std,
                 row.l2q.mean,
                 row.l2q.std,
                 row.l2p.mean,

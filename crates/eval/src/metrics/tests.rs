@@ -28,7 +28,7 @@ fn identical_motion_has_zero_error() {
     .unwrap();
     assert_eq!(m.paper_loss, 0.0);
     assert!(m.rotation_error_deg < 1e-2, "{}", m.rotation_error_deg);
-    assert!(m.position_error_cm < 1e-4);
+    assert!(m.position_error_cm < 1e-4 && m.root_error_cm < 1e-4);
     assert!(m.l2q < 1e-5 && m.l2p < 1e-5 && m.npss < 1e-6, "{m:?}");
     assert_eq!(m.penetration_mm, None);
 }
@@ -50,6 +50,7 @@ fn hand_made_errors_have_known_values() {
         "{}",
         m.position_error_cm
     );
+    assert!((m.root_error_cm - 1.0).abs() < 1e-3, "{}", m.root_error_cm);
     assert_eq!(m.paper_loss, 0.0);
     // Add 0.3 rad to the first Euler angle (yaw) of joint 2 (depth 2): a 0.3 rad geodesic error.
     let mut predictions = truths(&dataset, &windows);
