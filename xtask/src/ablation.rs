@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{bail, Result};
-use eval::{CurveSeries, MeanStd, Metrics, Motion, PositionStats, Summary, SummaryRow};
+use eval::{MeanStd, Metrics, Motion, PositionStats, Summary, SummaryRow};
 use tokens::{TokenConfig, TokenDesign};
 
 use crate::train::{load_dataset, make_splits, samples, train_run, ArchArgs, Protocol, RunSpec};
@@ -263,22 +263,11 @@ pub fn run(args: Args) -> Result<()> {
                     )?);
                 }
                 runtime.push(batch1_ms(&result.best, &test_samples[..1])?);
-                curves.push(CurveSeries {
-                    label: format!("S{seed} TRAIN"),
-                    points: result
-                        .history
-                        .iter()
-                        .map(|h| (h.epoch as f32, h.train_loss))
-                        .collect(),
-                });
-                curves.push(CurveSeries {
-                    label: format!("S{seed} VAL"),
-                    points: result
-                        .history
-                        .iter()
-                        .map(|h| (h.epoch as f32, h.val_loss))
-                        .collect(),
-                });
+                curves.extend(crate::train::loss_series(
+                    &result.history,
+                    &format!("S{seed} TRAIN"),
+                    &format!("S{seed} VAL"),
+                ));
             }
             eval::plot_loss_curves(
                 &out.join(format!("curves-{}{suffix}.png", tokens.name())),

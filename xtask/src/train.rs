@@ -365,22 +365,7 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
     if !best_dir.join(model::WEIGHTS_FILE).exists() {
         trainer.save(&best_dir)?;
     }
-    let series = vec![
-        eval::CurveSeries {
-            label: "TRAIN".into(),
-            points: history
-                .iter()
-                .map(|h| (h.epoch as f32, h.train_loss))
-                .collect(),
-        },
-        eval::CurveSeries {
-            label: "VALIDATION".into(),
-            points: history
-                .iter()
-                .map(|h| (h.epoch as f32, h.val_loss))
-                .collect(),
-        },
-    ];
+    let series = loss_series(&history, "TRAIN", "VALIDATION");
     eval::plot_loss_curves(
         &spec.out.join("curves.png"),
         &spec.label.to_uppercase(),
@@ -407,6 +392,22 @@ pub fn stopped_early(history: &[EpochLog], patience: usize) -> bool {
         (Some(best), Some(last)) => last.epoch - best.epoch >= patience,
         _ => false,
     }
+}
+
+/// The training and validation curves of a log, labelled.
+pub fn loss_series(
+    history: &[EpochLog],
+    train_label: &str,
+    val_label: &str,
+) -> Vec<eval::CurveSeries> {
+    let series = |label: &str, value: fn(&EpochLog) -> f32| eval::CurveSeries {
+        label: label.to_string(),
+        points: history.iter().map(|h| (h.epoch as f32, value(h))).collect(),
+    };
+    vec![
+        series(train_label, |h| h.train_loss),
+        series(val_label, |h| h.val_loss),
+    ]
 }
 
 fn write_log(path: &Path, history: &[EpochLog]) -> Result<()> {
