@@ -306,14 +306,37 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     let n = dataset.n_joints();
-    let baseline: Vec<Motion> = splits
-        .test
-        .iter()
-        .map(|&w| eval::slerp_baseline(&Motion::from_dataset(&dataset, w), n))
-        .collect();
-    let baseline_metrics =
-        eval::evaluate(&dataset, &splits.test, &baseline, &position_stats, meter)?;
-    rows.push(summarise("SLERP baseline".into(), &[baseline_metrics]));
+    type Interpolation = Box<dyn Fn(&Motion, usize) -> Motion>;
+    // The classical curves: SLERP (the paper's baseline), and what the encoder starts from and
+    // corrects (its base, with a zero-initialised output layer the untrained model exactly).
+    let (angle_share, root_share, cubic_label) = match args.arch.base.base() {
+        model::Base::Cubic {
+            angle_share,
+            root_share,
+        } => (
+            angle_share,
+            root_share,
+            "Cubic interpolation (the models' base)",
+        ),
+        model::Base::None => (0.5, 1.0, "Cubic interpolation"),
+    };
+    let baselines: [(&str, Interpolation); 3] = [
+        ("SLERP baseline", Box::new(eval::slerp_baseline)),
+        ("Linear interpolation", Box::new(eval::linear_baseline)),
+        (
+            cubic_label,
+            Box::new(move |m, n| eval::cubic_baseline(m, n, angle_share, root_share)),
+        ),
+    ];
+    for (name, interpolate) in baselines {
+        let predictions: Vec<Motion> = splits
+            .test
+            .iter()
+            .map(|&w| interpolate(&Motion::from_dataset(&dataset, w), n))
+            .collect();
+        let metrics = eval::evaluate(&dataset, &splits.test, &predictions, &position_stats, meter)?;
+        rows.push(summarise(name.into(), &[metrics]));
+    }
     let protocol = format!(
         "protocol {:?}{}, {} train / {} validation / {} test windows, {}, {n_seeds} seed(s), d_model {}, {} layers",
         args.protocol,
@@ -470,6 +493,11 @@ mod tests {
             d_ff: 32,
             batch_size: 8,
             patience: 20,
+            learning_rate: 1e-3,
+            base: crate::train::BaseArg::Cubic,
+            // The synthetic skeleton has no left-right pairs (the mirror is tested on real
+            // data in motion-data's tests).
+            mirror: false,
         }
     }
 
@@ -500,7 +528,11 @@ mod tests {
             "{md}"
         );
         let csv = std::fs::read_to_string(dir.path().join("results/ablation-full.csv")).unwrap();
-        assert_eq!(csv.lines().count(), 1 + 4 + 1);
+        assert_eq!(
+            csv.lines().count(),
+            1 + 4 + 3,
+            "header, 4 models, 3 baselines"
+        );
         assert!(dir
             .path()
             .join("results/curves-one-radius-full.png")

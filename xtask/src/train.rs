@@ -76,6 +76,39 @@ pub struct ArchArgs {
     /// The best-validation checkpoint is the one evaluated either way.
     #[arg(long, default_value_t = 20)]
     pub patience: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub learning_rate: f64,
+    /// What the encoder corrects: none, linear (straight lines between frames 9 and 30) or
+    /// cubic (the root's cubic Hermite curve through the observed velocities, half of it for the
+    /// angles).
+    #[arg(long, value_enum, default_value_t = BaseArg::Cubic)]
+    pub base: BaseArg,
+    /// Also train on the left-right mirror image of every training window (on or off).
+    #[arg(long, default_value = "on", value_parser = parse_on_off, action = clap::ArgAction::Set)]
+    pub mirror: bool,
+}
+
+/// The interpolation the encoder corrects (`--base`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BaseArg {
+    /// Predict the masked frames from scratch.
+    None,
+    /// Straight lines between frames 9 and 30.
+    Linear,
+    /// The default cubic curve ([`model::Base::paper_default`]).
+    Cubic,
+}
+
+impl BaseArg {
+    /// The model's setting.
+    pub fn base(self) -> model::Base {
+        match self {
+            BaseArg::None => model::Base::None,
+            BaseArg::Linear => model::Base::linear(),
+            BaseArg::Cubic => model::Base::paper_default(),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -247,7 +280,28 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
         .iter()
         .map(|j| j.name.clone())
         .collect();
-    let train = samples(dataset, &spec.splits.train);
+    // Mirror augmentation: the left-right mirror image of every training window is a second
+    // training window (motion_data::mirror_window; exact for these symmetric characters).
+    let mirrored: Vec<(Vec<f32>, Vec<f32>)> = if spec.arch.mirror {
+        let map = motion_data::mirror_map(&dataset.manifest.joints)
+            .context("mirror augmentation (train without it with --mirror off)")?;
+        spec.splits
+            .train
+            .iter()
+            .map(|&w| {
+                motion_data::mirror_window(dataset.window_euler(w), dataset.window_root(w), &map)
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let mut train = samples(dataset, &spec.splits.train);
+    for ((euler, root), &w) in mirrored.iter().zip(&spec.splits.train) {
+        let mut sample = Sample::from_dataset(dataset, w);
+        sample.euler = euler;
+        sample.root = root;
+        train.push(sample);
+    }
     let val = samples(dataset, &spec.splits.val);
     let last_dir = spec.out.join("last");
     let best_dir = spec.out.join("best");
@@ -273,6 +327,7 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
                 n_layers: spec.arch.layers,
                 n_heads: spec.arch.heads,
                 d_ff: spec.arch.d_ff,
+                base: spec.arch.base.base(),
                 ..Config::paper(spec.tokens, dataset.n_joints())
             },
             normalisation,
@@ -304,7 +359,8 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
         let train_config = TrainConfig {
             seed: spec.seed,
             batch_size: spec.arch.batch_size,
-            ..TrainConfig::default()
+            learning_rate: spec.arch.learning_rate,
+            zero_head: true,
         };
         Trainer::new(config, train_config, &device)?
     };

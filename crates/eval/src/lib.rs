@@ -28,8 +28,8 @@ mod synthetic;
 mod table;
 
 pub use metrics::{
-    evaluate, forward_kinematics, slerp_baseline, Metrics, Motion, PenetrationMeter, PositionStats,
-    Skeleton,
+    cubic_baseline, evaluate, forward_kinematics, linear_baseline, slerp_baseline, Metrics, Motion,
+    PenetrationMeter, PositionStats, Skeleton,
 };
 pub use plot::{plot_loss_curves, CurveSeries};
 pub use swap::{arm_elevation_deg, SwapMeasure, SwapPairs, SwapReport, SwapRow};

@@ -386,6 +386,68 @@ pub fn slerp_baseline(truth: &Motion, n_joints: usize) -> Motion {
     out
 }
 
+/// The model's starting point: every Euler angle and the root interpolated linearly between
+/// frames 9 and 30 (what the encoder's residual is added to); observed frames are copied.
+pub fn linear_baseline(truth: &Motion, n_joints: usize) -> Motion {
+    let mut out = truth.clone();
+    let span = (AFTER - BEFORE) as f32;
+    let width = n_joints * 3;
+    for frame in masked_frames() {
+        let t = (frame - BEFORE) as f32 / span;
+        for i in 0..width {
+            let a = truth.euler[BEFORE * width + i];
+            let b = truth.euler[AFTER * width + i];
+            out.euler[frame * width + i] = a + (b - a) * t;
+        }
+        for i in 0..3 {
+            let a = truth.root[BEFORE * 3 + i];
+            let b = truth.root[AFTER * 3 + i];
+            out.root[frame * 3 + i] = a + (b - a) * t;
+        }
+    }
+    out
+}
+
+/// Cubic Hermite interpolation between frames 9 and 30 with the end velocities of the observed
+/// motion (frames 8 to 9 and 30 to 31), so the curve leaves and joins the motion at its own
+/// speed; `angle_share` and `root_share` blend the Euler angles and the root between the straight
+/// line (0) and the cubic (1). The encoder's default base is `(0.5, 1.0)` (model::Base).
+pub fn cubic_baseline(
+    truth: &Motion,
+    n_joints: usize,
+    angle_share: f32,
+    root_share: f32,
+) -> Motion {
+    let mut out = truth.clone();
+    let span = (AFTER - BEFORE) as f32;
+    let curve = |values: &[f32], width: usize, i: usize, t: f32| {
+        let p0 = values[BEFORE * width + i];
+        let p1 = values[AFTER * width + i];
+        // Velocities per frame, scaled to the unit interval of the gap.
+        let m0 = (p0 - values[(BEFORE - 1) * width + i]) * span;
+        let m1 = (values[(AFTER + 1) * width + i] - p1) * span;
+        let (t2, t3) = (t * t, t * t * t);
+        let cubic = (2.0 * t3 - 3.0 * t2 + 1.0) * p0
+            + (t3 - 2.0 * t2 + t) * m0
+            + (-2.0 * t3 + 3.0 * t2) * p1
+            + (t3 - t2) * m1;
+        (cubic, p0 + (p1 - p0) * t)
+    };
+    let width = n_joints * 3;
+    for frame in masked_frames() {
+        let t = (frame - BEFORE) as f32 / span;
+        for i in 0..width {
+            let (cubic, linear) = curve(&truth.euler, width, i, t);
+            out.euler[frame * width + i] = linear + angle_share * (cubic - linear);
+        }
+        for i in 0..3 {
+            let (cubic, linear) = curve(&truth.root, 3, i, t);
+            out.root[frame * 3 + i] = linear + root_share * (cubic - linear);
+        }
+    }
+    out
+}
+
 /// The YXZ Euler angles of `q` nearest (L1) to `reference`, over both solutions and 2π shifts.
 fn euler_near(q: Quat, reference: [f32; 3]) -> [f32; 3] {
     use std::f32::consts::{PI, TAU};

@@ -37,14 +37,95 @@ pub struct Config {
     /// Layer-norm epsilon.
     #[serde(default = "default_eps")]
     pub layer_norm_eps: f64,
-    /// Predict the masked frames as a correction on top of the linear interpolation (in
-    /// normalised values) between the observed frames 9 and 30, instead of from scratch.
-    #[serde(default = "default_residual")]
-    pub interpolation_residual: bool,
+    /// What the encoder's output is added to on the masked frames (an interpolation of the
+    /// observed frames around the gap, or nothing).
+    #[serde(default = "Base::linear")]
+    pub base: Base,
 }
 
-fn default_residual() -> bool {
-    true
+/// The interpolation of the observed frames that the encoder corrects: its output on a masked
+/// frame is added to this curve (in normalised values; both curves are affine, so normalising
+/// commutes with them).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Base {
+    /// Nothing: the masked frames are predicted from scratch.
+    None,
+    /// A cubic Hermite curve between frames 9 and 30 whose end velocities are those of the
+    /// observed motion (frames 8 to 9 and 30 to 31). `angle_share` blends the joint angles
+    /// between the straight line (0) and the cubic (1); the root follows the cubic.
+    Cubic {
+        /// Weight of the cubic for the Euler angles (0: linear, 1: cubic).
+        angle_share: f32,
+        /// Weight of the cubic for the root translation.
+        root_share: f32,
+    },
+}
+
+impl Base {
+    /// Straight lines between frames 9 and 30 (the base of checkpoints written before `base`).
+    pub fn linear() -> Base {
+        Base::Cubic {
+            angle_share: 0.0,
+            root_share: 0.0,
+        }
+    }
+
+    /// The default: the cubic for the root, half of it for the angles. Chosen on the training
+    /// windows of `data/cmu/morph` as a fixed interpolation (depth-weighted L1 of the angles
+    /// 0.0276 linear, 0.0288 cubic, 0.0254 half; root error 3.71 cm linear, 2.42 cm cubic;
+    /// docs/DECISIONS.md).
+    pub fn paper_default() -> Base {
+        Base::Cubic {
+            angle_share: 0.5,
+            root_share: 1.0,
+        }
+    }
+
+    /// Per masked frame and value, the weights of frames 8, 9, 30 and 31: `[4][40 * D]`.
+    fn weights(self, n_values: usize) -> Option<[Vec<f32>; 4]> {
+        let Base::Cubic {
+            angle_share,
+            root_share,
+        } = self
+        else {
+            return None;
+        };
+        let span = (tokens::END_MASKED - tokens::LAST_OBSERVED) as f32;
+        let mut w: [Vec<f32>; 4] = Default::default();
+        for frame in 0..WINDOW {
+            let t = if tokens::is_masked(frame) {
+                (frame - tokens::LAST_OBSERVED) as f32 / span
+            } else {
+                0.0
+            };
+            // Hermite basis with velocities m0 = span (p9 - p8), m1 = span (p31 - p30).
+            let (t2, t3) = (t * t, t * t * t);
+            let (h00, h10, h01, h11) = (
+                2.0 * t3 - 3.0 * t2 + 1.0,
+                t3 - 2.0 * t2 + t,
+                -2.0 * t3 + 3.0 * t2,
+                t3 - t2,
+            );
+            let cubic = [-span * h10, h00 + span * h10, h01 - span * h11, span * h11];
+            let linear = [0.0, 1.0 - t, t, 0.0];
+            for value in 0..n_values {
+                let share = if value + 3 >= n_values {
+                    root_share
+                } else {
+                    angle_share
+                };
+                for k in 0..4 {
+                    w[k].push(if tokens::is_masked(frame) {
+                        linear[k] + share * (cubic[k] - linear[k])
+                    } else {
+                        0.0
+                    });
+                }
+            }
+        }
+        Some(w)
+    }
 }
 
 fn default_d_model() -> usize {
@@ -78,7 +159,7 @@ impl Config {
             d_ff: default_d_ff(),
             dropout: default_dropout(),
             layer_norm_eps: default_eps(),
-            interpolation_residual: default_residual(),
+            base: Base::paper_default(),
         }
     }
 
@@ -296,8 +377,8 @@ pub struct Encoder {
     mask_embedding: Tensor,
     /// `[40, 1]`: 1 for masked frames.
     mask_indicator: Tensor,
-    /// `[40, 1]`: for masked frame t, `(t - 9) / 21`; 0 elsewhere.
-    interpolation_ramp: Tensor,
+    /// `[40, D]` weights of frames 8, 9, 30 and 31 in the base curve (absent without a base).
+    base_weights: Option<[Tensor; 4]>,
     layers: Vec<EncoderLayer>,
     head: Linear,
 }
@@ -340,20 +421,14 @@ impl Encoder {
             morph_position_embedding,
             mask_embedding: vb.get((1, d), "mask_embedding")?,
             mask_indicator: Tensor::from_vec(mask, (WINDOW, 1), vb.device())?,
-            interpolation_ramp: Tensor::from_vec(
-                (0..WINDOW)
-                    .map(|f| {
-                        if tokens::is_masked(f) {
-                            (f - tokens::LAST_OBSERVED) as f32
-                                / (tokens::END_MASKED - tokens::LAST_OBSERVED) as f32
-                        } else {
-                            0.0
-                        }
-                    })
-                    .collect::<Vec<f32>>(),
-                (WINDOW, 1),
-                vb.device(),
-            )?,
+            base_weights: match cfg.base.weights(cfg.n_outputs()) {
+                Some(w) => {
+                    let d_out = cfg.n_outputs();
+                    let [a, b, c, e] = w.map(|v| Tensor::from_vec(v, (WINDOW, d_out), vb.device()));
+                    Some([a?, b?, c?, e?])
+                }
+                None => None,
+            },
             layers,
             head: Linear::new(d, cfg.n_outputs(), vb.pp("head"))?,
         })
@@ -423,17 +498,29 @@ impl Encoder {
             .head
             .forward(&frames_out.reshape((b * WINDOW, d))?)?
             .reshape((b, WINDOW, self.cfg.n_outputs()))?;
-        if !self.cfg.interpolation_residual {
+        let Some(weights) = &self.base_weights else {
             return Ok(out);
-        }
-        // The interpolation uses only the observed frames 9 and 30 of the input.
+        };
+        // The base uses only the observed frames 8, 9, 30 and 31 of the input.
         let values = batch.frames.narrow(2, 0, self.cfg.n_outputs())?;
-        let before = values.narrow(1, tokens::LAST_OBSERVED, 1)?;
-        let after = values.narrow(1, tokens::END_MASKED, 1)?;
-        let base = before
-            .broadcast_mul(&self.mask_indicator)?
-            .broadcast_add(&(after - &before)?.broadcast_mul(&self.interpolation_ramp)?)?;
-        out + base
+        let frames = [
+            tokens::LAST_OBSERVED - 1,
+            tokens::LAST_OBSERVED,
+            tokens::END_MASKED,
+            tokens::END_MASKED + 1,
+        ];
+        let mut base: Option<Tensor> = None;
+        for (frame, weight) in frames.into_iter().zip(weights) {
+            let term = values.narrow(1, frame, 1)?.broadcast_mul(weight)?;
+            base = Some(match base {
+                Some(sum) => (sum + term)?,
+                None => term,
+            });
+        }
+        match base {
+            Some(base) => out + base,
+            None => Ok(out),
+        }
     }
 }
 

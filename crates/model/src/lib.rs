@@ -36,7 +36,7 @@ use std::path::PathBuf;
 pub use checkpoint::{
     CheckpointConfig, Model, MorphologyRange, Prediction, CONFIG_FILE, WEIGHTS_FILE,
 };
-pub use encoder::{loss_weight_tensor, masked_l1, BatchTensors, Config, Encoder, Mode};
+pub use encoder::{loss_weight_tensor, masked_l1, Base, BatchTensors, Config, Encoder, Mode};
 pub use rng::Rng;
 pub use train::{EpochLog, TrainConfig, Trainer, TrainerState, OPTIMIZER_FILE, TRAINER_FILE};
 

@@ -60,12 +60,91 @@ fn checkpoint_config(tokens: TokenConfig, samples: &[Sample]) -> CheckpointConfi
 }
 
 fn trainer(tokens: TokenConfig, samples: &[Sample], seed: u64) -> Trainer {
+    // A random output layer, so that untrained predictions depend on every input.
     let train = TrainConfig {
         seed,
         batch_size: 4,
+        zero_head: false,
         ..TrainConfig::default()
     };
     Trainer::new(checkpoint_config(tokens, samples), train, &Device::Cpu).unwrap()
+}
+
+/// The cubic Hermite curve (end velocities from frames 8 to 9 and 30 to 31) blended with the
+/// straight line by `share`, on raw values: what a base should produce, written independently.
+fn expected_base(values: &[f32], width: usize, i: usize, frame: usize, share: f32) -> f32 {
+    let span = 21.0f32;
+    let t = (frame - 9) as f32 / span;
+    let (p0, p1) = (values[9 * width + i], values[30 * width + i]);
+    let m0 = (p0 - values[8 * width + i]) * span;
+    let m1 = (values[31 * width + i] - p1) * span;
+    let cubic = (2.0 * t.powi(3) - 3.0 * t * t + 1.0) * p0
+        + (t.powi(3) - 2.0 * t * t + t) * m0
+        + (-2.0 * t.powi(3) + 3.0 * t * t) * p1
+        + (t.powi(3) - t * t) * m1;
+    let linear = p0 + (p1 - p0) * t;
+    linear + share * (cubic - linear)
+}
+
+#[test]
+fn a_zero_head_starts_exactly_at_its_base_curve() {
+    let data = owned(3);
+    let samples = samples(&data);
+    let tokens = TokenConfig {
+        design: TokenDesign::Bone,
+        radius: true,
+    };
+    let bases = [
+        (Base::linear(), 0.0, 0.0),
+        (Base::paper_default(), 0.5, 1.0),
+        (
+            Base::Cubic {
+                angle_share: 1.0,
+                root_share: 1.0,
+            },
+            1.0,
+            1.0,
+        ),
+    ];
+    let mut curves = Vec::new();
+    for (base, angle_share, root_share) in bases {
+        let mut config = checkpoint_config(tokens, &samples);
+        config.model.base = base;
+        let train = TrainConfig {
+            batch_size: 4,
+            zero_head: true,
+            ..TrainConfig::default()
+        };
+        let model = Trainer::new(config, train, &Device::Cpu)
+            .unwrap()
+            .to_model()
+            .unwrap();
+        let predictions = model.predict(&samples).unwrap();
+        for (p, s) in predictions.iter().zip(&samples) {
+            for frame in tokens::FIRST_MASKED..tokens::END_MASKED {
+                for i in 0..J * 3 {
+                    let want = expected_base(s.euler, J * 3, i, frame, angle_share);
+                    let got = p.euler[frame * J * 3 + i];
+                    assert!(
+                        (got - want).abs() < 1e-4,
+                        "{base:?} frame {frame} angle {i}: {got} vs {want}"
+                    );
+                }
+                for i in 0..3 {
+                    let want = expected_base(s.root, 3, i, frame, root_share);
+                    let got = p.root[frame * 3 + i];
+                    assert!(
+                        (got - want).abs() < 1e-4,
+                        "{base:?} frame {frame} root {i}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+        curves.push(predictions[0].euler.clone());
+    }
+    // The three bases are different curves on this motion.
+    assert_ne!(curves[0], curves[1]);
+    assert_ne!(curves[1], curves[2]);
 }
 
 #[test]

@@ -31,6 +31,11 @@ pub struct TrainConfig {
     pub batch_size: usize,
     /// Seed of initialisation, shuffling and dropout.
     pub seed: u64,
+    /// Start the output layer at zero, so that the untrained model predicts exactly its
+    /// interpolation base and training only adds corrections (off in checkpoints written before
+    /// this setting existed).
+    #[serde(default)]
+    pub zero_head: bool,
 }
 
 impl Default for TrainConfig {
@@ -39,6 +44,7 @@ impl Default for TrainConfig {
             learning_rate: 1e-3,
             batch_size: 32,
             seed: 0,
+            zero_head: true,
         }
     }
 }
@@ -210,7 +216,12 @@ impl Trainer {
         let mut rng = Rng::new(train.seed);
         let vars = sorted_vars(&varmap);
         for (name, var) in &vars {
-            var.set(&initial_value(name, var.as_tensor(), &mut rng)?)?;
+            var.set(&initial_value(
+                name,
+                var.as_tensor(),
+                train.zero_head,
+                &mut rng,
+            )?)?;
         }
         let adam = Adam::new(vars, train.learning_rate)?;
         let weights = loss_weight_tensor(
@@ -406,12 +417,18 @@ fn sorted_vars(varmap: &VarMap) -> Vec<(String, Var)> {
 }
 
 /// Initial values: layer-norm scales 1 and shifts 0, biases 0, embeddings N(0, 0.02), matrices
-/// Xavier-uniform. Drawn in name order from the seeded generator.
-fn initial_value(name: &str, like: &Tensor, rng: &mut Rng) -> candle_core::Result<Tensor> {
+/// Xavier-uniform (the output layer's zero with `zero_head`; its draws are still taken, so the
+/// other weights do not depend on the setting). Drawn in name order from the seeded generator.
+fn initial_value(
+    name: &str,
+    like: &Tensor,
+    zero_head: bool,
+    rng: &mut Rng,
+) -> candle_core::Result<Tensor> {
     let dims = like.dims().to_vec();
     let n = like.elem_count();
     let is_norm = name.contains(".norm");
-    let values: Vec<f32> = if is_norm && name.ends_with(".weight") {
+    let mut values: Vec<f32> = if is_norm && name.ends_with(".weight") {
         vec![1.0; n]
     } else if name.ends_with(".bias") {
         vec![0.0; n]
@@ -425,6 +442,9 @@ fn initial_value(name: &str, like: &Tensor, rng: &mut Rng) -> candle_core::Resul
         let bound = (6.0 / (fan_in + fan_out) as f32).sqrt();
         (0..n).map(|_| rng.uniform(-bound, bound)).collect()
     };
+    if zero_head && name.starts_with("head.") {
+        values.fill(0.0);
+    }
     Tensor::from_vec(values, dims, like.device())
 }
 

@@ -425,3 +425,69 @@ fn characters_with_other_joint_names_are_canonicalised_through_a_mapping() {
         "{message}"
     );
 }
+
+#[test]
+fn mirrored_windows_pose_the_mirror_image_of_the_body() {
+    // A real take on a real character: the mirrored Euler angles and root, posed by forward
+    // kinematics on the same skeleton, put every joint at the mirror image (x -> -x) of its
+    // opposite-side joint. This holds only if the rest frames are world-aligned and the
+    // character is left-right symmetric, which is what mirror augmentation relies on.
+    let average = character("average");
+    let take = mocap_dir().join("005_02.bvh.gz");
+    let bvh = Bvh::read(&take).unwrap();
+    let hulls = BodyHulls::new(&average, &CollisionConfig::default());
+    let (plain, _, _, _) = process_take(
+        &bvh,
+        &take,
+        &JointMap::cmu(),
+        &average,
+        &hulls,
+        &BuildConfig::default(),
+    )
+    .unwrap();
+    let skeleton = &average.skeleton;
+    let n = skeleton.len();
+    let map = mirror_map(&joint_infos(skeleton)).unwrap();
+    assert!(map.iter().enumerate().any(|(j, &m)| m != j));
+    let euler: Vec<f32> = to_euler_unwrapped(&plain)
+        .iter()
+        .flat_map(|frame| frame.iter().flat_map(|e| *e))
+        .collect();
+    let root: Vec<f32> = plain
+        .root_positions
+        .iter()
+        .flat_map(|p| p.to_array())
+        .collect();
+    let (m_euler, m_root) = mirror_window(&euler, &root, &map);
+    let flip = Vec3::new(-1.0, 1.0, 1.0);
+    let mut worst = 0.0f32;
+    let mut moved = 0.0f32;
+    for f in (0..plain.n_frames()).step_by(7) {
+        let pose = |e: &[f32]| -> Vec<Quat> {
+            (0..n)
+                .map(|j| {
+                    from_euler([
+                        e[(f * n + j) * 3],
+                        e[(f * n + j) * 3 + 1],
+                        e[(f * n + j) * 3 + 2],
+                    ])
+                })
+                .collect()
+        };
+        let at = |r: &[f32]| Vec3::new(r[f * 3], r[f * 3 + 1], r[f * 3 + 2]);
+        let (_, original) = forward_kinematics(skeleton, &pose(&euler), at(&root));
+        let (_, mirrored) = forward_kinematics(skeleton, &pose(&m_euler), at(&m_root));
+        for j in 0..n {
+            worst = worst.max((mirrored[j] - original[map[j]] * flip).length());
+            moved = moved.max((mirrored[j] - original[j]).length());
+        }
+    }
+    assert!(
+        worst < 0.005,
+        "mirrored joints {worst} m from the mirror image"
+    );
+    assert!(
+        moved > 0.05,
+        "the mirror image should differ from the motion"
+    );
+}

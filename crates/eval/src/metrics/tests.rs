@@ -184,3 +184,60 @@ fn tables_and_plots_are_written() {
     plot_loss_curves(&png, "LOSS", &series).unwrap();
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
 }
+
+#[test]
+fn linear_and_cubic_baselines_follow_their_curves() {
+    let n = 2;
+    let width = n * 3;
+    // Values moving at constant speed: both curves reproduce them exactly.
+    let steady = Motion {
+        euler: (0..WINDOW * width)
+            .map(|i| 0.01 * (i / width) as f32 * (1 + i % width) as f32)
+            .collect(),
+        root: (0..WINDOW * 3)
+            .map(|i| 0.03 * (i / 3) as f32 - 0.2 * (i % 3) as f32)
+            .collect(),
+    };
+    for curve in [
+        linear_baseline(&steady, n),
+        cubic_baseline(&steady, n, 0.5, 1.0),
+        cubic_baseline(&steady, n, 1.0, 1.0),
+    ] {
+        for (a, b) in curve.euler.iter().zip(&steady.euler) {
+            assert!((a - b).abs() < 1e-5);
+        }
+        for (a, b) in curve.root.iter().zip(&steady.root) {
+            assert!((a - b).abs() < 1e-5);
+        }
+    }
+    // Accelerating values (a parabola in time): the cubic, which knows the end velocities, is
+    // closer than the straight line; share 0 is the straight line; observed frames are copied.
+    let parabola = |scale: f32, len: usize, w: usize| -> Vec<f32> {
+        (0..len)
+            .map(|i| scale * ((i / w) as f32 / 10.0).powi(2) * (1 + i % w) as f32)
+            .collect()
+    };
+    let accelerating = Motion {
+        euler: parabola(0.3, WINDOW * width, width),
+        root: parabola(0.5, WINDOW * 3, 3),
+    };
+    let error = |m: &Motion| -> f32 {
+        m.root
+            .iter()
+            .zip(&accelerating.root)
+            .chain(m.euler.iter().zip(&accelerating.euler))
+            .map(|(a, b)| (a - b).abs())
+            .sum()
+    };
+    let linear = linear_baseline(&accelerating, n);
+    let cubic = cubic_baseline(&accelerating, n, 1.0, 1.0);
+    assert!(
+        error(&cubic) < 0.2 * error(&linear),
+        "{} vs {}",
+        error(&cubic),
+        error(&linear)
+    );
+    assert_eq!(cubic_baseline(&accelerating, n, 0.0, 0.0), linear);
+    assert_eq!(cubic.euler[..10 * width], accelerating.euler[..10 * width]);
+    assert_eq!(cubic.root[30 * 3..], accelerating.root[30 * 3..]);
+}
