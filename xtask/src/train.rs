@@ -96,7 +96,7 @@ pub enum BaseArg {
     None,
     /// Straight lines between frames 9 and 30.
     Linear,
-    /// The default cubic curve ([`model::Base::paper_default`]).
+    /// The default cubic curve ([`model::Base::cubic_default`]).
     Cubic,
 }
 
@@ -106,7 +106,7 @@ impl BaseArg {
         match self {
             BaseArg::None => model::Base::None,
             BaseArg::Linear => model::Base::linear(),
-            BaseArg::Cubic => model::Base::paper_default(),
+            BaseArg::Cubic => model::Base::cubic_default(),
         }
     }
 }

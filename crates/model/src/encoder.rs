@@ -71,11 +71,11 @@ impl Base {
         }
     }
 
-    /// The default: the cubic for the root, half of it for the angles. Chosen on the training
-    /// windows of `data/cmu/morph` as a fixed interpolation (depth-weighted L1 of the angles
-    /// 0.0276 linear, 0.0288 cubic, 0.0254 half; root error 3.71 cm linear, 2.42 cm cubic;
-    /// docs/DECISIONS.md).
-    pub fn paper_default() -> Base {
+    /// Our default (the paper does not describe a base): the cubic for the root, half
+    /// of it for the angles. Chosen on the training windows of `data/cmu/morph` as a fixed
+    /// interpolation (depth-weighted L1 of the angles 0.0276 linear, 0.0288 cubic, 0.0254 half;
+    /// root error 3.71 cm linear, 2.42 cm cubic; docs/DECISIONS.md).
+    pub fn cubic_default() -> Base {
         Base::Cubic {
             angle_share: 0.5,
             root_share: 1.0,
@@ -148,7 +148,8 @@ fn default_eps() -> f64 {
 }
 
 impl Config {
-    /// The paper's defaults (3 layers, 256 wide, 8 heads, feed-forward 1024, dropout 0.1).
+    /// The paper's defaults (3 layers, 256 wide, 8 heads, feed-forward 1024, dropout 0.1), with
+    /// our cubic base ([`Base::cubic_default`]).
     pub fn paper(tokens: TokenConfig, n_joints: usize) -> Config {
         Config {
             tokens,
@@ -159,7 +160,7 @@ impl Config {
             d_ff: default_d_ff(),
             dropout: default_dropout(),
             layer_norm_eps: default_eps(),
-            base: Base::paper_default(),
+            base: Base::cubic_default(),
         }
     }
 

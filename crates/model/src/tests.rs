@@ -96,7 +96,7 @@ fn a_zero_head_starts_exactly_at_its_base_curve() {
     };
     let bases = [
         (Base::linear(), 0.0, 0.0),
-        (Base::paper_default(), 0.5, 1.0),
+        (Base::cubic_default(), 0.5, 1.0),
         (
             Base::Cubic {
                 angle_share: 1.0,
