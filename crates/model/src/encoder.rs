@@ -510,18 +510,16 @@ impl Encoder {
             tokens::END_MASKED,
             tokens::END_MASKED + 1,
         ];
-        let mut base: Option<Tensor> = None;
-        for (frame, weight) in frames.into_iter().zip(weights) {
-            let term = values.narrow(1, frame, 1)?.broadcast_mul(weight)?;
-            base = Some(match base {
-                Some(sum) => (sum + term)?,
-                None => term,
-            });
-        }
-        match base {
-            Some(base) => out + base,
-            None => Ok(out),
-        }
+        // Summed first, then added (the order the committed tables were computed in).
+        let terms = frames
+            .into_iter()
+            .zip(weights)
+            .map(|(frame, weight)| values.narrow(1, frame, 1)?.broadcast_mul(weight))
+            .collect::<Result<Vec<_>>>()?;
+        let base = terms[1..]
+            .iter()
+            .try_fold(terms[0].clone(), |sum, term| sum + term)?;
+        out + base
     }
 }
 
