@@ -214,6 +214,18 @@ pub struct BatchTensors {
 }
 
 impl BatchTensors {
+    /// Sequences `start..start + len` (views, no copy).
+    pub fn narrow(&self, start: usize, len: usize) -> Result<BatchTensors> {
+        Ok(BatchTensors {
+            frames: self.frames.narrow(0, start, len)?,
+            morph: match &self.morph {
+                Some(morph) => Some(morph.narrow(0, start, len)?),
+                None => None,
+            },
+            targets: self.targets.narrow(0, start, len)?,
+        })
+    }
+
     /// Copies a token batch into tensors.
     pub fn new(batch: &TokenBatch, device: &Device) -> Result<BatchTensors> {
         let b = batch.batch_size;
@@ -296,8 +308,9 @@ impl LayerNorm {
         })
     }
 
-    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        crate::ops::layer_norm(xs, &self.weight, &self.bias, self.eps as f32)
+    /// `norm(xs + residual)`, the residual add fused into the normalisation.
+    fn forward_residual(&self, xs: &Tensor, residual: &Tensor) -> Result<Tensor> {
+        crate::ops::add_layer_norm(xs, residual, &self.weight, &self.bias, self.eps as f32)
     }
 }
 
@@ -358,12 +371,12 @@ impl EncoderLayer {
     fn forward(&self, xs: &Tensor, b: usize, t: usize, mode: &mut Mode) -> Result<Tensor> {
         let attended = self.attention.forward(xs, b, t, mode)?;
         let attended = mode.dropout(&attended, self.dropout)?;
-        let xs = self.norm1.forward(&(xs + attended)?)?;
+        let xs = self.norm1.forward_residual(xs, &attended)?;
         let hidden = self.linear1.forward_relu(&xs)?;
         let hidden = mode.dropout(&hidden, self.dropout)?;
         let hidden = self.linear2.forward(&hidden)?;
         let hidden = mode.dropout(&hidden, self.dropout)?;
-        self.norm2.forward(&(xs + hidden)?)
+        self.norm2.forward_residual(&xs, &hidden)
     }
 }
 
@@ -461,7 +474,39 @@ impl Encoder {
     }
 
     /// Predicts normalised frame values `[B, 40, D]` for every frame.
-    pub fn forward(&self, batch: &BatchTensors, mut mode: Mode) -> Result<Tensor> {
+    ///
+    /// In inference on the CPU a batch is split into one shard per thread, each run with serial
+    /// kernels (no synchronisation inside a shard); training runs the whole batch, with kernels
+    /// that spread over the threads.
+    pub fn forward(&self, batch: &BatchTensors, mode: Mode) -> Result<Tensor> {
+        if let Mode::Predict = mode {
+            let shards = crate::ops::batch_shards(batch.frames.dim(0)?, batch.frames.device());
+            if shards.len() > 1 {
+                return self.predict_in_shards(batch, &shards);
+            }
+        }
+        self.forward_whole(batch, mode)
+    }
+
+    /// Inference on `(start, len)` shards of the batch in parallel, each with serial kernels;
+    /// the outputs are concatenated in order.
+    pub fn predict_in_shards(
+        &self,
+        batch: &BatchTensors,
+        shards: &[(usize, usize)],
+    ) -> Result<Tensor> {
+        use rayon::prelude::*;
+        let outputs = shards
+            .par_iter()
+            .map(|&(start, len)| {
+                let shard = batch.narrow(start, len)?;
+                crate::ops::serially(|| self.forward_whole(&shard, Mode::Predict))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Tensor::cat(&outputs, 0)
+    }
+
+    fn forward_whole(&self, batch: &BatchTensors, mut mode: Mode) -> Result<Tensor> {
         let (b, _, frame_width) = batch.frames.dims3()?;
         let d = self.cfg.d_model;
         let frame_add = self

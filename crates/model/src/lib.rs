@@ -29,6 +29,7 @@ mod checkpoint;
 mod encoder;
 pub mod ops;
 mod rng;
+mod simd;
 mod train;
 
 use std::path::PathBuf;
@@ -75,3 +76,26 @@ pub enum Error {
 
 #[cfg(test)]
 mod tests;
+
+/// Asks the C allocator to keep freed memory in the process (glibc only; a no-op elsewhere).
+///
+/// Each forward pass allocates and frees buffers of several megabytes. By default glibc hands
+/// such buffers back to the kernel (`munmap`, or trimming the heap), and the next pass pays a page
+/// fault for every 4 KiB it touches again: about a tenth of the time of an inference batch of 64
+/// here. Binaries that run the model call this once at start (the xtask commands do); it raises
+/// the mmap threshold to its maximum (32 MiB) and turns trimming off.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        extern "C" {
+            fn mallopt(param: std::ffi::c_int, value: std::ffi::c_int) -> std::ffi::c_int;
+        }
+        const M_TRIM_THRESHOLD: std::ffi::c_int = -1;
+        const M_MMAP_THRESHOLD: std::ffi::c_int = -3;
+        // Safety: mallopt only changes allocator parameters; both values are in range.
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 32 << 20);
+            mallopt(M_TRIM_THRESHOLD, std::ffi::c_int::MAX);
+        }
+    }
+}

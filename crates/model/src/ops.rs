@@ -18,6 +18,45 @@ use rayon::prelude::*;
 const CHUNK_ROWS: usize = 32;
 const PARALLEL_MIN: usize = 1 << 17;
 
+thread_local! {
+    /// Set on threads that already run one shard of a data-parallel batch: kernels stay serial.
+    static SERIAL: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f` with every kernel on this thread serial (for one shard of a batch split over threads).
+pub(crate) fn serially<R>(f: impl FnOnce() -> R) -> R {
+    let before = SERIAL.with(|s| s.replace(true));
+    let out = f();
+    SERIAL.with(|s| s.set(before));
+    out
+}
+
+/// `(start, len)` shards of a batch of `batch` sequences, one per thread (a single shard when
+/// the batch, the device or the thread count does not allow more).
+pub(crate) fn batch_shards(batch: usize, device: &candle_core::Device) -> Vec<(usize, usize)> {
+    let shards = if device.is_cpu() && may_parallelise() {
+        num_threads().min(batch).max(1)
+    } else {
+        1
+    };
+    (0..shards)
+        .map(|i| {
+            let start = batch * i / shards;
+            (start, batch * (i + 1) / shards - start)
+        })
+        .collect()
+}
+
+/// Whether kernels on this thread may spread work over rayon's threads.
+fn may_parallelise() -> bool {
+    !SERIAL.with(|s| s.get())
+}
+
+/// Whether a kernel over `len` values should spread over threads.
+fn parallel(len: usize) -> bool {
+    len >= PARALLEL_MIN && may_parallelise()
+}
+
 fn cpu_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
     let CpuStorage::F32(data) = storage else {
         bail!("{op}: only f32 is supported")
@@ -52,7 +91,7 @@ fn map_rows(
     row_fn: impl Fn(&[f32], &mut [f32]) + Sync,
 ) {
     let chunk = CHUNK_ROWS * width;
-    if input.len() >= PARALLEL_MIN {
+    if parallel(input.len()) {
         output
             .par_chunks_mut(chunk)
             .zip(input.par_chunks(chunk))
@@ -72,7 +111,7 @@ fn map_rows2(
 ) -> Vec<f32> {
     let mut out = vec![0.0f32; a.len()];
     let chunk = CHUNK_ROWS * width;
-    if a.len() >= PARALLEL_MIN {
+    if parallel(a.len()) {
         out.par_chunks_mut(chunk)
             .zip(a.par_chunks(chunk).zip(b.par_chunks(chunk)))
             .for_each(|(out, (a, b))| row_fn(a, b, out));
@@ -99,7 +138,7 @@ fn column_sums(values: &[f32], width: usize) -> Vec<f32> {
         }
         a
     };
-    if values.len() >= PARALLEL_MIN {
+    if parallel(values.len()) {
         values
             .par_chunks(CHUNK_ROWS * width)
             .map(chunk_sum)
@@ -117,18 +156,80 @@ fn last_dim(shape: &Shape, op: &str) -> Result<usize> {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Layer norm over the last dimension.
+// Layer norm over the last dimension, optionally of the sum of two inputs (a residual add fused
+// in: the sum is recomputed in the backward pass instead of stored).
+
+/// Layer norm of the `d`-wide rows of `x` (+ `residual`), by blocks of rows over the threads.
+fn layer_norm_forward(
+    x: &[f32],
+    residual: Option<&[f32]>,
+    weight: &[f32],
+    bias: &[f32],
+    eps: f32,
+) -> Vec<f32> {
+    let d = weight.len();
+    let mut out = vec![0.0f32; x.len()];
+    let chunk = CHUNK_ROWS * d;
+    let block = |index: usize, out: &mut [f32]| {
+        let range = index * chunk..index * chunk + out.len();
+        let residual = residual.map(|r| &r[range.clone()]);
+        crate::simd::layer_norm_rows(&x[range], residual, weight, bias, eps, out);
+    };
+    if parallel(x.len()) {
+        out.par_chunks_mut(chunk)
+            .enumerate()
+            .for_each(|(i, out)| block(i, out));
+    } else {
+        block(0, &mut out);
+    }
+    out
+}
+
+/// Gradients of [`layer_norm_forward`]: `(dx, dweight, dbias)`; `dx` is also the residual's.
+fn layer_norm_backward(
+    x: &[f32],
+    residual: Option<&[f32]>,
+    g: &[f32],
+    weight: &[f32],
+    eps: f32,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let d = weight.len();
+    let mut dx = vec![0.0f32; x.len()];
+    let chunk = CHUNK_ROWS * d;
+    let block = |index: usize, dx: &mut [f32]| {
+        let range = index * chunk..index * chunk + dx.len();
+        let residual = residual.map(|r| &r[range.clone()]);
+        let (mut dw, mut db) = (vec![0.0f32; d], vec![0.0f32; d]);
+        crate::simd::layer_norm_backward_rows(
+            &x[range.clone()],
+            residual,
+            &g[range],
+            weight,
+            eps,
+            dx,
+            &mut dw,
+            &mut db,
+        );
+        (dw, db)
+    };
+    let add = |(mut a, mut b): (Vec<f32>, Vec<f32>), (c, e): (Vec<f32>, Vec<f32>)| {
+        a.iter_mut().zip(&c).for_each(|(p, q)| *p += q);
+        b.iter_mut().zip(&e).for_each(|(p, q)| *p += q);
+        (a, b)
+    };
+    let (dw, db) = if parallel(x.len()) {
+        dx.par_chunks_mut(chunk)
+            .enumerate()
+            .map(|(i, dx)| block(i, dx))
+            .reduce(|| (vec![0.0; d], vec![0.0; d]), add)
+    } else {
+        block(0, &mut dx)
+    };
+    (dx, dw, db)
+}
 
 struct LayerNormOp {
     eps: f32,
-}
-
-/// Mean and reciprocal standard deviation of a row.
-fn row_moments(row: &[f32], eps: f32) -> (f32, f32) {
-    let n = row.len() as f32;
-    let mean = row.iter().sum::<f32>() / n;
-    let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
-    (mean, 1.0 / (var + eps).sqrt())
 }
 
 impl CustomOp3 for LayerNormOp {
@@ -152,15 +253,7 @@ impl CustomOp3 for LayerNormOp {
         if weight.len() != d || bias.len() != d {
             bail!("{}: weight and bias must have {d} values", self.name());
         }
-        let mut out = vec![0.0f32; x.len()];
-        map_rows(x, &mut out, d, |inp, outp| {
-            for (row, y) in inp.chunks_exact(d).zip(outp.chunks_exact_mut(d)) {
-                let (mean, rstd) = row_moments(row, self.eps);
-                for i in 0..d {
-                    y[i] = (row[i] - mean) * rstd * weight[i] + bias[i];
-                }
-            }
-        });
+        let out = layer_norm_forward(x, None, weight, bias, self.eps);
         Ok((CpuStorage::F32(out), l1.shape().clone()))
     }
 
@@ -172,56 +265,10 @@ impl CustomOp3 for LayerNormOp {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let d = weight.elem_count();
-        let eps = self.eps;
         let w = weight.flatten_all()?.to_vec1::<f32>()?;
         let (dx, dw, db) = with_values(x, self.name(), |x| {
             with_values(grad, self.name(), |g| {
-                let mut dx = vec![0.0f32; x.len()];
-                // Per chunk of rows: writes dx, returns partial sums of dw (g * xhat) and db (g).
-                let chunk_fn = |x: &[f32], g: &[f32], dx: &mut [f32]| {
-                    let mut dw = vec![0.0f32; d];
-                    let mut db = vec![0.0f32; d];
-                    let mut xhat = vec![0.0f32; d];
-                    for ((row, grow), dxrow) in x
-                        .chunks_exact(d)
-                        .zip(g.chunks_exact(d))
-                        .zip(dx.chunks_exact_mut(d))
-                    {
-                        let (mean, rstd) = row_moments(row, eps);
-                        let mut mean_gw = 0.0f32;
-                        let mut mean_gwx = 0.0f32;
-                        for i in 0..d {
-                            xhat[i] = (row[i] - mean) * rstd;
-                            let gw = grow[i] * w[i];
-                            mean_gw += gw;
-                            mean_gwx += gw * xhat[i];
-                            dw[i] += grow[i] * xhat[i];
-                            db[i] += grow[i];
-                        }
-                        mean_gw /= d as f32;
-                        mean_gwx /= d as f32;
-                        for i in 0..d {
-                            dxrow[i] = rstd * (grow[i] * w[i] - mean_gw - xhat[i] * mean_gwx);
-                        }
-                    }
-                    (dw, db)
-                };
-                let add = |(mut a, mut b): (Vec<f32>, Vec<f32>), (c, e): (Vec<f32>, Vec<f32>)| {
-                    a.iter_mut().zip(&c).for_each(|(p, q)| *p += q);
-                    b.iter_mut().zip(&e).for_each(|(p, q)| *p += q);
-                    (a, b)
-                };
-                let chunk = CHUNK_ROWS * d;
-                let (dw, db) = if x.len() >= PARALLEL_MIN {
-                    dx.par_chunks_mut(chunk)
-                        .zip(x.par_chunks(chunk).zip(g.par_chunks(chunk)))
-                        .map(|(dx, (x, g))| chunk_fn(x, g, dx))
-                        .reduce(|| (vec![0.0; d], vec![0.0; d]), add)
-                } else {
-                    chunk_fn(x, g, &mut dx)
-                };
-                (dx, dw, db)
+                layer_norm_backward(x, None, g, &w, self.eps)
             })
         })??;
         let device = x.device();
@@ -243,6 +290,87 @@ pub fn layer_norm(xs: &Tensor, weight: &Tensor, bias: &Tensor, eps: f32) -> Resu
     }
 }
 
+/// `layer_norm(x + residual)` with the weight and bias stacked as `[2, d]`.
+struct AddLayerNormOp {
+    eps: f32,
+}
+
+impl CustomOp3 for AddLayerNormOp {
+    fn name(&self) -> &'static str {
+        "fused-add-layer-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = cpu_slice(s1, l1, self.name())?;
+        let residual = cpu_slice(s2, l2, self.name())?;
+        let packed = cpu_slice(s3, l3, self.name())?;
+        let d = last_dim(l1.shape(), self.name())?;
+        if l1.shape() != l2.shape() || packed.len() != 2 * d {
+            bail!(
+                "{}: inputs {:?} and {:?}, weight and bias {:?}",
+                self.name(),
+                l1.shape(),
+                l2.shape(),
+                l3.shape()
+            );
+        }
+        let out = layer_norm_forward(x, Some(residual), &packed[..d], &packed[d..], self.eps);
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        residual: &Tensor,
+        packed: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let values = packed.flatten_all()?.to_vec1::<f32>()?;
+        let d = values.len() / 2;
+        let (dx, mut dw, db) = with_values(x, self.name(), |x| {
+            with_values(residual, self.name(), |r| {
+                with_values(grad, self.name(), |g| {
+                    layer_norm_backward(x, Some(r), g, &values[..d], self.eps)
+                })
+            })
+        })???;
+        dw.extend_from_slice(&db);
+        let device = x.device();
+        let dx = Tensor::from_vec(dx, x.shape(), device)?;
+        Ok((
+            Some(dx.clone()),
+            Some(dx),
+            Some(Tensor::from_vec(dw, packed.shape(), device)?),
+        ))
+    }
+}
+
+/// `layer_norm(xs + residual)` in one pass (the sum is never stored), differentiable in all four.
+pub fn add_layer_norm(
+    xs: &Tensor,
+    residual: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    eps: f32,
+) -> Result<Tensor> {
+    if on_cpu_f32(&[xs, residual, weight, bias]) {
+        let packed = Tensor::stack(&[weight, bias], 0)?;
+        xs.contiguous()?
+            .apply_op3(&residual.contiguous()?, &packed, AddLayerNormOp { eps })
+    } else {
+        candle_nn::ops::layer_norm_slow(&(xs + residual)?, weight, bias, eps)
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // Softmax over the last dimension.
 
@@ -258,16 +386,8 @@ impl CustomOp1 for SoftmaxOp {
         let d = last_dim(layout.shape(), self.name())?;
         let mut out = vec![0.0f32; x.len()];
         map_rows(x, &mut out, d, |inp, outp| {
-            for (row, y) in inp.chunks_exact(d).zip(outp.chunks_exact_mut(d)) {
-                let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                let mut sum = 0.0f32;
-                for (yi, xi) in y.iter_mut().zip(row) {
-                    *yi = (xi - max).exp();
-                    sum += *yi;
-                }
-                let inv = 1.0 / sum;
-                y.iter_mut().for_each(|v| *v *= inv);
-            }
+            outp.copy_from_slice(inp);
+            crate::simd::softmax_rows(outp, d);
         });
         Ok((CpuStorage::F32(out), layout.shape().clone()))
     }
@@ -277,16 +397,7 @@ impl CustomOp1 for SoftmaxOp {
         let dx = with_values(res, self.name(), |y| {
             with_values(grad, self.name(), |g| {
                 map_rows2(y, g, d, |y, g, dx| {
-                    for ((yr, gr), dr) in y
-                        .chunks_exact(d)
-                        .zip(g.chunks_exact(d))
-                        .zip(dx.chunks_exact_mut(d))
-                    {
-                        let dot: f32 = yr.iter().zip(gr).map(|(a, b)| a * b).sum();
-                        for i in 0..d {
-                            dr[i] = yr[i] * (gr[i] - dot);
-                        }
-                    }
+                    crate::simd::softmax_backward_rows(y, g, dx, d)
                 })
             })
         })??;
@@ -397,8 +508,12 @@ pub fn add_bias(xs: &Tensor, bias: &Tensor, relu: bool) -> Result<Tensor> {
 // Dense layer: `x · wᵀ + b` as one gemm (bias pre-filled into the destination), and its backward
 // as two gemms and a column sum.
 
-/// Matrices smaller than this many multiply-adds run on the calling thread.
-const GEMM_PARALLEL_MIN: usize = 1 << 25;
+/// Matrix products smaller than this many multiply-adds run on the calling thread; larger ones
+/// are split by blocks of output columns, one per thread (each block a serial gemm, so there is
+/// one fork and one join per product, and no synchronisation inside it).
+const GEMM_SPLIT_MIN: usize = 1 << 20;
+/// Output columns per block are a multiple of this (the gemm microkernel's width).
+const GEMM_COLUMN_ALIGN: usize = 16;
 
 /// candle's thread count (`RAYON_NUM_THREADS`, else the physical cores), read once: finding the
 /// physical cores parses `/proc/cpuinfo`, which costs more than a small matrix product.
@@ -406,6 +521,38 @@ fn num_threads() -> usize {
     static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     *THREADS.get_or_init(candle_core::utils::get_num_threads)
 }
+
+/// Column blocks `[start, end)` of an `n`-wide product of `m * n * k` multiply-adds, for
+/// `threads` threads.
+fn column_blocks(m: usize, n: usize, k: usize, threads: usize) -> Vec<(usize, usize)> {
+    let blocks = if m * n * k >= GEMM_SPLIT_MIN {
+        threads.min(n / GEMM_COLUMN_ALIGN).max(1)
+    } else {
+        1
+    };
+    let width = n
+        .div_ceil(blocks)
+        .next_multiple_of(GEMM_COLUMN_ALIGN)
+        .min(n);
+    (0..n)
+        .step_by(width.max(1))
+        .map(|start| (start, (start + width).min(n)))
+        .collect()
+}
+
+/// A raw pointer that may cross threads: each task writes a disjoint block of the buffer.
+#[derive(Clone, Copy)]
+struct SharedMut(*mut f32);
+// Safety: the tasks that receive it write disjoint blocks only.
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+
+/// A read-only raw pointer that may cross threads.
+#[derive(Clone, Copy)]
+struct SharedConst(*const f32);
+// Safety: only read, while the owner keeps the buffer alive (for the duration of the call).
+unsafe impl Send for SharedConst {}
+unsafe impl Sync for SharedConst {}
 
 /// `dst[m, n] (+)= lhs[m, k] · rhs[k, n]` with explicit row and column strides.
 #[allow(clippy::too_many_arguments)]
@@ -438,21 +585,30 @@ fn gemm_f32(
         rhs.len() >= last(rhs_rs, rhs_cs, k, n),
         "gemm: right matrix too small"
     );
-    let threads = num_threads();
-    let threaded = threads > 1 && m * n * k >= GEMM_PARALLEL_MIN;
-    // Safety: the asserts above keep every index the strides reach inside the slices, and `dst`
-    // does not alias `lhs` or `rhs` (it is borrowed mutably).
-    unsafe {
+    let threads = if may_parallelise() { num_threads() } else { 1 };
+    let blocks = column_blocks(m, n, k, threads);
+    let (dst_ptr, lhs_ptr, rhs_ptr) = (
+        SharedMut(dst.as_mut_ptr()),
+        SharedConst(lhs.as_ptr()),
+        SharedConst(rhs.as_ptr()),
+    );
+    // Safety: the asserts above keep every index the strides reach inside the slices; `dst` does
+    // not alias `lhs` or `rhs` (it is borrowed mutably), and the blocks write disjoint columns.
+    let block = |&(start, end): &(usize, usize)| unsafe {
         gemm_raw(
-            (m, n, k),
-            dst.as_mut_ptr(),
+            (m, end - start, k),
+            { dst_ptr }.0.add(start * dst_cs),
             (dst_rs, dst_cs),
             accumulate,
-            (lhs.as_ptr(), lhs_rs, lhs_cs),
-            (rhs.as_ptr(), rhs_rs, rhs_cs),
+            ({ lhs_ptr }.0, lhs_rs, lhs_cs),
+            ({ rhs_ptr }.0.add(start * rhs_cs), rhs_rs, rhs_cs),
             1.0,
-            if threaded { threads } else { 1 },
         )
+    };
+    if blocks.len() > 1 {
+        blocks.par_iter().for_each(block);
+    } else {
+        blocks.iter().for_each(block);
     }
 }
 
@@ -471,13 +627,7 @@ unsafe fn gemm_raw(
     (lhs, lhs_rs, lhs_cs): (*const f32, usize, usize),
     (rhs, rhs_rs, rhs_cs): (*const f32, usize, usize),
     beta: f32,
-    threads: usize,
 ) {
-    let parallelism = if threads > 1 {
-        gemm::Parallelism::Rayon(threads)
-    } else {
-        gemm::Parallelism::None
-    };
     gemm::gemm(
         m,
         n,
@@ -497,7 +647,7 @@ unsafe fn gemm_raw(
         false,
         false,
         false,
-        parallelism,
+        gemm::Parallelism::None,
     );
 }
 
@@ -681,13 +831,6 @@ pub fn linear_transposed(
 // `[B*T, d]` context, without the permute/transpose copies: one task per (batch, head), each
 // with small strided gemms on views of the packed buffer.
 
-/// A raw pointer that may cross threads: each task writes a disjoint block of the buffer.
-#[derive(Clone, Copy)]
-struct SharedMut(*mut f32);
-// Safety: the tasks that receive it write disjoint (batch, head) blocks only.
-unsafe impl Send for SharedMut {}
-unsafe impl Sync for SharedMut {}
-
 struct AttentionOp {
     batch: usize,
     tokens: usize,
@@ -735,18 +878,8 @@ impl AttentionOp {
             (q, 3 * d, 1),
             (k, 1, 3 * d),
             scale,
-            1,
         );
-        for row in probs.chunks_exact_mut(t) {
-            let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            let mut sum = 0.0;
-            for v in row.iter_mut() {
-                *v = (*v - max).exp();
-                sum += *v;
-            }
-            let inv = 1.0 / sum;
-            row.iter_mut().for_each(|v| *v *= inv);
-        }
+        crate::simd::softmax_rows(probs, t);
     }
 
     fn mask(&self, bi: usize, hi: usize) -> Option<&[f32]> {
@@ -789,11 +922,10 @@ impl CustomOp1 for AttentionOp {
                     (probs.as_ptr(), t, 1),
                     (v, 3 * d, 1),
                     1.0,
-                    1,
                 );
             }
         };
-        if b * h > 1 && b * t * d * t >= PARALLEL_MIN {
+        if b * h > 1 && parallel(b * t * d * t) {
             (0..b * h).into_par_iter().for_each(task);
         } else {
             (0..b * h).for_each(task);
@@ -854,7 +986,6 @@ impl CustomOp1 for AttentionOp {
                             (go, d, 1),
                             (v, 1, 3 * d),
                             1.0,
-                            1,
                         );
                         gemm_raw(
                             (t, dh, t),
@@ -864,18 +995,12 @@ impl CustomOp1 for AttentionOp {
                             (dropped.as_ptr(), 1, t),
                             (go, d, 1),
                             1.0,
-                            1,
                         );
                         if let Some(m) = mask {
                             dprobs.iter_mut().zip(m).for_each(|(x, m)| *x *= m);
                         }
                         // Through the softmax: ds = p * (dp - sum(p * dp)), in place.
-                        for (pr, dr) in probs.chunks_exact(t).zip(dprobs.chunks_exact_mut(t)) {
-                            let dot: f32 = pr.iter().zip(dr.iter()).map(|(a, b)| a * b).sum();
-                            for (x, p) in dr.iter_mut().zip(pr) {
-                                *x = p * (*x - dot);
-                            }
-                        }
+                        crate::simd::softmax_backward_in_place(&probs, &mut dprobs, t);
                         // dq = scale · ds · k; dk = scale · dsᵀ · q.
                         gemm_raw(
                             (t, dh, t),
@@ -885,7 +1010,6 @@ impl CustomOp1 for AttentionOp {
                             (dprobs.as_ptr(), t, 1),
                             (k, 3 * d, 1),
                             scale,
-                            1,
                         );
                         gemm_raw(
                             (t, dh, t),
@@ -895,11 +1019,10 @@ impl CustomOp1 for AttentionOp {
                             (dprobs.as_ptr(), 1, t),
                             (q, 3 * d, 1),
                             scale,
-                            1,
                         );
                     }
                 };
-                if b * h > 1 && b * t * d * t >= PARALLEL_MIN {
+                if b * h > 1 && parallel(b * t * d * t) {
                     (0..b * h).into_par_iter().for_each(task);
                 } else {
                     (0..b * h).for_each(task);
@@ -1023,6 +1146,76 @@ mod tests {
                 |x, p| layer_norm(x, &p[0], &p[1], 1e-5),
                 |x, p| candle_nn::ops::layer_norm_slow(x, &p[0], &p[1], 1e-5),
             );
+        }
+    }
+
+    #[test]
+    fn add_layer_norm_matches_candle_forward_and_backward() {
+        for (rows, d) in [(5, 8), (300, 256)] {
+            compare(
+                (rows, d),
+                &[d, d, rows * d],
+                |x, p| add_layer_norm(x, &p[2].reshape((rows, d))?, &p[0], &p[1], 1e-5),
+                |x, p| {
+                    let sum = (x + p[2].reshape((rows, d))?)?;
+                    candle_nn::ops::layer_norm_slow(&sum, &p[0], &p[1], 1e-5)
+                },
+            );
+        }
+    }
+
+    #[test]
+    fn column_blocks_cover_the_columns_in_aligned_disjoint_blocks() {
+        for (m, n, k, threads) in [
+            (41, 768, 256, 2),
+            (7, 50, 3000, 3),
+            (4, 10, 4, 2),
+            (40, 1024, 256, 1),
+        ] {
+            let blocks = column_blocks(m, n, k, threads);
+            let big = m * n * k >= GEMM_SPLIT_MIN;
+            assert_eq!(
+                blocks.len() > 1,
+                big && threads > 1 && n >= 2 * GEMM_COLUMN_ALIGN
+            );
+            assert!(blocks.len() <= threads);
+            assert_eq!(blocks[0].0, 0);
+            assert_eq!(blocks.last().unwrap().1, n);
+            for pair in blocks.windows(2) {
+                assert_eq!(pair[0].1, pair[1].0);
+                assert_eq!(pair[0].1 % GEMM_COLUMN_ALIGN, 0);
+            }
+        }
+    }
+
+    #[test]
+    fn a_product_split_into_column_blocks_equals_the_definition() {
+        let (m, n, k) = (37, 200, 300);
+        assert!(m * n * k >= GEMM_SPLIT_MIN);
+        let lhs = values(m * k, 1.0, 0.3);
+        // The right matrix stored transposed (`[n, k]`), as the dense layers' weights are.
+        let rhs = values(n * k, 1.0, 1.7);
+        let mut dst = values(m * n, 1.0, 2.9);
+        let before = dst.clone();
+        gemm_f32(
+            (m, n, k),
+            &mut dst,
+            (n, 1),
+            true,
+            &lhs,
+            (k, 1),
+            &rhs,
+            (1, k),
+        );
+        for i in 0..m {
+            for j in 0..n {
+                let expect: f64 = before[i * n + j] as f64
+                    + (0..k)
+                        .map(|l| lhs[i * k + l] as f64 * rhs[j * k + l] as f64)
+                        .sum::<f64>();
+                let got = dst[i * n + j] as f64;
+                assert!((got - expect).abs() < 1e-3, "({i}, {j}): {got} vs {expect}");
+            }
         }
     }
 

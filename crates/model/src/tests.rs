@@ -170,6 +170,50 @@ fn every_design_predicts_every_frame() {
 }
 
 #[test]
+fn inference_in_shards_equals_the_whole_batch_at_once() {
+    let data = owned(5);
+    let samples = samples(&data);
+    for tokens in TokenConfig::all() {
+        let model = trainer(tokens, &samples, 1).to_model().unwrap();
+        let batch = tokens::make_batch(tokens, &model.config.normalisation, &samples).unwrap();
+        let tensors = BatchTensors::new(&batch, &Device::Cpu).unwrap();
+        let whole = crate::ops::serially(|| model.forward(&tensors)).unwrap();
+        let sharded = model
+            .encoder()
+            .predict_in_shards(&tensors, &[(0, 2), (2, 1), (3, 2)])
+            .unwrap();
+        assert_eq!(sharded.dims(), whole.dims());
+        let diff = (sharded - &whole)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(diff < 1e-5, "{tokens:?}: shards differ by {diff}");
+        // The second shard is really the third sequence: not a copy of another one.
+        let third = whole
+            .get(2)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let second = whole
+            .get(1)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        assert_ne!(third, second);
+    }
+}
+
+#[test]
 fn masked_inputs_do_not_change_the_output() {
     let data = owned(2);
     let mut changed = owned(2);

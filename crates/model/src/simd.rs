@@ -1,0 +1,351 @@
+//! Row kernels of the fused ops (layer norm, softmax, their backward passes), written so that the
+//! compiler vectorises them, and compiled three times: for AVX-512, for AVX2 with FMA, and for the
+//! baseline x86-64 (or any other target). The widest the CPU has is picked once, at run time.
+//!
+//! Sums run over 16 independent lanes, reduced in a fixed order, so every version computes the
+//! same value bit for bit (Rust never contracts `a * b + c` into a fused multiply-add); the exp is
+//! a branch-free polynomial (Cephes' `expf`) instead of the C library's scalar call.
+
+/// Lanes of the partial sums (one AVX-512 register of f32).
+const LANES: usize = 16;
+
+/// 2: AVX-512 (F, VL), 1: AVX2 + FMA, 0: neither (or not x86-64). Read once.
+#[cfg(target_arch = "x86_64")]
+fn level() -> u8 {
+    static LEVEL: std::sync::OnceLock<u8> = std::sync::OnceLock::new();
+    *LEVEL.get_or_init(|| {
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+        {
+            2
+        } else if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            1
+        } else {
+            0
+        }
+    })
+}
+
+/// Defines `pub(crate) fn NAME(args)` whose body is compiled for each vector level and dispatched
+/// at run time.
+macro_rules! multiversion {
+    ($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
+        $(#[$meta])*
+        pub(crate) fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[inline(always)]
+            fn body($($arg: $ty),*) $(-> $ret)? $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+                unsafe fn v4($($arg: $ty),*) $(-> $ret)? {
+                    body($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn v3($($arg: $ty),*) $(-> $ret)? {
+                    body($($arg),*)
+                }
+                match level() {
+                    // Safety: the CPU has the features these versions are compiled for.
+                    2 => return unsafe { v4($($arg),*) },
+                    1 => return unsafe { v3($($arg),*) },
+                    _ => {}
+                }
+            }
+            body($($arg),*)
+        }
+    };
+}
+
+#[inline(always)]
+fn reduce_sum(mut acc: [f32; LANES]) -> f32 {
+    let mut width = LANES / 2;
+    while width > 0 {
+        for i in 0..width {
+            acc[i] += acc[i + width];
+        }
+        width /= 2;
+    }
+    acc[0]
+}
+
+/// `Σ f(a_i)`, in 16 lanes.
+#[inline(always)]
+fn sum_by(a: &[f32], f: impl Fn(f32) -> f32) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let mut chunks = a.chunks_exact(LANES);
+    for chunk in &mut chunks {
+        for (slot, v) in acc.iter_mut().zip(chunk) {
+            *slot += f(*v);
+        }
+    }
+    for (slot, v) in acc.iter_mut().zip(chunks.remainder()) {
+        *slot += f(*v);
+    }
+    reduce_sum(acc)
+}
+
+/// `Σ a_i b_i`, in 16 lanes.
+#[inline(always)]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let mut ca = a.chunks_exact(LANES);
+    let mut cb = b.chunks_exact(LANES);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for ((slot, u), v) in acc.iter_mut().zip(x).zip(y) {
+            *slot += u * v;
+        }
+    }
+    for ((slot, u), v) in acc.iter_mut().zip(ca.remainder()).zip(cb.remainder()) {
+        *slot += u * v;
+    }
+    reduce_sum(acc)
+}
+
+#[inline(always)]
+fn lane_max(row: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; LANES];
+    let mut chunks = row.chunks_exact(LANES);
+    for chunk in &mut chunks {
+        for (slot, v) in acc.iter_mut().zip(chunk) {
+            *slot = if *v > *slot { *v } else { *slot };
+        }
+    }
+    for (slot, v) in acc.iter_mut().zip(chunks.remainder()) {
+        *slot = if *v > *slot { *v } else { *slot };
+    }
+    acc.into_iter()
+        .fold(f32::NEG_INFINITY, |a, b| if b > a { b } else { a })
+}
+
+/// `e^x` to about 1 ulp for `x` in [-87.3, 88]; inputs beyond are clamped there, NaN stays NaN.
+/// Cephes' `expf`: `x = n ln2 + r`, a degree-7 polynomial in `r`, and `2^n` built in the exponent bits.
+#[inline(always)]
+pub(crate) fn exp(x: f32) -> f32 {
+    // 1.5 * 2^23: adding it rounds to an integer held in the low mantissa bits.
+    const SHIFTER: f32 = 12_582_912.0;
+    let x = if x < -87.336_54 { -87.336_54 } else { x };
+    let x = if x > 88.0 { 88.0 } else { x };
+    let z = x * std::f32::consts::LOG2_E + SHIFTER;
+    let n = z - SHIFTER;
+    let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 0.5;
+    let e = p * r * r + r + 1.0;
+    let exponent = ((z.to_bits() as i32) - 0x4B40_0000 + 127) << 23;
+    e * f32::from_bits(exponent as u32)
+}
+
+multiversion! {
+    /// Softmax of each `width`-wide row of `rows`, in place.
+    fn softmax_rows(rows: &mut [f32], width: usize) {
+        for row in rows.chunks_exact_mut(width) {
+            let max = lane_max(row);
+            for v in row.iter_mut() {
+                *v = exp(*v - max);
+            }
+            let inv = 1.0 / sum_by(row, |v| v);
+            for v in row.iter_mut() {
+                *v *= inv;
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// Backward of a row softmax: `dx = y * (g - Σ y g)` per `width`-wide row; `dx` may be `g`'s
+    /// own buffer only through [`softmax_backward_in_place`].
+    fn softmax_backward_rows(y: &[f32], g: &[f32], dx: &mut [f32], width: usize) {
+        for ((yr, gr), dr) in y
+            .chunks_exact(width)
+            .zip(g.chunks_exact(width))
+            .zip(dx.chunks_exact_mut(width))
+        {
+            let dot = dot(yr, gr);
+            for ((d, y), g) in dr.iter_mut().zip(yr).zip(gr) {
+                *d = y * (g - dot);
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// [`softmax_backward_rows`] with the result written over `g`.
+    fn softmax_backward_in_place(y: &[f32], g: &mut [f32], width: usize) {
+        for (yr, gr) in y.chunks_exact(width).zip(g.chunks_exact_mut(width)) {
+            let dot = dot(yr, gr);
+            for (g, y) in gr.iter_mut().zip(yr) {
+                *g = y * (*g - dot);
+            }
+        }
+    }
+}
+
+/// Mean and reciprocal standard deviation of a row (population variance, as layer norm uses).
+#[inline(always)]
+fn moments(row: &[f32], eps: f32) -> (f32, f32) {
+    let n = row.len() as f32;
+    let mean = sum_by(row, |v| v) / n;
+    let var = sum_by(row, |v| (v - mean) * (v - mean)) / n;
+    (mean, 1.0 / (var + eps).sqrt())
+}
+
+/// Row `r` of `x`, or of `x + residual` (computed into `sum`).
+#[inline(always)]
+fn row_of<'a>(
+    x: &'a [f32],
+    residual: Option<&[f32]>,
+    r: usize,
+    d: usize,
+    sum: &'a mut [f32],
+) -> &'a [f32] {
+    let row = &x[r * d..(r + 1) * d];
+    match residual {
+        Some(res) => {
+            for ((s, a), b) in sum.iter_mut().zip(row).zip(&res[r * d..(r + 1) * d]) {
+                *s = a + b;
+            }
+            sum
+        }
+        None => row,
+    }
+}
+
+multiversion! {
+    /// Layer norm of each row of `x` (width `weight.len()`) into `out`; with `residual`, of
+    /// `x + residual` (the sum is not stored).
+    fn layer_norm_rows(
+        x: &[f32],
+        residual: Option<&[f32]>,
+        weight: &[f32],
+        bias: &[f32],
+        eps: f32,
+        out: &mut [f32],
+    ) {
+        let d = weight.len();
+        let mut sum = vec![0.0f32; d];
+        for (r, y) in out.chunks_exact_mut(d).enumerate() {
+            let row = row_of(x, residual, r, d, &mut sum);
+            let (mean, rstd) = moments(row, eps);
+            for (((y, v), w), b) in y.iter_mut().zip(row).zip(weight).zip(bias) {
+                *y = (v - mean) * rstd * w + b;
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// Backward of [`layer_norm_rows`] for a block of rows: writes `dx` (the gradient of the
+    /// normalised input, also that of the residual) and adds this block's parts of the weight and
+    /// bias gradients to `dw` and `db`.
+    #[allow(clippy::too_many_arguments)]
+    fn layer_norm_backward_rows(
+        x: &[f32],
+        residual: Option<&[f32]>,
+        g: &[f32],
+        weight: &[f32],
+        eps: f32,
+        dx: &mut [f32],
+        dw: &mut [f32],
+        db: &mut [f32],
+    ) {
+        let d = weight.len();
+        let mut sum = vec![0.0f32; d];
+        let mut xhat = vec![0.0f32; d];
+        let mut gw = vec![0.0f32; d];
+        for (r, dxrow) in dx.chunks_exact_mut(d).enumerate() {
+            let row = row_of(x, residual, r, d, &mut sum);
+            let grow = &g[r * d..(r + 1) * d];
+            let (mean, rstd) = moments(row, eps);
+            for (((((xh, gwi), v), gi), w), (dwi, dbi)) in xhat
+                .iter_mut()
+                .zip(gw.iter_mut())
+                .zip(row)
+                .zip(grow)
+                .zip(weight)
+                .zip(dw.iter_mut().zip(db.iter_mut()))
+            {
+                *xh = (v - mean) * rstd;
+                *gwi = gi * w;
+                *dwi += gi * *xh;
+                *dbi += gi;
+            }
+            let mean_gw = sum_by(&gw, |v| v) / d as f32;
+            let mean_gwx = dot(&gw, &xhat) / d as f32;
+            for ((out, gwi), xh) in dxrow.iter_mut().zip(&gw).zip(&xhat) {
+                *out = rstd * (gwi - mean_gw - xh * mean_gwx);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_is_within_two_ulp_of_the_double_precision_exp() {
+        let mut worst = 0.0f64;
+        let mut x = -87.0f32;
+        while x < 88.0 {
+            let exact = (x as f64).exp();
+            let got = exp(x) as f64;
+            worst = worst.max(((got - exact) / exact).abs());
+            x += 0.0137;
+        }
+        // One ulp of f32 is 2^-23 = 1.19e-7 relative (at worst).
+        assert!(worst < 2.5e-7, "worst relative error {worst:e}");
+        assert_eq!(exp(0.0), 1.0);
+        assert!(exp(f32::NAN).is_nan());
+        assert!(exp(-1000.0) < 1e-37 && exp(-1000.0) >= 0.0);
+        assert!(exp(1000.0).is_finite());
+    }
+
+    #[test]
+    fn softmax_rows_sum_to_one_and_match_the_definition() {
+        let width = 37;
+        let mut rows: Vec<f32> = (0..width * 3)
+            .map(|i| ((i * 7919) % 23) as f32 * 0.4 - 4.0)
+            .collect();
+        let input = rows.clone();
+        softmax_rows(&mut rows, width);
+        for (row, inp) in rows.chunks(width).zip(input.chunks(width)) {
+            let max = inp.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
+            let total: f64 = inp.iter().map(|&v| (v as f64 - max).exp()).sum();
+            for (y, x) in row.iter().zip(inp) {
+                let expect = (*x as f64 - max).exp() / total;
+                assert!((*y as f64 - expect).abs() < 1e-6, "{y} vs {expect}");
+            }
+            let sum: f32 = row.iter().sum();
+            assert!((sum - 1.0).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn layer_norm_with_a_residual_equals_layer_norm_of_the_sum() {
+        let d = 40;
+        let x: Vec<f32> = (0..d * 5).map(|i| (i as f32 * 0.37).sin()).collect();
+        let y: Vec<f32> = (0..d * 5).map(|i| (i as f32 * 1.3).cos()).collect();
+        let sum: Vec<f32> = x.iter().zip(&y).map(|(a, b)| a + b).collect();
+        let w: Vec<f32> = (0..d).map(|i| 1.0 + 0.01 * i as f32).collect();
+        let b: Vec<f32> = (0..d).map(|i| 0.1 - 0.005 * i as f32).collect();
+        let mut fused = vec![0.0; x.len()];
+        let mut plain = vec![0.0; x.len()];
+        layer_norm_rows(&x, Some(&y), &w, &b, 1e-5, &mut fused);
+        layer_norm_rows(&sum, None, &w, &b, 1e-5, &mut plain);
+        assert_eq!(fused, plain);
+        // Against the definition, in f64.
+        for (r, row) in sum.chunks(d).enumerate() {
+            let mean = row.iter().map(|&v| v as f64).sum::<f64>() / d as f64;
+            let var = row.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / d as f64;
+            for i in 0..d {
+                let expect =
+                    (row[i] as f64 - mean) / (var + 1e-5).sqrt() * w[i] as f64 + b[i] as f64;
+                assert!((plain[r * d + i] as f64 - expect).abs() < 1e-5);
+            }
+        }
+    }
+}
