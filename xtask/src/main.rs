@@ -49,7 +49,7 @@ enum Command {
 }
 
 fn main() {
-    model::keep_freed_memory();
+    model::configure_process();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),

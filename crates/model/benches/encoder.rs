@@ -9,7 +9,7 @@ use tokens::{Normalisation, Sample, TokenConfig, TokenDesign, WINDOW};
 const J: usize = 22;
 
 fn bench_encoder(c: &mut Criterion) {
-    model::keep_freed_memory();
+    model::configure_process();
     let device = Device::Cpu;
     let mut rng = model::Rng::new(3);
     let euler: Vec<Vec<f32>> = (0..64)

@@ -1,5 +1,5 @@
 //! A loop to profile under `perf`: `cargo run --release -p model --example profile -- MODE DESIGN
-//! SECONDS`, with MODE `b1`, `b64` or `train` and DESIGN `one`, `bone` or `time-bone` (radius on).
+//! SECONDS [BATCH]`, with MODE `b1`, `b64` or `train` and DESIGN `one`, `bone` or `time-bone` (radius on).
 //! Prints the mean time per call; for timings to report use `cargo xtask bench`.
 
 use std::time::Instant;
@@ -11,7 +11,7 @@ use tokens::{Normalisation, Sample, TokenConfig, TokenDesign, WINDOW};
 const J: usize = 22;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    model::keep_freed_memory();
+    model::configure_process();
     let args: Vec<String> = std::env::args().collect();
     let mode = args.get(1).map(String::as_str).unwrap_or("b64");
     let design: TokenDesign = args.get(2).map(String::as_str).unwrap_or("one").parse()?;
@@ -59,6 +59,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "train" => 32,
         other => return Err(format!("unknown mode {other} (b1, b64 or train)").into()),
     };
+    // An optional fourth argument overrides the batch size.
+    let n: usize = args.get(4).map(|s| s.parse()).transpose()?.unwrap_or(n);
     let batch = tokens::make_batch(tokens, &norm, &samples[..n])?;
     let tensors = BatchTensors::new(&batch, &device)?;
     let start = Instant::now();

@@ -186,19 +186,48 @@ impl Config {
 pub enum Mode<'a> {
     /// Training: dropout on, backward-capable operations.
     Train(&'a mut Rng),
+    /// Training on sequences `start..start + len` of a batch of `batch`: each dropout mask is
+    /// that slice of the mask the whole batch would draw, and the generator advances as for the
+    /// whole batch, so shards trained apart draw what the batch trained at once would.
+    TrainShard {
+        /// The generator, at the state the whole batch would start from.
+        rng: &'a mut Rng,
+        /// Sequences in the whole batch.
+        batch: usize,
+        /// First sequence of this shard.
+        start: usize,
+        /// Sequences in this shard.
+        len: usize,
+    },
     /// Inference: no dropout, fused kernels.
     Predict,
 }
 
 impl Mode<'_> {
-    fn dropout(&mut self, xs: &Tensor, p: f32) -> Result<Tensor> {
+    /// Dropout factors for `n` values of this pass (`None` in inference or with `p = 0`).
+    fn mask(&mut self, n: usize, p: f32) -> Option<Vec<f32>> {
+        if p <= 0.0 {
+            return None;
+        }
         match self {
-            Mode::Train(rng) if p > 0.0 => {
-                let mask = rng.dropout_mask(xs.elem_count(), p);
-                let mask = Tensor::from_vec(mask, xs.shape(), xs.device())?;
-                xs * mask
+            Mode::Train(rng) => Some(rng.dropout_mask(n, p)),
+            Mode::TrainShard {
+                rng,
+                batch,
+                start,
+                len,
+            } => {
+                let per_sequence = n / (*len).max(1);
+                Some(rng.dropout_mask_slice(per_sequence * *batch, per_sequence * *start, n, p))
             }
-            _ => Ok(xs.clone()),
+            Mode::Predict => None,
+        }
+    }
+
+    fn dropout(&mut self, xs: &Tensor, p: f32) -> Result<Tensor> {
+        match self.mask(xs.elem_count(), p) {
+            Some(mask) => xs * Tensor::from_vec(mask, xs.shape(), xs.device())?,
+            None => Ok(xs.clone()),
         }
     }
 }
@@ -335,12 +364,7 @@ impl SelfAttention {
     fn forward(&self, xs: &Tensor, b: usize, t: usize, mode: &mut Mode) -> Result<Tensor> {
         let h = self.n_heads;
         // Dropout on the attention weights, drawn as before the fused op: `[B, H, T, T]`.
-        let dropout = match mode {
-            Mode::Train(rng) if self.dropout > 0.0 => {
-                Some(rng.dropout_mask(b * h * t * t, self.dropout))
-            }
-            _ => None,
-        };
+        let dropout = mode.mask(b * h * t * t, self.dropout);
         let context = crate::ops::attention(&self.qkv.forward(xs)?, b, t, h, dropout)?;
         self.out.forward(&context)
     }
@@ -506,7 +530,8 @@ impl Encoder {
         Tensor::cat(&outputs, 0)
     }
 
-    fn forward_whole(&self, batch: &BatchTensors, mut mode: Mode) -> Result<Tensor> {
+    /// The forward pass on the whole batch, without sharding (kernels may still use threads).
+    pub fn forward_whole(&self, batch: &BatchTensors, mut mode: Mode) -> Result<Tensor> {
         let (b, _, frame_width) = batch.frames.dims3()?;
         let d = self.cfg.d_model;
         let frame_add = self
@@ -590,10 +615,20 @@ pub fn loss_weight_tensor(depths: &[usize], frame_std: &[f32], device: &Device) 
 
 /// The training loss: depth-weighted L1 on the masked frames, averaged over the batch.
 pub fn masked_l1(predicted: &Tensor, targets: &Tensor, weights: &Tensor) -> Result<Tensor> {
-    let b = predicted.dim(0)?;
+    masked_l1_over(predicted, targets, weights, predicted.dim(0)?)
+}
+
+/// [`masked_l1`] summed over these sequences and divided by `batch` (a shard's part of the
+/// loss of a batch of `batch` sequences).
+pub fn masked_l1_over(
+    predicted: &Tensor,
+    targets: &Tensor,
+    weights: &Tensor,
+    batch: usize,
+) -> Result<Tensor> {
     let total = (predicted - targets)?
         .abs()?
         .broadcast_mul(weights)?
         .sum_all()?;
-    total / b as f64
+    total / batch as f64
 }

@@ -77,14 +77,23 @@ pub enum Error {
 #[cfg(test)]
 mod tests;
 
-/// Asks the C allocator to keep freed memory in the process (glibc only; a no-op elsewhere).
+/// Sets up the process for fast CPU work; call it first thing in `main`, before any other
+/// thread exists. Binaries that run the model call it (the xtask commands, the benches); without
+/// it everything works, slower.
 ///
-/// Each forward pass allocates and frees buffers of several megabytes. By default glibc hands
-/// such buffers back to the kernel (`munmap`, or trimming the heap), and the next pass pays a page
-/// fault for every 4 KiB it touches again: about a tenth of the time of an inference batch of 64
-/// here. Binaries that run the model call this once at start (the xtask commands do); it raises
-/// the mmap threshold to its maximum (32 MiB) and turns trimming off.
-pub fn keep_freed_memory() {
+/// - It asks glibc to keep freed memory in the process (a no-op elsewhere). Each forward pass
+///   allocates and frees buffers of several megabytes; by default glibc hands them back to the
+///   kernel and the next pass pays a page fault for every 4 KiB it touches again (about a tenth
+///   of an inference batch of 64 here). The mmap threshold goes to its maximum (32 MiB) and
+///   trimming is turned off.
+/// - Unless `CANDLE_NUM_THREADS` is set, it sets it to 1. Batches are split into one shard per
+///   thread (rayon's, `RAYON_NUM_THREADS`), and candle's own pool for element-wise operations
+///   would otherwise compete with the shards for the same cores (training steps about 25%
+///   slower on 2 cores).
+pub fn configure_process() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
         extern "C" {

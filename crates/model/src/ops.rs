@@ -48,7 +48,7 @@ pub(crate) fn batch_shards(batch: usize, device: &candle_core::Device) -> Vec<(u
 }
 
 /// Whether kernels on this thread may spread work over rayon's threads.
-fn may_parallelise() -> bool {
+pub(crate) fn may_parallelise() -> bool {
     !SERIAL.with(|s| s.get())
 }
 
@@ -733,10 +733,19 @@ impl CustomOp3 for LinearOp {
             );
         }
         let (out, k) = weight.dims2()?;
-        // Through the ReLU: the gradient where the output is positive.
+        // Through the ReLU: the gradient where the output is positive (one pass).
         let gated;
         let grad = if self.relu {
-            gated = grad.mul(&res.gt(0.0)?.to_dtype(DType::F32)?)?;
+            let values = with_values(res, self.name(), |y| {
+                with_values(grad, self.name(), |g| {
+                    map_rows2(y, g, out, |y, g, dx| {
+                        for ((o, yi), gi) in dx.iter_mut().zip(y).zip(g) {
+                            *o = if *yi > 0.0 { *gi } else { 0.0 };
+                        }
+                    })
+                })
+            })??;
+            gated = Tensor::from_vec(values, res.shape(), res.device())?;
             &gated
         } else {
             grad

@@ -22,11 +22,8 @@ impl Rng {
 
     /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.state = self.state.wrapping_add(GAMMA);
+        mix(self.state)
     }
 
     /// Uniform in `[0, 1)`.
@@ -60,19 +57,70 @@ impl Rng {
     }
 
     /// A dropout mask: each entry is 0 with probability `p`, else `1 / (1 - p)`.
+    ///
+    /// Entry `2i` comes from the low half of the generator's `i`-th next draw and entry `2i + 1`
+    /// from its high half. SplitMix64's draws are a mix of `state + k·γ`, so each block of the
+    /// mask is computed from its own offset, vectorised and (for large masks) on every thread,
+    /// with the same values as drawing them one by one.
     pub fn dropout_mask(&mut self, len: usize, p: f32) -> Vec<f32> {
         let keep = 1.0 / (1.0 - p);
         let threshold = (p as f64 * u32::MAX as f64) as u32;
         let mut mask = vec![0.0f32; len];
-        // Two draws per generator step, low half first (the order the checkpoints were made with).
-        for pair in mask.chunks_mut(2) {
-            let bits = self.next_u64();
-            for (slot, half) in pair.iter_mut().zip([bits as u32, (bits >> 32) as u32]) {
-                *slot = if half < threshold { 0.0 } else { keep };
-            }
+        let base = self.state;
+        const BLOCK: usize = 1 << 14;
+        let fill = |index: usize, block: &mut [f32]| {
+            let first_draw = (index * BLOCK / 2) as u64;
+            crate::simd::dropout_block(base, first_draw, threshold, keep, block);
+        };
+        if len >= 8 * BLOCK && crate::ops::may_parallelise() {
+            use rayon::prelude::*;
+            mask.par_chunks_mut(BLOCK)
+                .enumerate()
+                .for_each(|(i, block)| fill(i, block));
+        } else {
+            mask.chunks_mut(BLOCK)
+                .enumerate()
+                .for_each(|(i, block)| fill(i, block));
         }
+        self.state = base.wrapping_add((len.div_ceil(2) as u64).wrapping_mul(GAMMA));
         mask
     }
+
+    /// Values `offset..offset + len` of the mask `dropout_mask(full_len, p)` would return, with
+    /// the generator advanced as that call would leave it.
+    pub fn dropout_mask_slice(
+        &mut self,
+        full_len: usize,
+        offset: usize,
+        len: usize,
+        p: f32,
+    ) -> Vec<f32> {
+        assert!(offset + len <= full_len, "mask slice outside the mask");
+        let mut at = self.clone();
+        // Skip the draws of the values before `offset`, two per draw.
+        at.state = at
+            .state
+            .wrapping_add(((offset / 2) as u64).wrapping_mul(GAMMA));
+        let skip = offset % 2;
+        let mut mask = at.dropout_mask(len + skip, p);
+        mask.drain(..skip);
+        self.state = self
+            .state
+            .wrapping_add((full_len.div_ceil(2) as u64).wrapping_mul(GAMMA));
+        mask
+    }
+}
+
+/// SplitMix64's increment.
+pub(crate) const GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// SplitMix64's output function of a state.
+#[inline(always)]
+pub(crate) fn mix(state: u64) -> u64 {
+    let mut z = state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 #[cfg(test)]
@@ -104,5 +152,40 @@ mod tests {
             mask,
             vec![expect(first as u32), expect((first >> 32) as u32)]
         );
+    }
+
+    #[test]
+    fn block_wise_masks_equal_drawing_one_by_one() {
+        // Large enough for the parallel path, odd so that the last draw is used by half.
+        for len in [1, 7, 300_001] {
+            let mut rng = Rng::new(11);
+            let mask = rng.dropout_mask(len, 0.1);
+            let mut reference = Rng::new(11);
+            let threshold = (0.1f64 * u32::MAX as f64) as u32;
+            let keep = 1.0 / 0.9f32;
+            let mut expect = Vec::with_capacity(len + 1);
+            while expect.len() < len {
+                let bits = reference.next_u64();
+                for half in [bits as u32, (bits >> 32) as u32] {
+                    expect.push(if half < threshold { 0.0 } else { keep });
+                }
+            }
+            expect.truncate(len);
+            assert_eq!(mask, expect, "length {len}");
+            assert_eq!(rng, reference, "generator state after {len} values");
+        }
+    }
+
+    #[test]
+    fn mask_slices_are_slices_of_the_whole_mask() {
+        let whole = Rng::new(5).dropout_mask(1001, 0.3);
+        let mut after_whole = Rng::new(5);
+        after_whole.dropout_mask(1001, 0.3);
+        for (offset, len) in [(0, 1001), (0, 500), (500, 501), (333, 100), (1000, 1)] {
+            let mut rng = Rng::new(5);
+            let slice = rng.dropout_mask_slice(1001, offset, len, 0.3);
+            assert_eq!(slice, &whole[offset..offset + len], "{offset}+{len}");
+            assert_eq!(rng, after_whole);
+        }
     }
 }

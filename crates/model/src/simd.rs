@@ -282,6 +282,39 @@ multiversion! {
     }
 }
 
+multiversion! {
+    /// Dropout factors (0 below `threshold`, else `keep`) from SplitMix64 draws `first_draw`,
+    /// `first_draw + 1`, ... after `state`: two entries per draw, low half first.
+    fn dropout_block(state: u64, first_draw: u64, threshold: u32, keep: f32, block: &mut [f32]) {
+        let factor = |half: u32| if half < threshold { 0.0 } else { keep };
+        let mut pairs = block.chunks_exact_mut(2);
+        let mut draw = first_draw;
+        for pair in &mut pairs {
+            draw += 1;
+            let bits = crate::rng::mix(state.wrapping_add(draw.wrapping_mul(crate::rng::GAMMA)));
+            pair[0] = factor(bits as u32);
+            pair[1] = factor((bits >> 32) as u32);
+        }
+        if let [last] = pairs.into_remainder() {
+            draw += 1;
+            let bits = crate::rng::mix(state.wrapping_add(draw.wrapping_mul(crate::rng::GAMMA)));
+            *last = factor(bits as u32);
+        }
+    }
+}
+
+multiversion! {
+    /// One Adam update in place; `[beta1, beta2, eps, step_size, inv_bias2]` as in `AdamUpdate`.
+    fn adam_update(w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], h: [f32; 5]) {
+        let [b1, b2, eps, step_size, inv_bias2] = h;
+        for (((w, g), m), v) in w.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *w -= step_size * *m / ((*v * inv_bias2).sqrt() + eps);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

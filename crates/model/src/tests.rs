@@ -214,6 +214,53 @@ fn inference_in_shards_equals_the_whole_batch_at_once() {
 }
 
 #[test]
+fn a_training_step_in_shards_equals_the_step_on_the_whole_batch() {
+    let data = owned(5);
+    let samples = samples(&data);
+    let tokens = TokenConfig {
+        design: TokenDesign::Bone,
+        radius: true,
+    };
+    let make = || {
+        let mut config = checkpoint_config(tokens, &samples);
+        // Dropout on, so that the shards' masks are compared too.
+        config.model.dropout = 0.3;
+        let train = TrainConfig {
+            seed: 4,
+            batch_size: 5,
+            ..TrainConfig::default()
+        };
+        Trainer::new(config, train, &Device::Cpu).unwrap()
+    };
+    let batch = tokens::make_batch(tokens, &make().config().normalisation, &samples).unwrap();
+    let (mut whole, mut sharded) = (make(), make());
+    for step in 0..3 {
+        let a = whole.train_step_in_shards(&batch, &[(0, 5)]).unwrap();
+        let b = sharded
+            .train_step_in_shards(&batch, &[(0, 2), (2, 3)])
+            .unwrap();
+        assert!(
+            (a - b).abs() < 1e-6 * a.abs().max(1.0),
+            "step {step}: {a} vs {b}"
+        );
+        assert_eq!(whole.state().rng, sharded.state().rng);
+    }
+    // The weights moved, and moved alike.
+    let (pa, pb) = (
+        whole.predict(&samples).unwrap(),
+        sharded.predict(&samples).unwrap(),
+    );
+    let fresh = make().predict(&samples).unwrap();
+    let frame = 15 * J * 3;
+    assert_ne!(pa[0].euler[frame], fresh[0].euler[frame]);
+    for (x, y) in pa.iter().zip(&pb) {
+        for (u, v) in x.euler.iter().zip(&y.euler) {
+            assert!((u - v).abs() < 1e-4, "{u} vs {v}");
+        }
+    }
+}
+
+#[test]
 fn masked_inputs_do_not_change_the_output() {
     let data = owned(2);
     let mut changed = owned(2);

@@ -13,7 +13,7 @@ use crate::checkpoint::{
     read_config, read_tensors, write_json, write_tensors, CheckpointConfig, Model, Prediction,
     CONFIG_FILE, WEIGHTS_FILE,
 };
-use crate::encoder::{loss_weight_tensor, masked_l1, BatchTensors, Encoder, Mode};
+use crate::encoder::{loss_weight_tensor, masked_l1, masked_l1_over, BatchTensors, Encoder, Mode};
 use crate::rng::Rng;
 use crate::Error;
 
@@ -129,12 +129,19 @@ impl candle_core::InplaceOp2 for AdamUpdate<'_> {
         if w.len() != g.len() || m.len() != w.len() || v.len() != w.len() {
             candle_core::bail!("adam-update: sizes differ");
         }
-        let (b1, b2) = (self.beta1, self.beta2);
-        for i in 0..w.len() {
-            m[i] = b1 * m[i] + (1.0 - b1) * g[i];
-            v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
-            w[i] -= self.step_size * m[i] / ((v[i] * self.inv_bias2).sqrt() + self.eps);
-        }
+        crate::simd::adam_update(
+            w,
+            g,
+            &mut m,
+            &mut v,
+            [
+                self.beta1,
+                self.beta2,
+                self.eps,
+                self.step_size,
+                self.inv_bias2,
+            ],
+        );
         Ok(())
     }
 }
@@ -157,26 +164,54 @@ impl Adam {
         })
     }
 
-    fn step(&mut self, grads: &GradStore, step: usize) -> candle_core::Result<()> {
+    /// One update from the sum of the gradients in `grads` (one store per batch shard).
+    fn step(&mut self, grads: &[GradStore], step: usize) -> candle_core::Result<()> {
+        let total = |var: &Var| -> candle_core::Result<Option<Tensor>> {
+            let mut sum: Option<Tensor> = None;
+            for store in grads {
+                if let Some(grad) = store.get(var.as_tensor()) {
+                    sum = Some(match sum {
+                        Some(s) => (s + grad)?,
+                        None => grad.clone(),
+                    });
+                }
+            }
+            Ok(sum)
+        };
         let bias1 = 1.0 - self.beta1.powi(step as i32);
         let bias2 = 1.0 - self.beta2.powi(step as i32);
+        let on_cpu = |var: &Var| var.device().is_cpu() && var.dtype() == DType::F32;
+        if self.vars.iter().all(|(_, var)| on_cpu(var)) {
+            // Variables are independent: update them on all threads at once.
+            use rayon::prelude::*;
+            let (beta1, beta2, eps) = (self.beta1 as f32, self.beta2 as f32, self.eps as f32);
+            let (step_size, inv_bias2) =
+                ((self.learning_rate / bias1) as f32, (1.0 / bias2) as f32);
+            return self
+                .vars
+                .par_iter()
+                .zip(self.m.par_iter_mut().zip(self.v.par_iter_mut()))
+                .try_for_each(|((_, var), (m, v))| {
+                    let Some(grad) = total(var)? else {
+                        return Ok(());
+                    };
+                    let update = AdamUpdate {
+                        m: std::cell::RefCell::new(m),
+                        v: std::cell::RefCell::new(v),
+                        beta1,
+                        beta2,
+                        eps,
+                        step_size,
+                        inv_bias2,
+                    };
+                    var.as_tensor().inplace_op2(&grad.contiguous()?, &update)
+                });
+        }
         for (idx, (_, var)) in self.vars.iter().enumerate() {
-            let Some(grad) = grads.get(var.as_tensor()) else {
+            let Some(grad) = total(var)? else {
                 continue;
             };
-            if var.device().is_cpu() && var.dtype() == DType::F32 {
-                let update = AdamUpdate {
-                    m: std::cell::RefCell::new(&mut self.m[idx]),
-                    v: std::cell::RefCell::new(&mut self.v[idx]),
-                    beta1: self.beta1 as f32,
-                    beta2: self.beta2 as f32,
-                    eps: self.eps as f32,
-                    step_size: (self.learning_rate / bias1) as f32,
-                    inv_bias2: (1.0 / bias2) as f32,
-                };
-                var.as_tensor().inplace_op2(&grad.contiguous()?, &update)?;
-                continue;
-            }
+            let grad = &grad;
             let shape = var.shape();
             let device = var.device();
             let m_prev = Tensor::from_slice(&self.m[idx], shape, device)?;
@@ -317,16 +352,67 @@ impl Trainer {
     }
 
     /// One Adam step on a batch; returns its loss.
+    ///
+    /// On the CPU with several threads the batch is split into one shard per thread, each
+    /// trained forward and backward with serial kernels, and the gradients are summed: the
+    /// dropout masks are the whole batch's (see [`Mode::TrainShard`]), so the result differs
+    /// from an unsplit step only by floating-point rounding.
     pub fn train_step(&mut self, batch: &tokens::TokenBatch) -> Result<f32, Error> {
+        let shards = crate::ops::batch_shards(batch.batch_size, &self.device);
+        self.train_step_in_shards(batch, &shards)
+    }
+
+    /// [`Trainer::train_step`] with the batch split into these `(start, len)` shards (one shard:
+    /// the whole batch at once).
+    pub fn train_step_in_shards(
+        &mut self,
+        batch: &tokens::TokenBatch,
+        shards: &[(usize, usize)],
+    ) -> Result<f32, Error> {
         let tensors = BatchTensors::new(batch, &self.device)?;
-        let predicted = self
-            .encoder
-            .forward(&tensors, Mode::Train(&mut self.state.rng))?;
-        let loss = masked_l1(&predicted, &tensors.targets, &self.weights)?;
-        let grads = loss.backward()?;
+        let b = batch.batch_size;
+        let (loss, grads) = if shards.len() > 1 {
+            use rayon::prelude::*;
+            let start_rng = self.state.rng.clone();
+            let (encoder, weights) = (&self.encoder, &self.weights);
+            let parts = shards
+                .par_iter()
+                .map(|&(start, len)| {
+                    crate::ops::serially(|| -> candle_core::Result<_> {
+                        let shard = tensors.narrow(start, len)?;
+                        let mut rng = start_rng.clone();
+                        let mode = Mode::TrainShard {
+                            rng: &mut rng,
+                            batch: b,
+                            start,
+                            len,
+                        };
+                        let predicted = encoder.forward_whole(&shard, mode)?;
+                        let loss = masked_l1_over(&predicted, &shard.targets, weights, b)?;
+                        let grads = loss.backward()?;
+                        Ok((loss.to_scalar::<f32>()?, grads, rng))
+                    })
+                })
+                .collect::<candle_core::Result<Vec<_>>>()?;
+            let mut loss = 0.0f32;
+            let mut stores = Vec::with_capacity(parts.len());
+            for (part, store, rng) in parts {
+                loss += part;
+                stores.push(store);
+                self.state.rng = rng;
+            }
+            (loss, stores)
+        } else {
+            let predicted = self
+                .encoder
+                .forward_whole(&tensors, Mode::Train(&mut self.state.rng))?;
+            let loss = masked_l1(&predicted, &tensors.targets, &self.weights)?;
+            let grads = loss.backward()?;
+            (loss.to_scalar::<f32>()?, vec![grads])
+        };
         self.state.step += 1;
         self.adam.step(&grads, self.state.step)?;
-        Ok(loss.to_scalar::<f32>()?)
+        Ok(loss)
     }
 
     /// One epoch over `samples` in a shuffled order; `progress(done, total, loss)` after each step.
@@ -463,7 +549,7 @@ mod tests {
             // The gradient of sum(w * g) is g.
             let coeffs = Tensor::from_vec(g.map(|x| x as f32).to_vec(), 3, &device).unwrap();
             let loss = (var.as_tensor() * &coeffs).unwrap().sum_all().unwrap();
-            adam.step(&loss.backward().unwrap(), t + 1).unwrap();
+            adam.step(&[loss.backward().unwrap()], t + 1).unwrap();
             let (b1, b2) = (
                 1.0 - 0.9f64.powi(t as i32 + 1),
                 1.0 - 0.999f64.powi(t as i32 + 1),
