@@ -70,7 +70,9 @@ fn reduce_sum(mut acc: [f32; LANES]) -> f32 {
     acc[0]
 }
 
-/// `Σ f(a_i)`, in 16 lanes.
+/// `Σ f(a_i)`, in 16 lanes. A short last chunk goes through a zero-padded copy, so the lanes stay
+/// in registers (a masked update of the accumulators stalled on store forwarding); adding the
+/// padding's zeros leaves the sums unchanged.
 #[inline(always)]
 fn sum_by(a: &[f32], f: impl Fn(f32) -> f32) -> f32 {
     let mut acc = [0.0f32; LANES];
@@ -80,13 +82,20 @@ fn sum_by(a: &[f32], f: impl Fn(f32) -> f32) -> f32 {
             *slot += f(*v);
         }
     }
-    for (slot, v) in acc.iter_mut().zip(chunks.remainder()) {
-        *slot += f(*v);
+    let rest = chunks.remainder();
+    if !rest.is_empty() {
+        let mut tail = [0.0f32; LANES];
+        for (t, v) in tail.iter_mut().zip(rest) {
+            *t = f(*v);
+        }
+        for (slot, t) in acc.iter_mut().zip(&tail) {
+            *slot += t;
+        }
     }
     reduce_sum(acc)
 }
 
-/// `Σ a_i b_i`, in 16 lanes.
+/// `Σ a_i b_i`, in 16 lanes (the short last chunk as in [`sum_by`]).
 #[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
@@ -97,8 +106,15 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
             *slot += u * v;
         }
     }
-    for ((slot, u), v) in acc.iter_mut().zip(ca.remainder()).zip(cb.remainder()) {
-        *slot += u * v;
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    if !ra.is_empty() {
+        let mut tail = [0.0f32; LANES];
+        for ((t, u), v) in tail.iter_mut().zip(ra).zip(rb) {
+            *t = u * v;
+        }
+        for (slot, t) in acc.iter_mut().zip(&tail) {
+            *slot += t;
+        }
     }
     reduce_sum(acc)
 }
@@ -112,11 +128,48 @@ fn lane_max(row: &[f32]) -> f32 {
             *slot = if *v > *slot { *v } else { *slot };
         }
     }
-    for (slot, v) in acc.iter_mut().zip(chunks.remainder()) {
-        *slot = if *v > *slot { *v } else { *slot };
+    let rest = chunks.remainder();
+    if !rest.is_empty() {
+        let mut tail = [f32::NEG_INFINITY; LANES];
+        tail[..rest.len()].copy_from_slice(rest);
+        for (slot, v) in acc.iter_mut().zip(&tail) {
+            *slot = if *v > *slot { *v } else { *slot };
+        }
     }
-    acc.into_iter()
-        .fold(f32::NEG_INFINITY, |a, b| if b > a { b } else { a })
+    let mut width = LANES / 2;
+    while width > 0 {
+        for i in 0..width {
+            acc[i] = if acc[i + width] > acc[i] {
+                acc[i + width]
+            } else {
+                acc[i]
+            };
+        }
+        width /= 2;
+    }
+    acc[0]
+}
+
+/// `v = f(v)` for every value, the short last chunk through a padded copy so that all of it runs
+/// in vector registers.
+#[inline(always)]
+fn map_in_place(values: &mut [f32], f: impl Fn(f32) -> f32) {
+    let mut chunks = values.chunks_exact_mut(LANES);
+    for chunk in &mut chunks {
+        for v in chunk.iter_mut() {
+            *v = f(*v);
+        }
+    }
+    let rest = chunks.into_remainder();
+    if !rest.is_empty() {
+        let mut tail = [0.0f32; LANES];
+        tail[..rest.len()].copy_from_slice(rest);
+        for v in tail.iter_mut() {
+            *v = f(*v);
+        }
+        let n = rest.len();
+        rest.copy_from_slice(&tail[..n]);
+    }
 }
 
 /// `e^x` to about 1 ulp for `x` in [-87.3, 88]; inputs beyond are clamped there, NaN stays NaN.
@@ -144,13 +197,9 @@ multiversion! {
     fn softmax_rows(rows: &mut [f32], width: usize) {
         for row in rows.chunks_exact_mut(width) {
             let max = lane_max(row);
-            for v in row.iter_mut() {
-                *v = exp(*v - max);
-            }
+            map_in_place(row, |v| exp(v - max));
             let inv = 1.0 / sum_by(row, |v| v);
-            for v in row.iter_mut() {
-                *v *= inv;
-            }
+            map_in_place(row, |v| v * inv);
         }
     }
 }
