@@ -1,5 +1,6 @@
-//! Fused CPU kernels with backward passes for the encoder's hot spots: layer norm, softmax over
-//! the last dimension, and the bias add of a dense layer (optionally followed by ReLU).
+//! Fused CPU kernels with backward passes for the encoder's hot spots: the dense layer, layer norm
+//! of a residual sum, softmax over the last dimension, attention, and a bias add (optionally
+//! followed by ReLU).
 //!
 //! candle builds these from many small tensor operations when it must differentiate them (layer
 //! norm is about ten, each allocating its output and, in the backward pass, a zeroed gradient), and
@@ -228,68 +229,6 @@ fn layer_norm_backward(
     (dx, dw, db)
 }
 
-struct LayerNormOp {
-    eps: f32,
-}
-
-impl CustomOp3 for LayerNormOp {
-    fn name(&self) -> &'static str {
-        "fused-layer-norm"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> Result<(CpuStorage, Shape)> {
-        let x = cpu_slice(s1, l1, self.name())?;
-        let weight = cpu_slice(s2, l2, self.name())?;
-        let bias = cpu_slice(s3, l3, self.name())?;
-        let d = last_dim(l1.shape(), self.name())?;
-        if weight.len() != d || bias.len() != d {
-            bail!("{}: weight and bias must have {d} values", self.name());
-        }
-        let out = layer_norm_forward(x, None, weight, bias, self.eps);
-        Ok((CpuStorage::F32(out), l1.shape().clone()))
-    }
-
-    fn bwd(
-        &self,
-        x: &Tensor,
-        weight: &Tensor,
-        _bias: &Tensor,
-        _res: &Tensor,
-        grad: &Tensor,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let w = weight.flatten_all()?.to_vec1::<f32>()?;
-        let (dx, dw, db) = with_values(x, self.name(), |x| {
-            with_values(grad, self.name(), |g| {
-                layer_norm_backward(x, None, g, &w, self.eps)
-            })
-        })??;
-        let device = x.device();
-        Ok((
-            Some(Tensor::from_vec(dx, x.shape(), device)?),
-            Some(Tensor::from_vec(dw, weight.shape(), device)?),
-            Some(Tensor::from_vec(db, weight.shape(), device)?),
-        ))
-    }
-}
-
-/// Layer norm over the last dimension, differentiable in `xs`, `weight` and `bias`.
-pub fn layer_norm(xs: &Tensor, weight: &Tensor, bias: &Tensor, eps: f32) -> Result<Tensor> {
-    if on_cpu_f32(&[xs, weight, bias]) {
-        xs.contiguous()?
-            .apply_op3(weight, bias, LayerNormOp { eps })
-    } else {
-        candle_nn::ops::layer_norm_slow(xs, weight, bias, eps)
-    }
-}
-
 /// `layer_norm(x + residual)` with the weight and bias stacked as `[2, d]`.
 struct AddLayerNormOp {
     eps: f32,
@@ -315,7 +254,7 @@ impl CustomOp3 for AddLayerNormOp {
         let d = last_dim(l1.shape(), self.name())?;
         if l1.shape() != l2.shape() || packed.len() != 2 * d {
             bail!(
-                "{}: inputs {:?} and {:?}, weight and bias {:?}",
+                "{}: inputs {:?} and {:?}, weight and bias {:?} (expected [2, {d}])",
                 self.name(),
                 l1.shape(),
                 l2.shape(),
@@ -1079,7 +1018,7 @@ pub fn attention(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use candle_core::{Device, Var};
 
@@ -1090,7 +1029,8 @@ mod tests {
             .collect()
     }
 
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    /// The largest absolute difference of two tensors of the same shape.
+    pub(crate) fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
         (a - b)
             .unwrap()
             .abs()
@@ -1142,18 +1082,6 @@ mod tests {
                 "gradient of a {:?} input differs by {} (scale {scale})",
                 var.dims(),
                 max_diff(da, db)
-            );
-        }
-    }
-
-    #[test]
-    fn layer_norm_matches_candle_forward_and_backward() {
-        for dims in [(5, 8), (300, 256)] {
-            compare(
-                dims,
-                &[dims.1, dims.1],
-                |x, p| layer_norm(x, &p[0], &p[1], 1e-5),
-                |x, p| candle_nn::ops::layer_norm_slow(x, &p[0], &p[1], 1e-5),
             );
         }
     }
@@ -1352,10 +1280,10 @@ mod tests {
         let short = Tensor::zeros(3, DType::F32, &dev).unwrap();
         let err = add_bias(&x, &short, false).unwrap_err().to_string();
         assert!(err.contains("bias must have 4 values"), "{err}");
-        let err = layer_norm(&x, &short, &short, 1e-5)
+        let err = add_layer_norm(&x, &x, &short, &short, 1e-5)
             .unwrap_err()
             .to_string();
-        assert!(err.contains("weight and bias must have 4 values"), "{err}");
+        assert!(err.contains("weight and bias [2, 3]"), "{err}");
     }
 
     #[test]

@@ -183,16 +183,7 @@ fn inference_in_shards_equals_the_whole_batch_at_once() {
             .predict_in_shards(&tensors, &[(0, 2), (2, 1), (3, 2)])
             .unwrap();
         assert_eq!(sharded.dims(), whole.dims());
-        let diff = (sharded - &whole)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let diff = crate::ops::tests::max_diff(&sharded, &whole);
         assert!(diff < 1e-5, "{tokens:?}: shards differ by {diff}");
         // The second shard is really the third sequence: not a copy of another one.
         let third = whole
