@@ -1,50 +1,26 @@
 //! Criterion benchmarks of the paper-sized encoder: inference at batch 1 and 64, and one training
 //! step at batch 32, for the One-token design with radius (`cargo bench -p model`).
 
+mod common;
+
 use candle_core::Device;
 use criterion::{criterion_group, criterion_main, Criterion};
-use model::{BatchTensors, CheckpointConfig, Config, TrainConfig, Trainer};
-use tokens::{Normalisation, Sample, TokenConfig, TokenDesign, WINDOW};
+use model::{BatchTensors, TrainConfig, Trainer};
+use tokens::{Normalisation, TokenConfig, TokenDesign};
 
-const J: usize = 22;
+use common::J;
 
 fn bench_encoder(c: &mut Criterion) {
     model::configure_process();
     let device = Device::Cpu;
-    let mut rng = model::Rng::new(3);
-    let euler: Vec<Vec<f32>> = (0..64)
-        .map(|_| {
-            (0..WINDOW * J * 3)
-                .map(|_| rng.uniform(-1.0, 1.0))
-                .collect()
-        })
-        .collect();
-    let root: Vec<f32> = (0..WINDOW * 3).map(|i| i as f32 * 0.01).collect();
-    let lengths = vec![0.2; J];
-    let radii = vec![0.05; J];
-    let samples: Vec<Sample> = euler
-        .iter()
-        .map(|e| Sample {
-            euler: e,
-            root: &root,
-            bone_lengths_m: &lengths,
-            radii_m: &radii,
-        })
-        .collect();
+    let windows = common::Windows::new(64);
+    let samples = windows.samples();
     for design in [TokenDesign::One, TokenDesign::Bone] {
         let tokens = TokenConfig {
             design,
             radius: true,
         };
-        let config = CheckpointConfig {
-            model: Config::paper(tokens, J),
-            normalisation: Normalisation::identity(J),
-            joint_names: (0..J).map(|j| format!("j{j}")).collect(),
-            joint_depths: vec![1; J],
-            dataset: "bench".into(),
-            seed: 0,
-            morphology_range: None,
-        };
+        let config = common::config(tokens, "bench");
         let mut trainer = Trainer::new(config, TrainConfig::default(), &device).unwrap();
         let model = trainer.to_model().unwrap();
         let norm = Normalisation::identity(J);
