@@ -500,8 +500,8 @@ impl Encoder {
     /// Predicts normalised frame values `[B, 40, D]` for every frame.
     ///
     /// In inference on the CPU a batch is split into one shard per thread, each run with serial
-    /// kernels (no synchronisation inside a shard); training runs the whole batch, with kernels
-    /// that spread over the threads.
+    /// kernels (no synchronisation inside a shard). A training pass runs the batch it is given;
+    /// [`crate::Trainer::train_step`] does the splitting for training, with [`Mode::TrainShard`].
     pub fn forward(&self, batch: &BatchTensors, mode: Mode) -> Result<Tensor> {
         if let Mode::Predict = mode {
             let shards = crate::ops::batch_shards(batch.frames.dim(0)?, batch.frames.device());
