@@ -360,12 +360,19 @@ impl SelfAttention {
         })
     }
 
-    /// `xs`: `[B*T, d]` -> `[B*T, d]`.
-    fn forward(&self, xs: &Tensor, b: usize, t: usize, mode: &mut Mode) -> Result<Tensor> {
+    /// `xs`: `[B*T, d]` -> `[B*Q, d]`, the outputs of the first `queries` (Q) tokens of each
+    /// sequence.
+    fn forward(
+        &self,
+        xs: &Tensor,
+        (b, t, queries): (usize, usize, usize),
+        mode: &mut Mode,
+    ) -> Result<Tensor> {
         let h = self.n_heads;
         // Dropout on the attention weights, drawn as before the fused op: `[B, H, T, T]`.
         let dropout = mode.mask(b * h * t * t, self.dropout);
-        let context = crate::ops::attention(&self.qkv.forward(xs)?, b, t, h, dropout)?;
+        let qkv = self.qkv.forward(xs)?;
+        let context = crate::ops::attention_queries(&qkv, b, t, h, queries, dropout)?;
         self.out.forward(&context)
     }
 }
@@ -391,11 +398,24 @@ impl EncoderLayer {
         })
     }
 
-    /// Post-norm layer: `x = norm1(x + attn(x)); x = norm2(x + ff(x))`, on `[B*T, d]`.
-    fn forward(&self, xs: &Tensor, b: usize, t: usize, mode: &mut Mode) -> Result<Tensor> {
-        let attended = self.attention.forward(xs, b, t, mode)?;
+    /// Post-norm layer: `x = norm1(x + attn(x)); x = norm2(x + ff(x))`, on `[B*T, d]`, for the
+    /// first `queries` tokens of each sequence: `[B*queries, d]`.
+    fn forward(
+        &self,
+        xs: &Tensor,
+        (b, t, queries): (usize, usize, usize),
+        mode: &mut Mode,
+    ) -> Result<Tensor> {
+        let attended = self.attention.forward(xs, (b, t, queries), mode)?;
         let attended = mode.dropout(&attended, self.dropout)?;
-        let xs = self.norm1.forward_residual(xs, &attended)?;
+        let xs = if queries < t {
+            let d = xs.dim(1)?;
+            let leading = xs.reshape((b, t, d))?.narrow(1, 0, queries)?;
+            leading.contiguous()?.reshape((b * queries, d))?
+        } else {
+            xs.clone()
+        };
+        let xs = self.norm1.forward_residual(&xs, &attended)?;
         let hidden = self.linear1.forward_relu(&xs)?;
         let hidden = mode.dropout(&hidden, self.dropout)?;
         let hidden = self.linear2.forward(&hidden)?;
@@ -508,6 +528,7 @@ impl Encoder {
             if shards.len() > 1 {
                 return self.predict_in_shards(batch, &shards);
             }
+            return crate::ops::on_worker(|| self.forward_whole(batch, Mode::Predict));
         }
         self.forward_whole(batch, mode)
     }
@@ -559,10 +580,20 @@ impl Encoder {
                 self.cfg.tokens.name()
             ),
         };
-        let t = tokens.dim(1)?;
+        let mut t = tokens.dim(1)?;
         let mut xs = mode.dropout(&tokens.reshape((b * t, d))?, self.cfg.dropout)?;
-        for layer in &self.layers {
-            xs = layer.forward(&xs, b, t, &mut mode)?;
+        let predicting = matches!(mode, Mode::Predict);
+        for (i, layer) in self.layers.iter().enumerate() {
+            // Only the frame tokens' outputs of the last layer are read: in inference it
+            // computes just those (every token still serves as key and value). Training runs
+            // every token, so that the dropout masks keep their shapes.
+            let queries = if predicting && i + 1 == self.layers.len() {
+                WINDOW
+            } else {
+                t
+            };
+            xs = layer.forward(&xs, (b, t, queries), &mut mode)?;
+            t = queries;
         }
         let frames_out = xs.reshape((b, t, d))?.narrow(1, 0, WINDOW)?;
         let out = self

@@ -48,6 +48,20 @@ pub(crate) fn batch_shards(batch: usize, device: &candle_core::Device) -> Vec<(u
         .collect()
 }
 
+/// Runs `f` on one of rayon's worker threads (at once when already on one).
+///
+/// A parallel kernel called from a thread outside the pool queues its tasks and puts the caller
+/// to sleep until they finish: one sleep and wake-up per kernel, which at batch 1 costs as much
+/// as the small products themselves. From a worker, a kernel runs one part itself while the
+/// other workers, still awake from the previous kernel, steal the rest.
+pub(crate) fn on_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_thread_index().is_some() || !may_parallelise() || num_threads() < 2 {
+        f()
+    } else {
+        rayon::join(f, || ()).0
+    }
+}
+
 /// Whether kernels on this thread may spread work over rayon's threads.
 pub(crate) fn may_parallelise() -> bool {
     !SERIAL.with(|s| s.get())
@@ -783,6 +797,10 @@ struct AttentionOp {
     batch: usize,
     tokens: usize,
     heads: usize,
+    /// The leading tokens of each sequence whose outputs are computed (`tokens` but in the last
+    /// layer at inference, where only the frame tokens' outputs are read). Forward only when
+    /// fewer than `tokens`.
+    queries: usize,
     /// `[B, H, T, T]` dropout factors on the attention weights (0 or `1 / (1 - p)`), training only.
     dropout: Option<std::sync::Arc<Vec<f32>>>,
 }
@@ -794,6 +812,12 @@ impl AttentionOp {
             bail!("fused-attention: {len} values do not make [{b}*{t}, 3*{h}*dh]");
         }
         let dh = len / (b * t * 3 * h);
+        if self.queries == 0 || self.queries > t {
+            bail!("fused-attention: {} queries of {t} tokens", self.queries);
+        }
+        if self.queries < t && self.dropout.is_some() {
+            bail!("fused-attention: dropout needs every token's output");
+        }
         if let Some(mask) = &self.dropout {
             if mask.len() != b * h * t * t {
                 bail!(
@@ -806,20 +830,22 @@ impl AttentionOp {
         Ok((dh, h * dh))
     }
 
-    /// Softmax of the scaled scores of (batch `bi`, head `hi`) into `probs` `[T, T]`.
+    /// Softmax of the scaled scores of (batch `bi`, head `hi`) into `probs` `[rows, T]` (the
+    /// first `rows` queries).
     ///
     /// # Safety
     ///
-    /// `qkv` must hold `[B*T, 3*d]` values.
+    /// `qkv` must hold `[B*T, 3*d]` values, `probs` `rows * T`, and `rows <= T`.
     unsafe fn probs(&self, qkv: *const f32, bi: usize, hi: usize, dh: usize, probs: &mut [f32]) {
         let t = self.tokens;
+        let rows = probs.len() / t;
         let d = self.heads * dh;
         let row0 = bi * t * 3 * d;
         let q = qkv.add(row0 + hi * dh);
         let k = qkv.add(row0 + d + hi * dh);
         let scale = 1.0 / (dh as f32).sqrt();
         gemm_raw(
-            (t, t, dh),
+            (rows, t, dh),
             probs.as_mut_ptr(),
             (t, 1),
             false,
@@ -845,15 +871,15 @@ impl CustomOp1 for AttentionOp {
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
         let qkv = cpu_slice(storage, layout, self.name())?;
         let (dh, d) = self.check(qkv.len())?;
-        let (b, t, h) = (self.batch, self.tokens, self.heads);
-        let mut out = vec![0.0f32; b * t * d];
+        let (b, t, h, nq) = (self.batch, self.tokens, self.heads, self.queries);
+        let mut out = vec![0.0f32; b * nq * d];
         let out_ptr = SharedMut(out.as_mut_ptr());
         let qkv_ptr = qkv.as_ptr() as usize;
         let task = |job: usize| {
             let (bi, hi) = (job / h, job % h);
             let qkv = qkv_ptr as *const f32;
-            let mut probs = vec![0.0f32; t * t];
-            // Safety: `check` validated the sizes; task (bi, hi) writes only rows bi*T..(bi+1)*T,
+            let mut probs = vec![0.0f32; nq * t];
+            // Safety: `check` validated the sizes; task (bi, hi) writes only rows bi*Q..(bi+1)*Q,
             // columns hi*dh..(hi+1)*dh of `out`, which no other task touches.
             unsafe {
                 self.probs(qkv, bi, hi, dh, &mut probs);
@@ -861,9 +887,9 @@ impl CustomOp1 for AttentionOp {
                     probs.iter_mut().zip(mask).for_each(|(p, m)| *p *= m);
                 }
                 let v = qkv.add(bi * t * 3 * d + 2 * d + hi * dh);
-                let dst = { out_ptr }.0.add(bi * t * d + hi * dh);
+                let dst = { out_ptr }.0.add(bi * nq * d + hi * dh);
                 gemm_raw(
-                    (t, dh, t),
+                    (nq, dh, t),
                     dst,
                     (d, 1),
                     false,
@@ -873,12 +899,12 @@ impl CustomOp1 for AttentionOp {
                 );
             }
         };
-        if b * h > 1 && parallel(b * t * d * t) {
+        if b * h > 1 && parallel(b * nq * d * t) {
             (0..b * h).into_par_iter().for_each(task);
         } else {
             (0..b * h).for_each(task);
         }
-        Ok((CpuStorage::F32(out), Shape::from((b * t, d))))
+        Ok((CpuStorage::F32(out), Shape::from((b * nq, d))))
     }
 
     fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
@@ -886,6 +912,12 @@ impl CustomOp1 for AttentionOp {
             with_values(grad, self.name(), |g| -> Result<Vec<f32>> {
                 let (dh, d) = self.check(qkv.len())?;
                 let (b, t, h) = (self.batch, self.tokens, self.heads);
+                if self.queries != t {
+                    bail!(
+                        "fused-attention: no backward pass with {} of {t} queries",
+                        self.queries
+                    );
+                }
                 if g.len() != b * t * d {
                     bail!(
                         "fused-attention: gradient of {} values, expected {}",
@@ -993,11 +1025,25 @@ pub fn attention(
     heads: usize,
     dropout: Option<Vec<f32>>,
 ) -> Result<Tensor> {
+    attention_queries(qkv, batch, tokens, heads, tokens, dropout)
+}
+
+/// [`attention`] for the first `queries` tokens of each sequence only (all tokens still serve as
+/// keys and values): `[B*queries, d]`. With fewer than `tokens` queries, forward only (inference).
+pub fn attention_queries(
+    qkv: &Tensor,
+    batch: usize,
+    tokens: usize,
+    heads: usize,
+    queries: usize,
+    dropout: Option<Vec<f32>>,
+) -> Result<Tensor> {
     if on_cpu_f32(&[qkv]) {
         return qkv.contiguous()?.apply_op1(AttentionOp {
             batch,
             tokens,
             heads,
+            queries,
             dropout: dropout.map(std::sync::Arc::new),
         });
     }
@@ -1014,7 +1060,12 @@ pub fn attention(
         Some(mask) => (probs.clone() * Tensor::from_vec(mask, probs.shape(), probs.device())?)?,
         None => probs,
     };
-    probs.matmul(&qkv.get(2)?)?.transpose(1, 2)?.reshape((n, d))
+    let context = probs.matmul(&qkv.get(2)?)?.transpose(1, 2)?;
+    if queries < tokens {
+        let context = context.reshape((batch, tokens, d))?.narrow(1, 0, queries)?;
+        return context.contiguous()?.reshape((batch * queries, d));
+    }
+    context.reshape((n, d))
 }
 
 #[cfg(test)]
@@ -1256,6 +1307,39 @@ pub(crate) mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn attention_for_the_leading_queries_equals_those_rows_of_the_whole() {
+        // One small case, one large enough to run in parallel (Bone-token: 40 of 62 tokens).
+        for (b, t, h, dh, nq) in [(2, 5, 2, 3, 3), (3, 62, 8, 32, 40)] {
+            let x = Tensor::from_vec(
+                values(b * t * 3 * h * dh, 1.0, 0.7),
+                (b * t, 3 * h * dh),
+                &Device::Cpu,
+            )
+            .unwrap();
+            let whole = attention(&x, b, t, h, None).unwrap();
+            let rows = whole
+                .reshape((b, t, h * dh))
+                .unwrap()
+                .narrow(1, 0, nq)
+                .unwrap()
+                .reshape((b * nq, h * dh))
+                .unwrap();
+            let pruned = attention_queries(&x, b, t, h, nq, None).unwrap();
+            assert_eq!(pruned.dims(), &[b * nq, h * dh]);
+            assert!(max_diff(&pruned, &rows) < 1e-6);
+        }
+        // No backward pass and no dropout with fewer queries than tokens.
+        let x = Var::from_tensor(
+            &Tensor::from_vec(values(2 * 5 * 6, 1.0, 0.1), (10, 6), &Device::Cpu).unwrap(),
+        )
+        .unwrap();
+        let pruned = attention_queries(x.as_tensor(), 2, 5, 1, 3, None).unwrap();
+        assert!(pruned.sum_all().unwrap().backward().is_err());
+        assert!(attention_queries(x.as_tensor(), 2, 5, 1, 3, Some(vec![1.0; 50])).is_err());
+        assert!(attention_queries(x.as_tensor(), 2, 5, 1, 6, None).is_err());
     }
 
     #[test]

@@ -9,6 +9,9 @@
 /// Lanes of the partial sums (one AVX-512 register of f32).
 const LANES: usize = 16;
 
+/// Values per group of rows in [`softmax_rows`] (8 KiB, well inside the first-level cache).
+const SOFTMAX_GROUP: usize = 2048;
+
 /// 2: AVX-512 (F, VL), 1: AVX2 + FMA, 0: neither (or not x86-64). Read once.
 #[cfg(target_arch = "x86_64")]
 fn level() -> u8 {
@@ -194,12 +197,28 @@ pub(crate) fn exp(x: f32) -> f32 {
 
 multiversion! {
     /// Softmax of each `width`-wide row of `rows`, in place.
+    ///
+    /// Rows go in groups of about [`SOFTMAX_GROUP`] values, and each step runs over the whole
+    /// group: first every row's max is subtracted, then the exp runs over the group as one flat
+    /// array, then every row is scaled. Row by row, the exp's long chain of dependent operations
+    /// ran on two or three vectors at a time (a row of 41 attention weights), and the processor
+    /// waited on it; over a group the vectors are independent. The values are those of the row
+    /// by row order, bit for bit (the same operations on each value).
     fn softmax_rows(rows: &mut [f32], width: usize) {
-        for row in rows.chunks_exact_mut(width) {
-            let max = lane_max(row);
-            map_in_place(row, |v| exp(v - max));
-            let inv = 1.0 / sum_by(row, |v| v);
-            map_in_place(row, |v| v * inv);
+        if width == 0 {
+            return;
+        }
+        let group = (SOFTMAX_GROUP / width).max(1) * width;
+        for block in rows.chunks_mut(group) {
+            for row in block.chunks_exact_mut(width) {
+                let max = lane_max(row);
+                row.iter_mut().for_each(|v| *v -= max);
+            }
+            map_in_place(block, exp);
+            for row in block.chunks_exact_mut(width) {
+                let inv = 1.0 / sum_by(row, |v| v);
+                map_in_place(row, |v| v * inv);
+            }
         }
     }
 }
@@ -384,6 +403,27 @@ mod tests {
         assert!(exp(f32::NAN).is_nan());
         assert!(exp(-1000.0) < 1e-37 && exp(-1000.0) >= 0.0);
         assert!(exp(1000.0).is_finite());
+    }
+
+    #[test]
+    fn grouped_softmax_equals_the_row_by_row_order_bit_for_bit() {
+        // Widths below, at and above the group size, with a partial last group.
+        for width in [1, 7, 41, 62, SOFTMAX_GROUP, SOFTMAX_GROUP + 5] {
+            let n_rows = 2 * SOFTMAX_GROUP / width + 3;
+            let input: Vec<f32> = (0..width * n_rows)
+                .map(|i| ((i * 7919) % 101) as f32 * 0.37 - 18.0)
+                .collect();
+            let mut grouped = input.clone();
+            softmax_rows(&mut grouped, width);
+            let mut reference = input.clone();
+            for row in reference.chunks_exact_mut(width) {
+                let max = lane_max(row);
+                map_in_place(row, |v| exp(v - max));
+                let inv = 1.0 / sum_by(row, |v| v);
+                map_in_place(row, |v| v * inv);
+            }
+            assert_eq!(grouped, reference, "width {width}");
+        }
     }
 
     #[test]

@@ -205,6 +205,37 @@ fn inference_in_shards_equals_the_whole_batch_at_once() {
 }
 
 #[test]
+fn inference_of_the_frame_tokens_alone_in_the_last_layer_equals_the_full_pass() {
+    let data = owned(3);
+    let samples = samples(&data);
+    for tokens in TokenConfig::all() {
+        // Two layers (the first runs every token, the last only the frames), no dropout.
+        let mut config = checkpoint_config(tokens, &samples);
+        config.model.n_layers = 2;
+        let train = TrainConfig {
+            zero_head: false,
+            ..TrainConfig::default()
+        };
+        let model = Trainer::new(config, train, &Device::Cpu)
+            .unwrap()
+            .to_model()
+            .unwrap();
+        let batch = tokens::make_batch(tokens, &model.config.normalisation, &samples).unwrap();
+        let tensors = BatchTensors::new(&batch, &Device::Cpu).unwrap();
+        let predicted = crate::ops::serially(|| model.forward(&tensors)).unwrap();
+        // A training pass without dropout computes every token of every layer.
+        let mut rng = crate::Rng::new(0);
+        let full = model
+            .encoder()
+            .forward_whole(&tensors, Mode::Train(&mut rng))
+            .unwrap();
+        assert_eq!(predicted.dims(), full.dims());
+        let diff = crate::ops::tests::max_diff(&predicted, &full);
+        assert!(diff < 1e-5, "{tokens:?}: differs by {diff}");
+    }
+}
+
+#[test]
 fn a_training_step_in_shards_equals_the_step_on_the_whole_batch() {
     let data = owned(5);
     let samples = samples(&data);
