@@ -27,6 +27,9 @@ pub struct Args {
     /// Designs to time (default: all).
     #[arg(long, value_delimiter = ',')]
     designs: Vec<TokenDesign>,
+    /// Rounds over the configurations (the repetitions are spread over them).
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
 }
 
 /// Timings of one configuration.
@@ -87,8 +90,10 @@ fn median(mut values: Vec<f64>) -> f64 {
     values[values.len() / 2]
 }
 
-fn time_ms(repeats: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
-    for _ in 0..repeats.div_ceil(10).max(2) {
+/// Milliseconds of each of `repeats` calls of `f`, after two untimed calls (which bring this
+/// configuration's weights back into the caches).
+fn time_calls(repeats: usize, mut f: impl FnMut() -> Result<()>) -> Result<Vec<f64>> {
+    for _ in 0..2 {
         f()?;
     }
     let mut times = Vec::with_capacity(repeats);
@@ -97,47 +102,145 @@ fn time_ms(repeats: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
         f()?;
         times.push(start.elapsed().as_secs_f64() * 1e3);
     }
-    Ok(median(times))
+    Ok(times)
 }
 
-/// Times one configuration.
-pub fn bench_config(tokens: TokenConfig, n_joints: usize, repeats: usize) -> Result<BenchRow> {
-    let device = Device::Cpu;
+/// One configuration ready to time: a paper-sized model with its batches.
+struct Bench {
+    tokens: TokenConfig,
+    trainer: Trainer,
+    model: Model,
+    one: BatchTensors,
+    many: BatchTensors,
+    train_batch: tokens::TokenBatch,
+}
+
+impl Bench {
+    fn new(tokens: TokenConfig, n_joints: usize, data: &Synthetic) -> Result<Bench> {
+        let device = Device::Cpu;
+        let samples = data.samples();
+        let config = CheckpointConfig {
+            model: Config::paper(tokens, n_joints),
+            normalisation: Normalisation::identity(n_joints),
+            joint_names: (0..n_joints).map(|j| format!("j{j}")).collect(),
+            joint_depths: (0..n_joints).map(|j| j.min(5)).collect(),
+            dataset: "bench".into(),
+            seed: 0,
+            morphology_range: None,
+        };
+        let trainer = Trainer::new(config, TrainConfig::default(), &device)?;
+        let model: Model = trainer.to_model()?;
+        let norm = &model.config.normalisation;
+        let one = BatchTensors::new(&tokens::make_batch(tokens, norm, &samples[..1])?, &device)?;
+        let many = BatchTensors::new(&tokens::make_batch(tokens, norm, &samples)?, &device)?;
+        let train_batch = tokens::make_batch(tokens, norm, &samples[..32])?;
+        Ok(Bench {
+            tokens,
+            trainer,
+            model,
+            one,
+            many,
+            train_batch,
+        })
+    }
+
+    /// One round: `[batch 1 ms, batch 64 ms per sequence, train step ms]`, each a median.
+    fn round(&mut self, repeats: usize) -> Result<[f64; 3]> {
+        let (model, one, many) = (&self.model, &self.one, &self.many);
+        let batch1 = time_calls(repeats, || {
+            model.forward(one)?;
+            Ok(())
+        })?;
+        let batch64 = time_calls((repeats / 10).max(3), || {
+            model.forward(many)?;
+            Ok(())
+        })?;
+        let (trainer, train_batch) = (&mut self.trainer, &self.train_batch);
+        let train = time_calls((repeats / 20).max(2), || {
+            trainer.train_step(train_batch)?;
+            Ok(())
+        })?;
+        Ok([median(batch1), median(batch64) / 64.0, median(train)])
+    }
+}
+
+/// Times every configuration, in `rounds` rounds that take each configuration in turn, so that
+/// a change of the machine's speed (this one drifts by 10 to 20% from minute to minute) falls on
+/// all of them alike. A row holds the medians of the rounds' medians.
+pub fn bench_configs(
+    configs: &[TokenConfig],
+    n_joints: usize,
+    repeats: usize,
+    rounds: usize,
+) -> Result<(Vec<BenchRow>, Vec<RadiusCost>)> {
     let data = Synthetic::new(64, n_joints);
-    let samples = data.samples();
-    let config = CheckpointConfig {
-        model: Config::paper(tokens, n_joints),
-        normalisation: Normalisation::identity(n_joints),
-        joint_names: (0..n_joints).map(|j| format!("j{j}")).collect(),
-        joint_depths: (0..n_joints).map(|j| j.min(5)).collect(),
-        dataset: "bench".into(),
-        seed: 0,
-        morphology_range: None,
-    };
-    let mut trainer = Trainer::new(config, TrainConfig::default(), &device)?;
-    let model: Model = trainer.to_model()?;
-    let norm = &model.config.normalisation;
-    let one = BatchTensors::new(&tokens::make_batch(tokens, norm, &samples[..1])?, &device)?;
-    let many = BatchTensors::new(&tokens::make_batch(tokens, norm, &samples)?, &device)?;
-    let batch1_ms = time_ms(repeats, || {
-        model.forward(&one)?;
-        Ok(())
-    })?;
-    let batch64_ms = time_ms((repeats / 10).max(5), || {
-        model.forward(&many)?;
-        Ok(())
-    })?;
-    let train_batch = tokens::make_batch(tokens, norm, &samples[..32])?;
-    let train_step_ms = time_ms((repeats / 20).max(5), || {
-        trainer.train_step(&train_batch)?;
-        Ok(())
-    })?;
-    Ok(BenchRow {
-        config: tokens.name(),
-        batch1_ms,
-        batch64_ms_per_seq: batch64_ms / 64.0,
-        train_step_ms,
-    })
+    let mut benches = configs
+        .iter()
+        .map(|&tokens| Bench::new(tokens, n_joints, &data))
+        .collect::<Result<Vec<_>>>()?;
+    let rounds = rounds.max(1);
+    let per_round = repeats.div_ceil(rounds).max(1);
+    let mut results: Vec<Vec<[f64; 3]>> = vec![Vec::new(); benches.len()];
+    for round in 0..rounds {
+        tracing::info!("round {} of {rounds}", round + 1);
+        for (bench, result) in benches.iter_mut().zip(&mut results) {
+            result.push(bench.round(per_round)?);
+        }
+    }
+    let column = |rounds: &[[f64; 3]], i: usize| median(rounds.iter().map(|r| r[i]).collect());
+    let rows = benches
+        .iter()
+        .zip(&results)
+        .map(|(bench, rounds)| BenchRow {
+            config: bench.tokens.name(),
+            batch1_ms: column(rounds, 0),
+            batch64_ms_per_seq: column(rounds, 1),
+            train_step_ms: column(rounds, 2),
+        })
+        .collect();
+    // Radius cost: per round, the radius twin's time over the no-radius one's (measured
+    // seconds apart), then the median over rounds.
+    let mut costs = Vec::new();
+    for (i, bench) in benches.iter().enumerate() {
+        if !bench.tokens.radius {
+            continue;
+        }
+        let twin = TokenConfig {
+            radius: false,
+            ..bench.tokens
+        };
+        let Some(j) = benches.iter().position(|b| b.tokens == twin) else {
+            continue;
+        };
+        let cost = |m: usize| {
+            let ratios = results[i]
+                .iter()
+                .zip(&results[j])
+                .map(|(with, without)| (with[m] / without[m] - 1.0) * 100.0)
+                .collect();
+            median(ratios)
+        };
+        costs.push(RadiusCost {
+            design: bench.tokens.design.to_string(),
+            batch1_pct: cost(0),
+            batch64_pct: cost(1),
+            train_step_pct: cost(2),
+        });
+    }
+    Ok((rows, costs))
+}
+
+/// Extra time of radius on over radius off, per design, in percent.
+#[derive(Serialize)]
+pub struct RadiusCost {
+    /// Token design.
+    pub design: String,
+    /// At batch 1.
+    pub batch1_pct: f64,
+    /// At batch 64.
+    pub batch64_pct: f64,
+    /// One training step at batch 32.
+    pub train_step_pct: f64,
 }
 
 /// Runs `cargo xtask bench`.
@@ -147,18 +250,16 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         args.designs.clone()
     };
-    let mut rows = Vec::new();
-    for design in designs {
-        for radius in [false, true] {
-            let tokens = TokenConfig { design, radius };
-            tracing::info!("timing {}", tokens.name());
-            rows.push(bench_config(tokens, args.joints, args.repeats)?);
-        }
-    }
+    let configs: Vec<TokenConfig> = designs
+        .iter()
+        .flat_map(|&design| [false, true].map(|radius| TokenConfig { design, radius }))
+        .collect();
+    let (rows, costs) = bench_configs(&configs, args.joints, args.repeats, args.rounds)?;
     let mut table = format!(
-        "threads: {} (RAYON_NUM_THREADS), avx512: {}\n\n| configuration | batch 1 (ms/seq) | batch 64 (ms/seq) | train step b32 (ms) |\n|---|---:|---:|---:|\n",
+        "threads: {} (RAYON_NUM_THREADS), avx512: {}, {} rounds over the configurations\n\n| configuration | batch 1 (ms/seq) | batch 64 (ms/seq) | train step b32 (ms) |\n|---|---:|---:|---:|\n",
         candle_core::utils::get_num_threads(),
-        has_avx512()
+        has_avx512(),
+        args.rounds.max(1)
     );
     for row in &rows {
         table.push_str(&format!(
@@ -167,15 +268,26 @@ pub fn run(args: Args) -> Result<()> {
         ));
     }
     table.push_str("\nTargets: batch 1 <= 1.5 ms, batch 64 <= 1.0 ms/seq (One, Bone), train step <= 200 ms (One).\n");
+    if !costs.is_empty() {
+        table.push_str("\nExtra time with radius (median over rounds of the radius twin's time over the no-radius one's; target at most 3%):\n\n| design | batch 1 | batch 64 | train step |\n|---|---:|---:|---:|\n");
+        for cost in &costs {
+            table.push_str(&format!(
+                "| {} | {:+.1}% | {:+.1}% | {:+.1}% |\n",
+                cost.design, cost.batch1_pct, cost.batch64_pct, cost.train_step_pct
+            ));
+        }
+    }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        let json = serde_json::json!({ "rows": rows, "radius_cost": costs });
+        println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         print!("{table}");
     }
     if let Some(results) = &args.results {
         let body = format!(
-            "## Benchmarks\n\nMade by `cargo xtask bench --repeats {} --results {}` (release build, this 2-core machine, idle).\n\n{table}",
+            "## Benchmarks\n\nMade by `cargo xtask bench --repeats {} --rounds {} --results {}` (release build, this 2-core machine, idle).\n\n{table}",
             args.repeats,
+            args.rounds,
             results.display()
         );
         crate::results::update_section(results, "bench", &body)?;
@@ -192,5 +304,31 @@ fn has_avx512() -> bool {
     #[cfg(not(target_arch = "x86_64"))]
     {
         false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_configuration_gets_a_row_and_every_design_a_radius_cost() {
+        let configs: Vec<TokenConfig> = [false, true]
+            .map(|radius| TokenConfig {
+                design: TokenDesign::One,
+                radius,
+            })
+            .to_vec();
+        let (rows, costs) = bench_configs(&configs, 4, 2, 2).unwrap();
+        let names: Vec<&str> = rows.iter().map(|r| r.config.as_str()).collect();
+        assert_eq!(names, ["one-noradius", "one-radius"]);
+        for row in &rows {
+            for ms in [row.batch1_ms, row.batch64_ms_per_seq, row.train_step_ms] {
+                assert!(ms.is_finite() && ms > 0.0, "{}: {ms}", row.config);
+            }
+        }
+        assert_eq!(costs.len(), 1);
+        assert_eq!(costs[0].design, "one");
+        assert!(costs[0].batch1_pct.is_finite() && costs[0].batch1_pct > -100.0);
     }
 }

@@ -519,50 +519,132 @@ fn gemm_f32(
     rhs: &[f32],
     (rhs_rs, rhs_cs): (usize, usize),
 ) {
-    let last = |rs: usize, cs: usize, rows: usize, cols: usize| {
-        if rows == 0 || cols == 0 {
-            0
-        } else {
-            (rows - 1) * rs + (cols - 1) * cs + 1
-        }
-    };
     assert!(
-        dst.len() >= last(dst_rs, dst_cs, m, n),
+        dst.len() >= strided_extent(dst_rs, dst_cs, m, n),
         "gemm: destination too small"
     );
+    // Safety: `dst` holds every element the strides reach (asserted), is initialised, and is
+    // borrowed mutably, so it aliases neither input.
+    unsafe {
+        gemm_blocks(
+            (m, n, k),
+            dst.as_mut_ptr(),
+            (dst_rs, dst_cs),
+            accumulate,
+            (lhs, lhs_rs, lhs_cs),
+            (rhs, rhs_rs, rhs_cs),
+            |_, _| {},
+        )
+    }
+}
+
+/// Elements from the first to the last of a strided `[rows, cols]` matrix.
+fn strided_extent(rs: usize, cs: usize, rows: usize, cols: usize) -> usize {
+    if rows == 0 || cols == 0 {
+        0
+    } else {
+        (rows - 1) * rs + (cols - 1) * cs + 1
+    }
+}
+
+/// [`gemm_f32`] into a raw destination, split by blocks of output columns (one per thread when
+/// large), with `after(start, end)` run on the thread that computed columns `start..end`, right
+/// after them.
+///
+/// # Safety
+///
+/// `dst` must be valid for writes (and, when accumulating, reads) of every element the strides
+/// reach, must not overlap the inputs, and `after` may touch only the columns it is given.
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_blocks(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    (dst_rs, dst_cs): (usize, usize),
+    accumulate: bool,
+    (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
+    (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
+    after: impl Fn(usize, usize) + Sync,
+) {
     assert!(
-        lhs.len() >= last(lhs_rs, lhs_cs, m, k),
+        lhs.len() >= strided_extent(lhs_rs, lhs_cs, m, k),
         "gemm: left matrix too small"
     );
     assert!(
-        rhs.len() >= last(rhs_rs, rhs_cs, k, n),
+        rhs.len() >= strided_extent(rhs_rs, rhs_cs, k, n),
         "gemm: right matrix too small"
     );
     let threads = if may_parallelise() { num_threads() } else { 1 };
     let blocks = column_blocks(m, n, k, threads);
     let (dst_ptr, lhs_ptr, rhs_ptr) = (
-        SharedMut(dst.as_mut_ptr()),
+        SharedMut(dst),
         SharedConst(lhs.as_ptr()),
         SharedConst(rhs.as_ptr()),
     );
-    // Safety: the asserts above keep every index the strides reach inside the slices; `dst` does
-    // not alias `lhs` or `rhs` (it is borrowed mutably), and the blocks write disjoint columns.
-    let block = |&(start, end): &(usize, usize)| unsafe {
-        gemm_raw(
-            (m, end - start, k),
-            { dst_ptr }.0.add(start * dst_cs),
-            (dst_rs, dst_cs),
-            accumulate,
-            ({ lhs_ptr }.0, lhs_rs, lhs_cs),
-            ({ rhs_ptr }.0.add(start * rhs_cs), rhs_rs, rhs_cs),
-            1.0,
-        )
+    // Safety: the asserts above and the caller keep every index the strides reach inside the
+    // allocations; the blocks write disjoint columns.
+    let block = |&(start, end): &(usize, usize)| {
+        unsafe {
+            gemm_raw(
+                (m, end - start, k),
+                { dst_ptr }.0.add(start * dst_cs),
+                (dst_rs, dst_cs),
+                accumulate,
+                ({ lhs_ptr }.0, lhs_rs, lhs_cs),
+                ({ rhs_ptr }.0.add(start * rhs_cs), rhs_rs, rhs_cs),
+                1.0,
+            )
+        };
+        after(start, end);
     };
     if blocks.len() > 1 {
         blocks.par_iter().for_each(block);
     } else {
         blocks.iter().for_each(block);
     }
+}
+
+/// `x[rows, k] · w + bias`, through a ReLU when `relu`, as a fresh row-major `[rows, out]`.
+///
+/// The product is written into uninitialised memory (gemm does not read the destination when it
+/// does not accumulate), and the thread that computed a block of columns then adds the bias (and
+/// applies the ReLU) to it while it is still in its cache. Pre-filling the output with the bias
+/// cost a pass over the whole output, and the ReLU another; the value is `fl(product + bias)`
+/// either way.
+fn dense_forward(
+    (rows, out, k): (usize, usize, usize),
+    x: &[f32],
+    (w, w_rs, w_cs): (&[f32], usize, usize),
+    bias: &[f32],
+    relu: bool,
+) -> Vec<f32> {
+    assert!(x.len() >= rows * k && bias.len() == out, "dense: sizes");
+    let mut y: Vec<f32> = Vec::with_capacity(rows * out);
+    let y_ptr = SharedMut(y.as_mut_ptr());
+    let epilogue = |start: usize, end: usize| {
+        for r in 0..rows {
+            // Safety: row `r`, columns `start..end` were just written by this thread's block,
+            // and no other block touches them.
+            let row = unsafe {
+                std::slice::from_raw_parts_mut({ y_ptr }.0.add(r * out + start), end - start)
+            };
+            crate::simd::add_bias_row(row, &bias[start..end], relu);
+        }
+    };
+    // Safety: `y` has room for `[rows, out]` row-major, which gemm writes in full (it does not
+    // read it: no accumulation); it aliases nothing; the epilogue touches only its block.
+    unsafe {
+        gemm_blocks(
+            (rows, out, k),
+            y.as_mut_ptr(),
+            (out, 1),
+            false,
+            (x, k, 1),
+            (w, w_rs, w_cs),
+            epilogue,
+        );
+        y.set_len(rows * out);
+    }
+    y
 }
 
 /// `dst = (accumulate ? dst : 0) + beta · lhs · rhs` on raw strided matrices.
@@ -648,24 +730,8 @@ impl CustomOp3 for LinearOp {
             );
         }
         let rows = x.len() / k;
-        let mut y = Vec::with_capacity(rows * out);
-        for _ in 0..rows {
-            y.extend_from_slice(bias);
-        }
-        let w_strides = if self.transposed { (out, 1) } else { (1, k) };
-        gemm_f32(
-            (rows, out, k),
-            &mut y,
-            (out, 1),
-            true,
-            x,
-            (k, 1),
-            w,
-            w_strides,
-        );
-        if self.relu {
-            y.iter_mut().for_each(|v| *v = v.max(0.0));
-        }
+        let (w_rs, w_cs) = if self.transposed { (out, 1) } else { (1, k) };
+        let y = dense_forward((rows, out, k), x, (w, w_rs, w_cs), bias, self.relu);
         let mut dims = l1.shape().dims().to_vec();
         *dims.last_mut().unwrap_or(&mut 0) = out;
         Ok((CpuStorage::F32(y), Shape::from(dims)))

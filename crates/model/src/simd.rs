@@ -224,6 +224,22 @@ multiversion! {
 }
 
 multiversion! {
+    /// `row += bias`, then `max(row, 0)` when `relu`.
+    fn add_bias_row(row: &mut [f32], bias: &[f32], relu: bool) {
+        if relu {
+            for (v, b) in row.iter_mut().zip(bias) {
+                let s = *v + b;
+                *v = if s > 0.0 { s } else { 0.0 };
+            }
+        } else {
+            for (v, b) in row.iter_mut().zip(bias) {
+                *v += b;
+            }
+        }
+    }
+}
+
+multiversion! {
     /// Backward of a row softmax: `dx = y * (g - Σ y g)` per `width`-wide row; `dx` may be `g`'s
     /// own buffer only through [`softmax_backward_in_place`].
     fn softmax_backward_rows(y: &[f32], g: &[f32], dx: &mut [f32], width: usize) {
