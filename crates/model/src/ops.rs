@@ -458,8 +458,8 @@ pub fn add_bias(xs: &Tensor, bias: &Tensor, relu: bool) -> Result<Tensor> {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Dense layer: `x · wᵀ + b` as one gemm (bias pre-filled into the destination), and its backward
-// as two gemms and a column sum.
+// Dense layer: `x · wᵀ + b` as one gemm (the bias and ReLU added to each block of columns right
+// after it), and its backward as two gemms and a column sum.
 
 /// Matrix products smaller than this many multiply-adds run on the calling thread; larger ones
 /// are split by blocks of output columns, one per thread (each block a serial gemm, so there is
@@ -608,8 +608,8 @@ unsafe fn gemm_blocks(
 /// The product is written into uninitialised memory (gemm does not read the destination when it
 /// does not accumulate), and the thread that computed a block of columns then adds the bias (and
 /// applies the ReLU) to it while it is still in its cache. Pre-filling the output with the bias
-/// cost a pass over the whole output, and the ReLU another; the value is `fl(product + bias)`
-/// either way.
+/// cost a pass over the whole output, and the ReLU another. (Rounding differs from the pre-filled
+/// version where gemm splits `k` into several passes: the bias now comes last.)
 fn dense_forward(
     (rows, out, k): (usize, usize, usize),
     x: &[f32],
