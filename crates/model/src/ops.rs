@@ -938,17 +938,20 @@ impl CustomOp1 for AttentionOp {
         let qkv = cpu_slice(storage, layout, self.name())?;
         let (dh, d) = self.check(qkv.len())?;
         let (b, t, h, nq) = (self.batch, self.tokens, self.heads, self.queries);
-        let mut out = vec![0.0f32; b * nq * d];
+        // Written in full by the tasks (each its rows and head columns; `d = h * dh`), so neither
+        // the output nor the per-task weights are zeroed first, and each thread reuses one buffer
+        // of weights for all its tasks.
+        let mut out: Vec<f32> = Vec::with_capacity(b * nq * d);
         let out_ptr = SharedMut(out.as_mut_ptr());
         let qkv_ptr = qkv.as_ptr() as usize;
-        let task = |job: usize| {
+        let task = |probs: &mut Vec<f32>, job: usize| {
             let (bi, hi) = (job / h, job % h);
             let qkv = qkv_ptr as *const f32;
-            let mut probs = vec![0.0f32; nq * t];
             // Safety: `check` validated the sizes; task (bi, hi) writes only rows bi*Q..(bi+1)*Q,
-            // columns hi*dh..(hi+1)*dh of `out`, which no other task touches.
+            // columns hi*dh..(hi+1)*dh of `out`, which no other task touches; `probs` is written
+            // in full by the scores' product before it is read.
             unsafe {
-                self.probs(qkv, bi, hi, dh, &mut probs);
+                self.probs(qkv, bi, hi, dh, probs);
                 if let Some(mask) = self.mask(bi, hi) {
                     probs.iter_mut().zip(mask).for_each(|(p, m)| *p *= m);
                 }
@@ -965,11 +968,15 @@ impl CustomOp1 for AttentionOp {
                 );
             }
         };
+        let weights = || vec![0.0f32; nq * t];
         if b * h > 1 && parallel(b * nq * d * t) {
-            (0..b * h).into_par_iter().for_each(task);
+            (0..b * h).into_par_iter().for_each_init(weights, task);
         } else {
-            (0..b * h).for_each(task);
+            let mut probs = weights();
+            (0..b * h).for_each(|job| task(&mut probs, job));
         }
+        // Safety: the tasks above wrote every element of `[B*Q, d]`.
+        unsafe { out.set_len(b * nq * d) };
         Ok((CpuStorage::F32(out), Shape::from((b * nq, d))))
     }
 

@@ -132,7 +132,13 @@ fn lane_max(row: &[f32]) -> f32 {
         }
     }
     let rest = chunks.remainder();
-    if !rest.is_empty() {
+    if !rest.is_empty() && row.len() >= LANES {
+        // The last full-width window, overlapping values already seen: a max does not mind, and
+        // a vector load from the row avoids the stall of reloading a freshly copied tail.
+        for (slot, v) in acc.iter_mut().zip(&row[row.len() - LANES..]) {
+            *slot = if *v > *slot { *v } else { *slot };
+        }
+    } else if !rest.is_empty() {
         let mut tail = [f32::NEG_INFINITY; LANES];
         tail[..rest.len()].copy_from_slice(rest);
         for (slot, v) in acc.iter_mut().zip(&tail) {
@@ -217,7 +223,8 @@ multiversion! {
             map_in_place(block, exp);
             for row in block.chunks_exact_mut(width) {
                 let inv = 1.0 / sum_by(row, |v| v);
-                map_in_place(row, |v| v * inv);
+                // A plain loop: the compiler's own remainder handling beats a padded copy here.
+                row.iter_mut().for_each(|v| *v *= inv);
             }
         }
     }
