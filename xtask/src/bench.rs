@@ -329,6 +329,10 @@ mod tests {
         }
         assert_eq!(costs.len(), 1);
         assert_eq!(costs[0].design, "one");
-        assert!(costs[0].batch1_pct.is_finite() && costs[0].batch1_pct > -100.0);
+        // Every cost is a finite percentage (its value scatters with the machine: no bound).
+        let c = &costs[0];
+        for pct in [c.batch1_pct, c.batch64_pct, c.train_step_pct] {
+            assert!(pct.is_finite(), "{pct}");
+        }
     }
 }
