@@ -498,6 +498,8 @@ mod tests {
             // The synthetic skeleton has no left-right pairs (the mirror is tested on real
             // data in motion-data's tests).
             mirror: false,
+            reverse: true,
+            dropout: 0.1,
         }
     }
 

@@ -87,6 +87,12 @@ pub struct ArchArgs {
     /// Also train on the left-right mirror image of every training window (on or off).
     #[arg(long, default_value = "on", value_parser = parse_on_off, action = clap::ArgAction::Set)]
     pub mirror: bool,
+    /// Also train on every training window (and mirror image) played backwards (on or off).
+    #[arg(long, default_value = "off", value_parser = parse_on_off, action = clap::ArgAction::Set)]
+    pub reverse: bool,
+    /// Dropout probability (attention weights, residual branches, feed-forward).
+    #[arg(long, default_value_t = 0.1)]
+    pub dropout: f32,
 }
 
 /// The interpolation the encoder corrects (`--base`).
@@ -280,24 +286,44 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
         .iter()
         .map(|j| j.name.clone())
         .collect();
-    // Mirror augmentation: the left-right mirror image of every training window is a second
-    // training window (motion_data::mirror_window; exact for these symmetric characters).
-    let mirrored: Vec<(Vec<f32>, Vec<f32>)> = if spec.arch.mirror {
+    // Augmentation: the left-right mirror image of every training window is a second training
+    // window (motion_data::mirror_window; exact for these symmetric characters), and with
+    // `--reverse` each of those played backwards is another (motion_data::reverse_window).
+    // (window, (Euler angles, root positions)) of each extra training window.
+    type Owned = (usize, (Vec<f32>, Vec<f32>));
+    let mut augmented: Vec<Owned> = Vec::new();
+    if spec.arch.mirror {
         let map = motion_data::mirror_map(&dataset.manifest.joints)
             .context("mirror augmentation (train without it with --mirror off)")?;
-        spec.splits
+        for &w in &spec.splits.train {
+            augmented.push((
+                w,
+                motion_data::mirror_window(dataset.window_euler(w), dataset.window_root(w), &map),
+            ));
+        }
+    }
+    if spec.arch.reverse {
+        type Borrowed<'a> = (usize, (&'a [f32], &'a [f32]));
+        let forward: Vec<Borrowed> = spec
+            .splits
             .train
             .iter()
-            .map(|&w| {
-                motion_data::mirror_window(dataset.window_euler(w), dataset.window_root(w), &map)
-            })
-            .collect()
-    } else {
-        Vec::new()
-    };
+            .map(|&w| (w, (dataset.window_euler(w), dataset.window_root(w))))
+            .chain(
+                augmented
+                    .iter()
+                    .map(|(w, (euler, root))| (*w, (&euler[..], &root[..]))),
+            )
+            .collect();
+        let reversed: Vec<Owned> = forward
+            .into_iter()
+            .map(|(w, (euler, root))| (w, motion_data::reverse_window(euler, root)))
+            .collect();
+        augmented.extend(reversed);
+    }
     let mut train = samples(dataset, &spec.splits.train);
-    for ((euler, root), &w) in mirrored.iter().zip(&spec.splits.train) {
-        let mut sample = Sample::from_dataset(dataset, w);
+    for (w, (euler, root)) in &augmented {
+        let mut sample = Sample::from_dataset(dataset, *w);
         sample.euler = euler;
         sample.root = root;
         train.push(sample);
@@ -327,6 +353,7 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
                 n_layers: spec.arch.layers,
                 n_heads: spec.arch.heads,
                 d_ff: spec.arch.d_ff,
+                dropout: spec.arch.dropout,
                 base: spec.arch.base.base(),
                 ..Config::paper(spec.tokens, dataset.n_joints())
             },

@@ -360,12 +360,12 @@ impl SelfAttention {
         })
     }
 
-    /// `xs`: `[B*T, d]` -> `[B*Q, d]`, the outputs of the first `queries` (Q) tokens of each
+    /// `xs`: `[B*T, d]` -> `[B*Q, d]`, the outputs of the tokens `queries` (Q of them) of each
     /// sequence.
     fn forward(
         &self,
         xs: &Tensor,
-        (b, t, queries): (usize, usize, usize),
+        (b, t, queries): (usize, usize, std::ops::Range<usize>),
         mode: &mut Mode,
     ) -> Result<Tensor> {
         let h = self.n_heads;
@@ -399,19 +399,20 @@ impl EncoderLayer {
     }
 
     /// Post-norm layer: `x = norm1(x + attn(x)); x = norm2(x + ff(x))`, on `[B*T, d]`, for the
-    /// first `queries` tokens of each sequence: `[B*queries, d]`.
+    /// tokens `queries` of each sequence: `[B*queries.len(), d]`.
     fn forward(
         &self,
         xs: &Tensor,
-        (b, t, queries): (usize, usize, usize),
+        (b, t, queries): (usize, usize, std::ops::Range<usize>),
         mode: &mut Mode,
     ) -> Result<Tensor> {
+        let (first, n_queries) = (queries.start, queries.len());
         let attended = self.attention.forward(xs, (b, t, queries), mode)?;
         let attended = mode.dropout(&attended, self.dropout)?;
-        let xs = if queries < t {
+        let xs = if n_queries < t {
             let d = xs.dim(1)?;
-            let leading = xs.reshape((b, t, d))?.narrow(1, 0, queries)?;
-            leading.contiguous()?.reshape((b * queries, d))?
+            let rows = xs.reshape((b, t, d))?.narrow(1, first, n_queries)?;
+            rows.contiguous()?.reshape((b * n_queries, d))?
         } else {
             xs.clone()
         };
@@ -583,26 +584,66 @@ impl Encoder {
         let mut t = tokens.dim(1)?;
         let mut xs = mode.dropout(&tokens.reshape((b * t, d))?, self.cfg.dropout)?;
         let predicting = matches!(mode, Mode::Predict);
+        // Only the masked frames' outputs of the last layer are used (predictions keep the
+        // observed frames as given, and the loss weighs only the masked ones): in inference the
+        // last layer computes just those (every token still serves as key and value), and the
+        // observed frames of the output are the input's values. Training runs every token, so
+        // that the dropout masks keep their shapes.
+        let masked = tokens::FIRST_MASKED..tokens::END_MASKED;
         for (i, layer) in self.layers.iter().enumerate() {
-            // Only the frame tokens' outputs of the last layer are read: in inference it
-            // computes just those (every token still serves as key and value). Training runs
-            // every token, so that the dropout masks keep their shapes.
             let queries = if predicting && i + 1 == self.layers.len() {
-                WINDOW
+                masked.clone()
             } else {
-                t
+                0..t
             };
+            let n_queries = queries.len();
             xs = layer.forward(&xs, (b, t, queries), &mut mode)?;
-            t = queries;
+            t = n_queries;
         }
-        let frames_out = xs.reshape((b, t, d))?.narrow(1, 0, WINDOW)?;
+        let n_out = self.cfg.n_outputs();
+        let (first, rows) = if predicting {
+            (masked.start, masked.len())
+        } else {
+            (0, WINDOW)
+        };
+        // After a pruned last layer the masked frames are the only rows; otherwise frame f is
+        // row f.
+        let start = if predicting && self.layers.is_empty() {
+            first
+        } else {
+            0
+        };
+        let frames_out = xs.reshape((b, t, d))?.narrow(1, start, rows)?;
         let out = self
             .head
-            .forward(&frames_out.reshape((b * WINDOW, d))?)?
-            .reshape((b, WINDOW, self.cfg.n_outputs()))?;
-        let Some(weights) = &self.base_weights else {
-            return Ok(out);
+            .forward(&frames_out.reshape((b * rows, d))?)?
+            .reshape((b, rows, n_out))?;
+        let out = match &self.base_weights {
+            None => out,
+            Some(weights) => (out + self.base(batch, weights, first, rows)?)?,
         };
+        if !predicting {
+            return Ok(out);
+        }
+        let values = batch.frames.narrow(2, 0, n_out)?;
+        Tensor::cat(
+            &[
+                values.narrow(1, 0, masked.start)?,
+                out,
+                values.narrow(1, masked.end, WINDOW - masked.end)?,
+            ],
+            1,
+        )
+    }
+
+    /// The base curve `[B, rows, D]` on frames `first..first + rows` (zero on observed frames).
+    fn base(
+        &self,
+        batch: &BatchTensors,
+        weights: &[Tensor; 4],
+        first: usize,
+        rows: usize,
+    ) -> Result<Tensor> {
         // The base uses only the observed frames 8, 9, 30 and 31 of the input.
         let values = batch.frames.narrow(2, 0, self.cfg.n_outputs())?;
         let frames = [
@@ -615,12 +656,15 @@ impl Encoder {
         let terms = frames
             .into_iter()
             .zip(weights)
-            .map(|(frame, weight)| values.narrow(1, frame, 1)?.broadcast_mul(weight))
+            .map(|(frame, weight)| {
+                values
+                    .narrow(1, frame, 1)?
+                    .broadcast_mul(&weight.narrow(0, first, rows)?)
+            })
             .collect::<Result<Vec<_>>>()?;
-        let base = terms[1..]
+        terms[1..]
             .iter()
-            .try_fold(terms[0].clone(), |sum, term| sum + term)?;
-        out + base
+            .try_fold(terms[0].clone(), |sum, term| sum + term)
     }
 }
 

@@ -863,9 +863,11 @@ struct AttentionOp {
     batch: usize,
     tokens: usize,
     heads: usize,
-    /// The leading tokens of each sequence whose outputs are computed (`tokens` but in the last
-    /// layer at inference, where only the frame tokens' outputs are read). Forward only when
-    /// fewer than `tokens`.
+    /// The tokens `first_query..first_query + queries` of each sequence are those whose outputs
+    /// are computed (every token but in the last layer at inference, where only the masked
+    /// frames' outputs are read). Forward only when fewer than `tokens`.
+    first_query: usize,
+    /// See `first_query`.
     queries: usize,
     /// `[B, H, T, T]` dropout factors on the attention weights (0 or `1 / (1 - p)`), training only.
     dropout: Option<std::sync::Arc<Vec<f32>>>,
@@ -878,8 +880,12 @@ impl AttentionOp {
             bail!("fused-attention: {len} values do not make [{b}*{t}, 3*{h}*dh]");
         }
         let dh = len / (b * t * 3 * h);
-        if self.queries == 0 || self.queries > t {
-            bail!("fused-attention: {} queries of {t} tokens", self.queries);
+        if self.queries == 0 || self.first_query + self.queries > t {
+            bail!(
+                "fused-attention: queries {}..{} of {t} tokens",
+                self.first_query,
+                self.first_query + self.queries
+            );
         }
         if self.queries < t && self.dropout.is_some() {
             bail!("fused-attention: dropout needs every token's output");
@@ -897,17 +903,17 @@ impl AttentionOp {
     }
 
     /// Softmax of the scaled scores of (batch `bi`, head `hi`) into `probs` `[rows, T]` (the
-    /// first `rows` queries).
+    /// `rows` queries from `first_query` on).
     ///
     /// # Safety
     ///
-    /// `qkv` must hold `[B*T, 3*d]` values, `probs` `rows * T`, and `rows <= T`.
+    /// `qkv` must hold `[B*T, 3*d]` values, `probs` `rows * T`, and `first_query + rows <= T`.
     unsafe fn probs(&self, qkv: *const f32, bi: usize, hi: usize, dh: usize, probs: &mut [f32]) {
         let t = self.tokens;
         let rows = probs.len() / t;
         let d = self.heads * dh;
         let row0 = bi * t * 3 * d;
-        let q = qkv.add(row0 + hi * dh);
+        let q = qkv.add(row0 + self.first_query * 3 * d + hi * dh);
         let k = qkv.add(row0 + d + hi * dh);
         let scale = 1.0 / (dh as f32).sqrt();
         gemm_raw(
@@ -985,7 +991,7 @@ impl CustomOp1 for AttentionOp {
             with_values(grad, self.name(), |g| -> Result<Vec<f32>> {
                 let (dh, d) = self.check(qkv.len())?;
                 let (b, t, h) = (self.batch, self.tokens, self.heads);
-                if self.queries != t {
+                if self.queries != t || self.first_query != 0 {
                     bail!(
                         "fused-attention: no backward pass with {} of {t} queries",
                         self.queries
@@ -1098,24 +1104,27 @@ pub fn attention(
     heads: usize,
     dropout: Option<Vec<f32>>,
 ) -> Result<Tensor> {
-    attention_queries(qkv, batch, tokens, heads, tokens, dropout)
+    attention_queries(qkv, batch, tokens, heads, 0..tokens, dropout)
 }
 
-/// [`attention`] for the first `queries` tokens of each sequence only (all tokens still serve as
-/// keys and values): `[B*queries, d]`. With fewer than `tokens` queries, forward only (inference).
+/// [`attention`] for the tokens `queries` of each sequence only (all tokens still serve as keys
+/// and values): `[B*queries.len(), d]`. With fewer than `tokens` queries, forward only
+/// (inference).
 pub fn attention_queries(
     qkv: &Tensor,
     batch: usize,
     tokens: usize,
     heads: usize,
-    queries: usize,
+    queries: std::ops::Range<usize>,
     dropout: Option<Vec<f32>>,
 ) -> Result<Tensor> {
+    let (first_query, queries) = (queries.start, queries.len());
     if on_cpu_f32(&[qkv]) {
         return qkv.contiguous()?.apply_op1(AttentionOp {
             batch,
             tokens,
             heads,
+            first_query,
             queries,
             dropout: dropout.map(std::sync::Arc::new),
         });
@@ -1135,7 +1144,9 @@ pub fn attention_queries(
     };
     let context = probs.matmul(&qkv.get(2)?)?.transpose(1, 2)?;
     if queries < tokens {
-        let context = context.reshape((batch, tokens, d))?.narrow(1, 0, queries)?;
+        let context = context
+            .reshape((batch, tokens, d))?
+            .narrow(1, first_query, queries)?;
         return context.contiguous()?.reshape((batch * queries, d));
     }
     context.reshape((n, d))
@@ -1383,9 +1394,15 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn attention_for_the_leading_queries_equals_those_rows_of_the_whole() {
-        // One small case, one large enough to run in parallel (Bone-token: 40 of 62 tokens).
-        for (b, t, h, dh, nq) in [(2, 5, 2, 3, 3), (3, 62, 8, 32, 40)] {
+    fn attention_for_some_queries_equals_those_rows_of_the_whole() {
+        // Small cases, and one large enough to run in parallel (Bone-token: the 20 masked frames
+        // of 62 tokens).
+        for (b, t, h, dh, first, nq) in [
+            (2, 5, 2, 3, 0, 3),
+            (2, 5, 2, 3, 1, 3),
+            (2, 5, 2, 3, 2, 3),
+            (3, 62, 8, 32, 10, 20),
+        ] {
             let x = Tensor::from_vec(
                 values(b * t * 3 * h * dh, 1.0, 0.7),
                 (b * t, 3 * h * dh),
@@ -1396,11 +1413,11 @@ pub(crate) mod tests {
             let rows = whole
                 .reshape((b, t, h * dh))
                 .unwrap()
-                .narrow(1, 0, nq)
+                .narrow(1, first, nq)
                 .unwrap()
                 .reshape((b * nq, h * dh))
                 .unwrap();
-            let pruned = attention_queries(&x, b, t, h, nq, None).unwrap();
+            let pruned = attention_queries(&x, b, t, h, first..first + nq, None).unwrap();
             assert_eq!(pruned.dims(), &[b * nq, h * dh]);
             assert!(max_diff(&pruned, &rows) < 1e-6);
         }
@@ -1409,10 +1426,11 @@ pub(crate) mod tests {
             &Tensor::from_vec(values(2 * 5 * 6, 1.0, 0.1), (10, 6), &Device::Cpu).unwrap(),
         )
         .unwrap();
-        let pruned = attention_queries(x.as_tensor(), 2, 5, 1, 3, None).unwrap();
+        let pruned = attention_queries(x.as_tensor(), 2, 5, 1, 1..4, None).unwrap();
         assert!(pruned.sum_all().unwrap().backward().is_err());
-        assert!(attention_queries(x.as_tensor(), 2, 5, 1, 3, Some(vec![1.0; 50])).is_err());
-        assert!(attention_queries(x.as_tensor(), 2, 5, 1, 6, None).is_err());
+        assert!(attention_queries(x.as_tensor(), 2, 5, 1, 0..3, Some(vec![1.0; 50])).is_err());
+        assert!(attention_queries(x.as_tensor(), 2, 5, 1, 0..6, None).is_err());
+        assert!(attention_queries(x.as_tensor(), 2, 5, 1, 3..6, None).is_err());
     }
 
     #[test]

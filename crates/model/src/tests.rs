@@ -205,11 +205,15 @@ fn inference_in_shards_equals_the_whole_batch_at_once() {
 }
 
 #[test]
-fn inference_of_the_frame_tokens_alone_in_the_last_layer_equals_the_full_pass() {
+fn inference_of_the_masked_frames_alone_in_the_last_layer_equals_the_full_pass() {
     let data = owned(3);
     let samples = samples(&data);
+    let (first, n_masked) = (
+        tokens::FIRST_MASKED,
+        tokens::END_MASKED - tokens::FIRST_MASKED,
+    );
     for tokens in TokenConfig::all() {
-        // Two layers (the first runs every token, the last only the frames), no dropout.
+        // Two layers (the first runs every token, the last only the masked frames), no dropout.
         let mut config = checkpoint_config(tokens, &samples);
         config.model.n_layers = 2;
         let train = TrainConfig {
@@ -230,8 +234,24 @@ fn inference_of_the_frame_tokens_alone_in_the_last_layer_equals_the_full_pass() 
             .forward_whole(&tensors, Mode::Train(&mut rng))
             .unwrap();
         assert_eq!(predicted.dims(), full.dims());
-        let diff = crate::ops::tests::max_diff(&predicted, &full);
+        let masked = |t: &candle_core::Tensor| t.narrow(1, first, n_masked).unwrap();
+        let diff = crate::ops::tests::max_diff(&masked(&predicted), &masked(&full));
         assert!(diff < 1e-5, "{tokens:?}: differs by {diff}");
+        // The observed frames are the input's values; the training pass's head output there is
+        // something else (it is never read).
+        let n_out = model.config.model.n_outputs();
+        let input = tensors.frames.narrow(2, 0, n_out).unwrap();
+        for (start, len) in [
+            (0, first),
+            (first + n_masked, tokens::WINDOW - first - n_masked),
+        ] {
+            let observed = |t: &candle_core::Tensor| t.narrow(1, start, len).unwrap();
+            assert_eq!(
+                crate::ops::tests::max_diff(&observed(&predicted), &observed(&input)),
+                0.0
+            );
+            assert!(crate::ops::tests::max_diff(&observed(&full), &observed(&input)) > 1e-3);
+        }
     }
 }
 

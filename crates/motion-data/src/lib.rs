@@ -24,7 +24,7 @@ pub use bvh::{Bvh, BvhJoint, Channel, Pose};
 pub use canonical::canonicalize_character;
 pub use collide::{BodyHulls, CollisionConfig};
 pub use gltf_anim::read_gltf_animation;
-pub use mirror::{mirror_map, mirror_window};
+pub use mirror::{mirror_map, mirror_window, reverse_window};
 pub use retarget::{
     forward_kinematics, frame_align, from_euler, primary_children, resample, retarget,
     source_positions, to_euler_unwrapped, JointMap, CMU_MAPPING, LAFAN1_MAPPING, MIXAMO_MAPPING,

@@ -57,6 +57,23 @@ pub fn mirror_window(euler: &[f32], root: &[f32], map: &[usize]) -> (Vec<f32>, V
     (out_euler, out_root)
 }
 
+/// The window played backwards: `euler` is `[frames, J, 3]`, `root` `[frames, 3]`. The gap of
+/// in-betweening (frames 10 to 29 of 40) maps onto itself, so a reversed training window asks the
+/// same question of the motion seen the other way round.
+pub fn reverse_window(euler: &[f32], root: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let frames = root.len() / 3;
+    let width = euler.len().checked_div(frames).unwrap_or(0);
+    let reversed = |values: &[f32], width: usize| -> Vec<f32> {
+        values
+            .chunks_exact(width.max(1))
+            .rev()
+            .flatten()
+            .copied()
+            .collect()
+    };
+    (reversed(euler, width), reversed(root, 3))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -111,5 +128,21 @@ mod tests {
         let (e2, r2) = mirror_window(&e1, &r1, &[0, 2, 1]);
         assert_eq!(e2, e0);
         assert_eq!(r2, vec![1.0, 2.0, 3.0]);
+    }
+
+    #[test]
+    fn reversal_plays_frames_backwards_and_twice_is_the_identity() {
+        // Three frames of two joints: frame f, joint j, axis a holds 100 f + 10 j + a.
+        let euler: Vec<f32> = (0..3)
+            .flat_map(|f| {
+                (0..2).flat_map(move |j| (0..3).map(move |a| (100 * f + 10 * j + a) as f32))
+            })
+            .collect();
+        let root: Vec<f32> = (0..9).map(|v| v as f32).collect();
+        let (e, r) = reverse_window(&euler, &root);
+        assert_eq!(&e[..6], &euler[12..18]);
+        assert_eq!(&e[12..18], &euler[..6]);
+        assert_eq!(r, vec![6.0, 7.0, 8.0, 3.0, 4.0, 5.0, 0.0, 1.0, 2.0]);
+        assert_eq!(reverse_window(&e, &r), (euler, root));
     }
 }
