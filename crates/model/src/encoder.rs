@@ -284,6 +284,12 @@ struct Linear {
     bias: Tensor,
     /// `[in, out]` copy of the weight for inference, made by [`Encoder::freeze`].
     weight_t: Option<Tensor>,
+    /// The weight in 64-column panels with its bias, for inference on CPUs with AVX-512 (made by
+    /// [`Encoder::freeze`]; `crate::packed`).
+    packed: Option<(
+        std::sync::Arc<crate::packed::PackedWeight>,
+        std::sync::Arc<Vec<f32>>,
+    )>,
 }
 
 impl Linear {
@@ -292,15 +298,43 @@ impl Linear {
             weight: vb.get((out_dim, in_dim), "weight")?,
             bias: vb.get(out_dim, "bias")?,
             weight_t: None,
+            packed: None,
         })
     }
 
     fn freeze(&mut self) -> Result<()> {
         self.weight_t = Some(self.weight.t()?.contiguous()?);
+        if self.weight.device().is_cpu()
+            && self.weight.dtype() == candle_core::DType::F32
+            && crate::packed::PackedWeight::available()
+        {
+            let (out, k) = self.weight.dims2()?;
+            let values = self.weight.flatten_all()?.to_vec1::<f32>()?;
+            self.packed = Some((
+                std::sync::Arc::new(crate::packed::PackedWeight::new(&values, out, k)),
+                std::sync::Arc::new(self.bias.to_vec1::<f32>()?),
+            ));
+        }
         Ok(())
     }
 
     fn apply(&self, xs: &Tensor, relu: bool) -> Result<Tensor> {
+        if let Some((weight, bias)) = &self.packed {
+            // gemm's own blocking is faster on many rows (a shard of a large batch).
+            let rows = xs.elem_count() / weight.in_dim().max(1);
+            if xs.device().is_cpu()
+                && xs.dtype() == candle_core::DType::F32
+                && rows <= crate::packed::MAX_ROWS
+            {
+                return xs
+                    .contiguous()?
+                    .apply_op1_no_bwd(&crate::packed::PackedLinearOp {
+                        weight: weight.clone(),
+                        bias: bias.clone(),
+                        relu,
+                    });
+            }
+        }
         match &self.weight_t {
             Some(weight_t) => crate::ops::linear_transposed(xs, weight_t, &self.bias, relu),
             None => crate::ops::linear(xs, &self.weight, &self.bias, relu),

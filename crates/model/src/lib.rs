@@ -28,6 +28,7 @@
 mod checkpoint;
 mod encoder;
 pub mod ops;
+mod packed;
 mod rng;
 mod simd;
 mod train;

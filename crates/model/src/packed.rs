@@ -1,0 +1,482 @@
+//! Dense layers of a frozen model from weights packed once into panels of 64 output columns, with
+//! an AVX-512 kernel that reads them in place and adds the bias (and the ReLU) as it stores.
+//!
+//! `gemm` packs the weight of every product whose rows outnumber 48 (so at batch 1 for the
+//! Bone-token design's 62 tokens, where the packing was 14% of the samples): a frozen weight never
+//! changes, so it is packed here once, in the layout gemm's kernel reads, and the kernel runs
+//! straight over it. Each output is one fused multiply-add chain over the input in order, as in
+//! gemm's kernel for inputs of up to its depth block.
+
+/// Output columns per panel (four AVX-512 vectors of f32).
+pub(crate) const PANEL: usize = 64;
+
+/// Products with more rows than this go to `gemm`, whose cache blocking is faster on many rows
+/// (at batch 64 the packed kernel was slower: 71 to 89 against 62 to 78 ms per Bone-token batch).
+pub(crate) const MAX_ROWS: usize = 256;
+
+/// Rows per tile of the kernel (6 x 4 accumulators, 4 weight vectors, 1 broadcast: 29 of the
+/// 32 vector registers).
+const TILE_ROWS: usize = 6;
+
+/// A weight `[out, in]` as panels: value `(o, i)` at `(o / 64) * 64 * in + i * 64 + o % 64`,
+/// zero past `out` in the last panel.
+#[derive(Debug)]
+pub(crate) struct PackedWeight {
+    in_dim: usize,
+    out_dim: usize,
+    panels: Vec<f32>,
+}
+
+impl PackedWeight {
+    /// Whether this CPU runs the kernel (x86-64 with AVX-512 F).
+    pub(crate) fn available() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+            *AVAILABLE.get_or_init(|| std::arch::is_x86_feature_detected!("avx512f"))
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    }
+
+    /// Packs a row-major `[out, in]` weight.
+    pub(crate) fn new(weight: &[f32], out_dim: usize, in_dim: usize) -> PackedWeight {
+        assert_eq!(weight.len(), out_dim * in_dim, "packed weight: size");
+        let n_panels = out_dim.div_ceil(PANEL);
+        let mut panels = vec![0.0; n_panels * PANEL * in_dim];
+        for o in 0..out_dim {
+            let base = (o / PANEL) * PANEL * in_dim + o % PANEL;
+            for i in 0..in_dim {
+                panels[base + i * PANEL] = weight[o * in_dim + i];
+            }
+        }
+        PackedWeight {
+            in_dim,
+            out_dim,
+            panels,
+        }
+    }
+
+    /// Input width.
+    pub(crate) fn in_dim(&self) -> usize {
+        self.in_dim
+    }
+
+    fn n_panels(&self) -> usize {
+        self.out_dim.div_ceil(PANEL)
+    }
+}
+
+/// `x[rows, in] · Wᵀ + bias`, through a ReLU when `relu`, as a fresh row-major `[rows, out]`.
+/// Panels are shared out between threads when the product is large enough (as
+/// `ops::gemm_blocks` shares columns). Panics if [`PackedWeight::available`] is false.
+pub(crate) fn dense(x: &[f32], w: &PackedWeight, bias: &[f32], relu: bool) -> Vec<f32> {
+    assert!(PackedWeight::available(), "packed dense: needs AVX-512");
+    let (k, out) = (w.in_dim, w.out_dim);
+    assert!(
+        k > 0 && x.len().is_multiple_of(k) && bias.len() == out,
+        "packed dense: sizes"
+    );
+    let rows = x.len() / k;
+    let mut y: Vec<f32> = Vec::with_capacity(rows * out);
+    let y_ptr = crate::ops::SharedMut(y.as_mut_ptr());
+    let n_panels = w.n_panels();
+    let threads = if crate::ops::may_parallelise() && rows * out * k >= crate::ops::GEMM_SPLIT_MIN {
+        crate::ops::num_threads().min(n_panels).max(1)
+    } else {
+        1
+    };
+    let per = n_panels.div_ceil(threads);
+    let blocks: Vec<(usize, usize)> = (0..n_panels)
+        .step_by(per.max(1))
+        .map(|p| (p, (p + per).min(n_panels)))
+        .collect();
+    let block = |&(first, end): &(usize, usize)| {
+        for panel in first..end {
+            // Safety: the assert above checked the sizes; this block writes only the columns of
+            // its own panels, of every row of `y`, which has room for `[rows, out]`.
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                panel_all_rows(x, rows, w, panel, bias, relu, { y_ptr }.0)
+            };
+        }
+    };
+    if blocks.len() > 1 {
+        use rayon::prelude::*;
+        blocks.par_iter().for_each(block);
+    } else {
+        blocks.iter().for_each(block);
+    }
+    // Safety: the panels cover every column and every row was stored.
+    unsafe { y.set_len(rows * out) };
+    y
+}
+
+/// Depth of a block of the input (64 x 128 weights, 32 KiB, stay in the first-level cache while
+/// every tile of rows passes over them).
+const DEPTH_BLOCK: usize = 128;
+
+/// gemm's depth block for these products on this machine (`gemm_common::cache::kernel_params`:
+/// at least 512, at most the depth, evenly split): its sums restart from zero every this many
+/// inputs and are added to the output. This kernel does the same, so that it computes gemm's
+/// values bit for bit (a test checks it); only the feed-forward's second layer (1,024 inputs) is
+/// deeper than one block.
+const SUM_BLOCK: usize = 512;
+
+/// One panel's columns of every row.
+///
+/// Within a sum block ([`SUM_BLOCK`]) the input is taken in blocks of [`DEPTH_BLOCK`]; between
+/// them each tile's accumulators are stored in `y` and loaded again, which leaves each output's
+/// chain of fused multiply-adds in input order (the stored values are exact). After a sum block
+/// that is not the last, its values are added to a running total.
+///
+/// # Safety
+///
+/// AVX-512 F is available; `x` holds `[rows, w.in_dim]`, `y` has room for `[rows, w.out_dim]`,
+/// and nothing else writes this panel's columns meanwhile.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn panel_all_rows(
+    x: &[f32],
+    rows: usize,
+    w: &PackedWeight,
+    panel: usize,
+    bias: &[f32],
+    relu: bool,
+    y: *mut f32,
+) {
+    let k = w.in_dim;
+    let out = w.out_dim;
+    let weights = w.panels.as_ptr().add(panel * PANEL * k);
+    let col0 = panel * PANEL;
+    let valid = (out - col0).min(PANEL);
+    let bias = &bias[col0..col0 + valid];
+    // `[rows, 64]`: the sum of the finished sum blocks (only for inputs deeper than one).
+    let mut total: Vec<f32> = if k > SUM_BLOCK {
+        vec![0.0; rows * PANEL]
+    } else {
+        Vec::new()
+    };
+    let sum_starts: Vec<usize> = (0..k).step_by(SUM_BLOCK).collect();
+    for (s, &sum_start) in sum_starts.iter().enumerate() {
+        let sum_end = (sum_start + SUM_BLOCK).min(k);
+        let final_sum = s + 1 == sum_starts.len();
+        let mut depth = sum_start;
+        while depth < sum_end {
+            let len = (sum_end - depth).min(DEPTH_BLOCK);
+            let block = Block {
+                depth,
+                len,
+                first: depth == sum_start,
+                last: final_sum && depth + len == sum_end,
+                total: (final_sum && s > 0).then_some(total.as_ptr()),
+            };
+            let mut row = 0;
+            while row < rows {
+                let n = (rows - row).min(TILE_ROWS);
+                let args = TileArgs {
+                    xs: x.as_ptr().add(row * k),
+                    k,
+                    weights,
+                    bias,
+                    relu,
+                    ys: y.add(row * out + col0),
+                    y_stride: out,
+                    valid,
+                };
+                let block = Block {
+                    total: block.total.map(|t| t.add(row * PANEL)),
+                    ..block
+                };
+                match n {
+                    6 => tile::<6>(args, block),
+                    5 => tile::<5>(args, block),
+                    4 => tile::<4>(args, block),
+                    3 => tile::<3>(args, block),
+                    2 => tile::<2>(args, block),
+                    _ => tile::<1>(args, block),
+                }
+                row += n;
+            }
+            depth += len;
+        }
+        if !final_sum {
+            // gemm's `dst = dst + block`: the block's sums added to the running total.
+            for r in 0..rows {
+                for c in 0..valid {
+                    let v = *y.add(r * out + col0 + c);
+                    let t = &mut total[r * PANEL + c];
+                    *t = if s == 0 { v } else { *t + v };
+                }
+            }
+        }
+    }
+}
+
+/// The part of the input one pass of [`tile`] covers.
+#[derive(Clone, Copy)]
+struct Block {
+    /// First input index.
+    depth: usize,
+    /// Input values in the block.
+    len: usize,
+    /// The first block of a sum block: the accumulators start at zero (else they are loaded
+    /// from the output).
+    first: bool,
+    /// The last block of the product: add the total of the earlier sum blocks (when there are
+    /// any), the bias and the ReLU, and store the final values.
+    last: bool,
+    /// `[R, 64]` (row stride 64) totals of the earlier sum blocks, on the last block.
+    total: Option<*const f32>,
+}
+
+/// Where one tile reads and writes.
+#[derive(Clone, Copy)]
+struct TileArgs<'a> {
+    /// The tile's first input row (row stride `k`).
+    xs: *const f32,
+    /// Input width.
+    k: usize,
+    /// The panel, `[k, 64]`.
+    weights: *const f32,
+    /// Bias of the panel's valid columns.
+    bias: &'a [f32],
+    /// Through a ReLU.
+    relu: bool,
+    /// The tile's first output value.
+    ys: *mut f32,
+    /// Output row stride.
+    y_stride: usize,
+    /// Columns of the panel inside the output (64 but in the last panel).
+    valid: usize,
+}
+
+/// `R` rows times one panel over one block of the input: `R x 4` accumulators (from zero or
+/// from the output), then either a plain store or the final values.
+///
+/// # Safety
+///
+/// As [`panel_all_rows`]; `xs` holds `R` rows of `k`, `weights` a panel of `k x 64`, `ys` has room
+/// for `R` rows (stride `y_stride`) of `valid <= 64` columns, `bias` holds `valid` values, and
+/// `total`, when given, `R` rows of 64.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn tile<const R: usize>(args: TileArgs, block: Block) {
+    use std::arch::x86_64::*;
+    let TileArgs {
+        xs,
+        k,
+        weights,
+        bias,
+        relu,
+        ys,
+        y_stride,
+        valid,
+    } = args;
+    let mask_of = |j: usize| -> __mmask16 {
+        let start = j * 16;
+        if start >= valid {
+            0
+        } else if valid - start >= 16 {
+            0xffff
+        } else {
+            (1u16 << (valid - start)) - 1
+        }
+    };
+    let masks = [mask_of(0), mask_of(1), mask_of(2), mask_of(3)];
+    let mut acc = [[_mm512_setzero_ps(); 4]; R];
+    if !block.first {
+        for (r, acc) in acc.iter_mut().enumerate() {
+            for (j, a) in acc.iter_mut().enumerate() {
+                *a = _mm512_maskz_loadu_ps(masks[j], ys.add(r * y_stride + j * 16));
+            }
+        }
+    }
+    for i in block.depth..block.depth + block.len {
+        let wp = weights.add(i * PANEL);
+        let w = [
+            _mm512_loadu_ps(wp),
+            _mm512_loadu_ps(wp.add(16)),
+            _mm512_loadu_ps(wp.add(32)),
+            _mm512_loadu_ps(wp.add(48)),
+        ];
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let b = _mm512_set1_ps(*xs.add(r * k + i));
+            for (a, w) in acc.iter_mut().zip(&w) {
+                *a = _mm512_fmadd_ps(*w, b, *a);
+            }
+        }
+    }
+    let zero = _mm512_setzero_ps();
+    for (r, acc) in acc.iter().enumerate() {
+        let dst = ys.add(r * y_stride);
+        for (j, a) in acc.iter().enumerate() {
+            if masks[j] == 0 {
+                break;
+            }
+            let mut v = *a;
+            if block.last {
+                if let Some(total) = block.total {
+                    v = _mm512_add_ps(
+                        _mm512_maskz_loadu_ps(masks[j], total.add(r * PANEL + j * 16)),
+                        v,
+                    );
+                }
+                v = _mm512_add_ps(
+                    v,
+                    _mm512_maskz_loadu_ps(masks[j], bias.as_ptr().add(j * 16)),
+                );
+                if relu {
+                    v = _mm512_max_ps(v, zero);
+                }
+            }
+            _mm512_mask_storeu_ps(dst.add(j * 16), masks[j], v);
+        }
+    }
+}
+
+/// A frozen dense layer as a candle op on `[..., in]` inputs (forward only).
+pub(crate) struct PackedLinearOp {
+    pub(crate) weight: std::sync::Arc<PackedWeight>,
+    pub(crate) bias: std::sync::Arc<Vec<f32>>,
+    pub(crate) relu: bool,
+}
+
+impl candle_core::CustomOp1 for PackedLinearOp {
+    fn name(&self) -> &'static str {
+        "packed-linear"
+    }
+
+    fn cpu_fwd(
+        &self,
+        storage: &candle_core::CpuStorage,
+        layout: &candle_core::Layout,
+    ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        let candle_core::CpuStorage::F32(data) = storage else {
+            candle_core::bail!("packed-linear: only f32 is supported");
+        };
+        let Some((start, end)) = layout.contiguous_offsets() else {
+            candle_core::bail!("packed-linear: the input must be contiguous");
+        };
+        let dims = layout.shape().dims();
+        if dims.last() != Some(&self.weight.in_dim) {
+            candle_core::bail!(
+                "packed-linear: input {:?}, weight of {} inputs",
+                dims,
+                self.weight.in_dim
+            );
+        }
+        let y = dense(&data[start..end], &self.weight, &self.bias, self.relu);
+        let mut out_dims = dims.to_vec();
+        if let Some(last) = out_dims.last_mut() {
+            *last = self.weight.out_dim;
+        }
+        Ok((
+            candle_core::CpuStorage::F32(y),
+            candle_core::Shape::from(out_dims),
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Reference: the same products in f64.
+    fn reference(x: &[f32], w: &[f32], bias: &[f32], out: usize, k: usize, relu: bool) -> Vec<f32> {
+        let rows = x.len() / k;
+        let mut y = vec![0.0; rows * out];
+        for r in 0..rows {
+            for o in 0..out {
+                let s: f64 = (0..k)
+                    .map(|i| f64::from(x[r * k + i]) * f64::from(w[o * k + i]))
+                    .sum::<f64>()
+                    + f64::from(bias[o]);
+                y[r * out + o] = if relu { s.max(0.0) as f32 } else { s as f32 };
+            }
+        }
+        y
+    }
+
+    fn values(n: usize, seed: u32) -> Vec<f32> {
+        (0..n)
+            .map(|i| {
+                let h = (i as u32)
+                    .wrapping_mul(2654435761)
+                    .wrapping_add(seed.wrapping_mul(97));
+                (h % 2001) as f32 / 1000.0 - 1.0
+            })
+            .collect()
+    }
+
+    #[test]
+    fn packed_products_match_the_definition() {
+        if !PackedWeight::available() {
+            eprintln!("no AVX-512 on this CPU: the packed kernel is not used, nothing to test");
+            return;
+        }
+        // Odd rows (every tile height), a partial last panel, both ReLU settings, serial and
+        // (large enough to split) parallel.
+        for (rows, out, k) in [(1, 69, 256), (13, 130, 40), (62, 768, 256), (20, 256, 1024)] {
+            let x = values(rows * k, 1);
+            let w = values(out * k, 2);
+            let bias = values(out, 3);
+            let packed = PackedWeight::new(&w, out, k);
+            for relu in [false, true] {
+                let got = dense(&x, &packed, &bias, relu);
+                let want = reference(&x, &w, &bias, out, k, relu);
+                assert_eq!(got.len(), want.len());
+                let worst = got
+                    .iter()
+                    .zip(&want)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max);
+                assert!(
+                    worst < 1e-4 * (k as f32).sqrt(),
+                    "{rows}x{out}x{k}: {worst}"
+                );
+                if relu {
+                    assert!(got.iter().all(|&v| v >= 0.0));
+                    assert!(got.contains(&0.0));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn packed_products_equal_gemms_bit_for_bit() {
+        if !PackedWeight::available() {
+            eprintln!("no AVX-512 on this CPU: the packed kernel is not used, nothing to test");
+            return;
+        }
+        // The encoder's shapes at batch 1 (Bone-token: 62 tokens, 20 in the last layer).
+        // And one deeper than two of gemm's depth blocks.
+        for (rows, out, k) in [
+            (62, 768, 256),
+            (20, 256, 256),
+            (20, 1024, 256),
+            (20, 256, 1024),
+            (40, 69, 256),
+            (7, 64, 2048),
+        ] {
+            let x = values(rows * k, 4);
+            let w = values(out * k, 5);
+            let bias = values(out, 6);
+            let packed = dense(&x, &PackedWeight::new(&w, out, k), &bias, false);
+            let dev = candle_core::Device::Cpu;
+            let xt = candle_core::Tensor::from_vec(x.clone(), (rows, k), &dev).unwrap();
+            let wt = candle_core::Tensor::from_vec(w.clone(), (out, k), &dev).unwrap();
+            let bt = candle_core::Tensor::from_vec(bias.clone(), out, &dev).unwrap();
+            let gemm = crate::ops::linear(&xt, &wt, &bt, false)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            let differing = packed.iter().zip(&gemm).filter(|(a, b)| a != b).count();
+            assert_eq!(differing, 0, "{rows}x{out}x{k}: {differing} values differ");
+        }
+    }
+}
