@@ -175,7 +175,8 @@ impl Model {
         loss(&self.encoder, &self.config, &self.device, samples)
     }
 
-    /// Normalised outputs `[B, 40, D]` for a prepared batch (what the benchmarks time).
+    /// Normalised outputs `[B, 40, D]` for a prepared batch (what the benchmarks time): the
+    /// observed frames as given, the masked frames predicted.
     pub fn forward(&self, batch: &BatchTensors) -> Result<Tensor, Error> {
         Ok(self.encoder.forward(batch, Mode::Predict)?)
     }

@@ -320,11 +320,10 @@ impl Linear {
 
     fn apply(&self, xs: &Tensor, relu: bool) -> Result<Tensor> {
         if let Some((weight, bias)) = &self.packed {
-            // gemm's own blocking is faster on many rows (a shard of a large batch).
             let rows = xs.elem_count() / weight.in_dim().max(1);
             if xs.device().is_cpu()
                 && xs.dtype() == candle_core::DType::F32
-                && rows <= crate::packed::MAX_ROWS
+                && crate::packed::handles(rows, weight.in_dim())
             {
                 return xs
                     .contiguous()?
@@ -552,7 +551,9 @@ impl Encoder {
         &self.cfg
     }
 
-    /// Predicts normalised frame values `[B, 40, D]` for every frame.
+    /// Normalised frame values `[B, 40, D]`: in inference the observed frames as given and the
+    /// masked frames predicted; in training the head's output for every frame (only the masked
+    /// frames are weighed by the loss).
     ///
     /// In inference on the CPU a batch is split into one shard per thread, each run with serial
     /// kernels (no synchronisation inside a shard). A training pass runs the batch it is given;

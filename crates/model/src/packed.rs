@@ -12,7 +12,15 @@ pub(crate) const PANEL: usize = 64;
 
 /// Products with more rows than this go to `gemm`, whose cache blocking is faster on many rows
 /// (at batch 64 the packed kernel was slower: 71 to 89 against 62 to 78 ms per Bone-token batch).
-pub(crate) const MAX_ROWS: usize = 256;
+const MAX_ROWS: usize = 256;
+
+/// Whether the packed kernel takes a product of `rows` rows of `in_dim` inputs. Besides the
+/// large ones, gemm keeps the shapes it computes by other routes than its kernel (in another
+/// order of operations): two inputs or fewer (Bone-token's morphology layer) and a single row
+/// (One-token's morphology token at batch 1).
+pub(crate) fn handles(rows: usize, in_dim: usize) -> bool {
+    (2..=MAX_ROWS).contains(&rows) && in_dim > 2
+}
 
 /// Rows per tile of the kernel (6 x 4 accumulators, 4 weight vectors, 1 broadcast: 29 of the
 /// 32 vector registers).
@@ -451,32 +459,47 @@ mod tests {
             eprintln!("no AVX-512 on this CPU: the packed kernel is not used, nothing to test");
             return;
         }
-        // The encoder's shapes at batch 1 (Bone-token: 62 tokens, 20 in the last layer).
-        // And one deeper than two of gemm's depth blocks.
-        for (rows, out, k) in [
-            (62, 768, 256),
-            (20, 256, 256),
-            (20, 1024, 256),
-            (20, 256, 1024),
-            (40, 69, 256),
-            (7, 64, 2048),
-        ] {
-            let x = values(rows * k, 4);
-            let w = values(out * k, 5);
-            let bias = values(out, 6);
-            let packed = dense(&x, &PackedWeight::new(&w, out, k), &bias, false);
-            let dev = candle_core::Device::Cpu;
-            let xt = candle_core::Tensor::from_vec(x.clone(), (rows, k), &dev).unwrap();
-            let wt = candle_core::Tensor::from_vec(w.clone(), (out, k), &dev).unwrap();
-            let bt = candle_core::Tensor::from_vec(bias.clone(), out, &dev).unwrap();
-            let gemm = crate::ops::linear(&xt, &wt, &bt, false)
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1::<f32>()
-                .unwrap();
-            let differing = packed.iter().zip(&gemm).filter(|(a, b)| a != b).count();
-            assert_eq!(differing, 0, "{rows}x{out}x{k}: {differing} values differ");
+        // The encoder's layers (inputs: 3, 44, a frame of 69 values, Time-Bone's 91 and 113, the
+        // model width, the feed-forward width, one deeper than two of gemm's depth blocks), at
+        // row counts from 2 to 256, with and without the ReLU.
+        let dev = candle_core::Device::Cpu;
+        let mut checked = 0;
+        for k in [3, 44, 69, 91, 113, 256, 1024, 2048] {
+            for out in [16, 69, 256, 768] {
+                if k * out > 256 * 768 {
+                    continue;
+                }
+                for rows in [2, 3, 5, 7, 20, 40, 41, 62, 100, 160, 205, 248, 256] {
+                    assert!(handles(rows, k));
+                    let x = values(rows * k, 4);
+                    let w = values(out * k, 5);
+                    let bias = values(out, 6);
+                    let xt = candle_core::Tensor::from_vec(x.clone(), (rows, k), &dev).unwrap();
+                    let wt = candle_core::Tensor::from_vec(w.clone(), (out, k), &dev).unwrap();
+                    let wt_t = wt.t().unwrap().contiguous().unwrap();
+                    let bt = candle_core::Tensor::from_vec(bias.clone(), out, &dev).unwrap();
+                    let packed_w = PackedWeight::new(&w, out, k);
+                    for relu in [false, true] {
+                        let packed = dense(&x, &packed_w, &bias, relu);
+                        let gemm = crate::ops::linear_transposed(&xt, &wt_t, &bt, relu)
+                            .unwrap()
+                            .flatten_all()
+                            .unwrap()
+                            .to_vec1::<f32>()
+                            .unwrap();
+                        // Equal values (a ReLU's zero may carry either sign).
+                        let differing = packed.iter().zip(&gemm).filter(|(a, b)| a != b).count();
+                        assert_eq!(
+                            differing, 0,
+                            "{rows}x{out}x{k}, relu {relu}: {differing} values differ"
+                        );
+                        checked += 1;
+                    }
+                }
+            }
         }
+        assert!(checked > 100);
+        // What the kernel leaves to gemm.
+        assert!(!handles(1, 256) && !handles(62, 2) && !handles(257, 256));
     }
 }
