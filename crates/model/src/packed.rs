@@ -167,10 +167,11 @@ unsafe fn panel_all_rows(
     } else {
         Vec::new()
     };
-    let sum_starts: Vec<usize> = (0..k).step_by(SUM_BLOCK).collect();
-    for (s, &sum_start) in sum_starts.iter().enumerate() {
+    let n_sums = k.div_ceil(SUM_BLOCK);
+    for s in 0..n_sums {
+        let sum_start = s * SUM_BLOCK;
         let sum_end = (sum_start + SUM_BLOCK).min(k);
-        let final_sum = s + 1 == sum_starts.len();
+        let final_sum = s + 1 == n_sums;
         let mut depth = sum_start;
         while depth < sum_end {
             let len = (sum_end - depth).min(DEPTH_BLOCK);
