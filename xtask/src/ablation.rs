@@ -93,7 +93,13 @@ fn summarise(name: String, metrics: &[Metrics]) -> SummaryRow {
 fn finished_run(spec: &RunSpec, epochs: usize) -> Option<crate::train::RunResult> {
     let text = std::fs::read_to_string(spec.out.join("last").join(model::TRAINER_FILE)).ok()?;
     let state: model::TrainerState = serde_json::from_str(&text).ok()?;
-    if state.epoch < epochs && !crate::train::stopped_early(&state.history, spec.arch.patience) {
+    let finished = match spec.protocol {
+        Protocol::Scale => state.step >= spec.arch.steps,
+        _ => {
+            state.epoch >= epochs || crate::train::stopped_early(&state.history, spec.arch.patience)
+        }
+    };
+    if !finished {
         return None;
     }
     let best = model::Model::load(&spec.out.join("best"), &candle_core::Device::Cpu).ok()?;
@@ -157,17 +163,20 @@ pub fn run(args: Args) -> Result<()> {
     } else {
         args.designs.clone()
     };
-    let splits = make_splits(&dataset, args.protocol, args.holdout_character.as_deref())?;
+    let mut splits = make_splits(&dataset, args.protocol, args.holdout_character.as_deref())?;
+    if args.protocol == Protocol::Scale {
+        splits.val = crate::train::thin_out(&splits.val, args.arch.val_windows);
+    }
     if splits.test.is_empty() {
         bail!("the dataset has no test windows for this protocol");
     }
     // Tables and runs of other protocols and held-out characters live beside the default ones.
     let suffix = format!(
         "{}{}",
-        if args.protocol == Protocol::Full {
-            "-full"
-        } else {
-            ""
+        match args.protocol {
+            Protocol::Full => "-full",
+            Protocol::Scale => "-scale",
+            Protocol::Paper => "",
         },
         args.holdout_character
             .as_ref()
@@ -220,6 +229,7 @@ pub fn run(args: Args) -> Result<()> {
                     out: runs.join(format!("{}-seed{seed}", tokens.name())),
                     resume: false,
                     label: format!("{} s{seed}", tokens.name()),
+                    protocol: args.protocol,
                 };
                 n_runs += 1;
                 let result = match finished_run(&spec, epochs).filter(|_| args.reuse) {
@@ -229,14 +239,23 @@ pub fn run(args: Args) -> Result<()> {
                         reused_seconds += result.seconds;
                         result
                     }
-                    None => train_run(&spec)?,
+                    None => {
+                        // An interrupted scale run continues from its last checkpoint.
+                        let resumable = args.protocol == Protocol::Scale
+                            && args.reuse
+                            && spec.out.join("last").join(model::TRAINER_FILE).exists();
+                        train_run(&RunSpec {
+                            resume: resumable,
+                            ..spec
+                        })?
+                    }
                 };
                 minutes.push(result.seconds / 60.0);
                 trained_epochs.push(format!(
                     "{} s{seed} {}/{}",
                     tokens.name(),
                     best_epoch(&result.history),
-                    result.history.len()
+                    result.history.last().map_or(0, |h| h.epoch)
                 ));
                 let predictions: Vec<Motion> = result
                     .best
@@ -347,7 +366,19 @@ pub fn run(args: Args) -> Result<()> {
         splits.train.len(),
         splits.val.len(),
         splits.test.len(),
-        if args.arch.patience > 0 {
+        if args.protocol == Protocol::Scale {
+            format!(
+                "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, the best validation checkpoint evaluated",
+                args.arch.steps,
+                args.arch.batch_size,
+                args.arch.warmup,
+                args.arch.learning_rate,
+                args.arch.final_lr_ratio,
+                args.arch.eval_every,
+                if args.arch.mirror { "on" } else { "off" },
+                args.arch.dropout
+            )
+        } else if args.arch.patience > 0 {
             format!(
                 "up to {epochs} epochs (stopping {} epochs after the best validation loss)",
                 args.arch.patience
@@ -365,10 +396,17 @@ pub fn run(args: Args) -> Result<()> {
         rows,
         notes: vec![
             "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Position: mean distance of global joint positions; Root: of the root (hips) position alone. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm.".into(),
-            format!(
-                "Best validation epoch / epochs trained: {}.",
-                trained_epochs.join(", ")
-            ),
+            if args.protocol == Protocol::Scale {
+                format!(
+                    "Best validation step / steps trained: {}.",
+                    trained_epochs.join(", ")
+                )
+            } else {
+                format!(
+                    "Best validation epoch / epochs trained: {}.",
+                    trained_epochs.join(", ")
+                )
+            },
             if n_reused > 0 {
                 format!(
                     "Total wall time {:.1} min; {n_reused} of {n_runs} runs were reused from earlier training (`--reuse`; their logged epochs took {:.1} min).",
@@ -500,7 +538,131 @@ mod tests {
             mirror: false,
             reverse: true,
             dropout: 0.1,
+            steps: 30,
+            warmup: 5,
+            eval_every: 10,
+            final_lr_ratio: 0.05,
+            stop_at: None,
+            val_windows: 1024,
         }
+    }
+
+    /// The trainer can still learn: 32 real windows (embedded CMU takes on one body) fitted to
+    /// at most 30% of their base's loss in 800 steps. Guards against a recipe or a
+    /// kernel change that silently stops the encoder from fitting anything.
+    #[test]
+    fn the_trainer_overfits_32_real_windows() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut takes = motion_data::list_takes(&root.join("fixtures/mocap/cmu")).unwrap();
+        takes.retain(|t| t.id.starts_with("005_"));
+        let (character, _) = rig_proxy::load_character(
+            &root.join("fixtures/characters/slim.glb"),
+            &Default::default(),
+        )
+        .unwrap();
+        let config = motion_data::BuildConfig {
+            test_fraction: 0.0,
+            ..Default::default()
+        };
+        let built = motion_data::build(
+            &takes,
+            &[character],
+            &motion_data::JointMap::cmu(),
+            &config,
+            &|| {},
+        )
+        .unwrap();
+        let dataset = built.plain;
+        let windows: Vec<usize> = (0..dataset.n_windows())
+            .filter(|&w| dataset.split_of(w) == motion_data::Split::Train)
+            .take(32)
+            .collect();
+        assert_eq!(windows.len(), 32);
+        let splits = crate::train::Splits {
+            train: windows.clone(),
+            val: windows,
+            test: Vec::new(),
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let spec = RunSpec {
+            dataset: &dataset,
+            splits: &splits,
+            tokens: TokenConfig {
+                design: TokenDesign::TimeBone,
+                radius: true,
+            },
+            seed: 0,
+            epochs: 1,
+            arch: ArchArgs {
+                d_model: 64,
+                layers: 2,
+                heads: 4,
+                d_ff: 128,
+                batch_size: 32,
+                mirror: false,
+                reverse: false,
+                dropout: 0.0,
+                steps: 800,
+                warmup: 20,
+                eval_every: 800,
+                final_lr_ratio: 0.05,
+                ..tiny_arch()
+            },
+            out: dir.path().to_path_buf(),
+            resume: false,
+            label: "overfit".into(),
+            protocol: Protocol::Scale,
+        };
+        let result = train_run(&spec).unwrap();
+        let base = result.history[0].val_loss;
+        let fitted = result.history.last().unwrap().val_loss;
+        assert!(
+            fitted <= 0.3 * base,
+            "32 windows fitted to {fitted} against their base's {base}"
+        );
+    }
+
+    #[test]
+    fn a_scale_run_interrupted_and_resumed_ends_where_an_uninterrupted_one_does() {
+        let dataset = eval::synthetic_dataset(8, 3);
+        let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let tokens = TokenConfig {
+            design: TokenDesign::TimeBone,
+            radius: true,
+        };
+        let arch = ArchArgs {
+            reverse: false,
+            ..tiny_arch()
+        };
+        let spec = |out: &str, stop_at: Option<usize>, resume: bool| RunSpec {
+            dataset: &dataset,
+            splits: &splits,
+            tokens,
+            seed: 3,
+            epochs: 1,
+            arch: ArchArgs {
+                stop_at,
+                ..arch.clone()
+            },
+            out: dir.path().join(out),
+            resume,
+            label: "scale".into(),
+            protocol: Protocol::Scale,
+        };
+        let whole = train_run(&spec("whole", None, false)).unwrap();
+        let first = train_run(&spec("split", Some(17), false)).unwrap();
+        assert_eq!(first.history.last().unwrap().epoch, 17);
+        let resumed = train_run(&spec("split", None, true)).unwrap();
+        // Step 0 is the base; the schedule and the batches depend only on the step.
+        assert_eq!(whole.history[0].epoch, 0);
+        assert_eq!(whole.history.last().unwrap().epoch, 30);
+        let last = |h: &[model::EpochLog]| h.last().unwrap().val_loss;
+        assert_eq!(last(&whole.history), last(&resumed.history));
+        let log = std::fs::read_to_string(dir.path().join("whole/log.csv")).unwrap();
+        assert!(log.starts_with("step,"), "{log}");
+        assert_eq!(log.lines().count(), 1 + 4, "{log}");
+        assert!(dir.path().join("whole/curves.png").exists());
     }
 
     #[test]

@@ -7,19 +7,33 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use motion_data::{BuildConfig, JointMap, Split};
 
-/// The default motion folder: `$MOCAP_DIR`, else `../shared/mocap/cmu` beside the project.
+/// The embedded default motion: 18 CMU takes committed with the project.
+pub const EMBEDDED_MOCAP: &str = "fixtures/mocap/cmu";
+
+/// The default motion folder: `$MOCAP_DIR`, else `../shared/mocap/cmu` beside the project, else
+/// the embedded default (said in one line on stderr).
 pub fn default_mocap_dir() -> PathBuf {
-    std::env::var_os("MOCAP_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from("../shared/mocap/cmu"))
+    if let Some(dir) = std::env::var_os("MOCAP_DIR") {
+        return PathBuf::from(dir);
+    }
+    let shared = PathBuf::from("../shared/mocap/cmu");
+    if shared.is_dir() || !Path::new(EMBEDDED_MOCAP).is_dir() {
+        return shared;
+    }
+    eprintln!(
+        "note: no motion at ../shared/mocap/cmu and MOCAP_DIR is unset: using the 18 embedded CMU takes of \
+         {EMBEDDED_MOCAP} (the 46 CMU takes and the Bandai-Namco sets: put them in ../shared/mocap, see the README)"
+    );
+    PathBuf::from(EMBEDDED_MOCAP)
 }
 
 /// An error naming where the motion is expected and where to get it.
 pub fn check_mocap_dir(dir: &Path) -> Result<()> {
     if !dir.is_dir() {
         bail!(
-            "motion capture not found at {}: the CMU takes (subjects 2, 3, 5, 6 as .bvh.gz, from mocap.cs.cmu.edu) \
-             are expected in ../shared/mocap/cmu beside the project; set MOCAP_DIR or pass --mocap to use another folder",
+            "motion capture not found at {}: a folder of .bvh / .bvh.gz takes is expected there (the project's CMU \
+             subset in ../shared/mocap/cmu beside it, or the 18 embedded takes of {EMBEDDED_MOCAP}); set MOCAP_DIR or \
+             pass --mocap to use another folder",
             dir.display()
         );
     }
@@ -50,6 +64,148 @@ pub struct Args {
     /// Also write the summary as the `dataset` section of this Markdown file.
     #[arg(long)]
     results: Option<PathBuf>,
+    /// A dataset spec (TOML: sources with folder and mapping, seed, strides, layout; e.g.
+    /// `datasets/all.toml`) instead of one folder. Takes that do not load are skipped and listed.
+    #[arg(long, conflicts_with_all = ["mocap", "mapping", "limit_takes"])]
+    spec: Option<PathBuf>,
+    /// With --spec: the folder that the spec's source folders are relative to. Default:
+    /// $MOCAP_ROOT, else ../shared/mocap beside the project.
+    #[arg(long, requires = "spec")]
+    mocap_root: Option<PathBuf>,
+    /// With --spec: only the first N takes of each source (for quick builds and tests).
+    #[arg(long, requires = "spec")]
+    max_takes_per_source: Option<usize>,
+}
+
+/// A dataset spec file (`--spec`).
+#[derive(serde::Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct Spec {
+    /// Seed of the per-source take split.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Share of each source's takes in the test split.
+    #[serde(default = "default_test_fraction")]
+    pub test_fraction: f32,
+    /// Output frame rate.
+    #[serde(default = "default_fps")]
+    pub fps: f32,
+    /// Stride of training windows (frames).
+    #[serde(default = "default_stride")]
+    pub train_stride: usize,
+    /// Storage of the motion (`sequences` or `windows`).
+    #[serde(default = "default_layout")]
+    pub layout: motion_data::Layout,
+    /// The sources, in order.
+    pub source: Vec<SpecSource>,
+}
+
+/// One source of a spec.
+#[derive(serde::Deserialize, Debug)]
+#[serde(deny_unknown_fields)]
+pub struct SpecSource {
+    /// Name recorded per take in the manifest.
+    pub name: String,
+    /// Folder of takes, relative to the mocap root (or absolute).
+    pub folder: PathBuf,
+    /// A shipped mapping (`cmu`, `bandai`, `mixamo`, `lafan1`) or a TOML file relative to the spec.
+    pub mapping: String,
+}
+
+fn default_seed() -> u64 {
+    BuildConfig::default().seed
+}
+fn default_test_fraction() -> f32 {
+    BuildConfig::default().test_fraction
+}
+fn default_fps() -> f32 {
+    BuildConfig::default().fps
+}
+fn default_stride() -> usize {
+    BuildConfig::default().train_stride
+}
+fn default_layout() -> motion_data::Layout {
+    motion_data::Layout::Sequences
+}
+
+impl Spec {
+    /// Reads a spec file, with errors naming it.
+    pub fn read(path: &Path) -> Result<Spec> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the dataset spec {}", path.display()))?;
+        let spec: Spec = toml::from_str(&text)
+            .with_context(|| format!("dataset spec {} is malformed", path.display()))?;
+        if spec.source.is_empty() {
+            bail!("dataset spec {} lists no [[source]]", path.display());
+        }
+        let mut names: Vec<&str> = spec.source.iter().map(|s| s.name.as_str()).collect();
+        names.sort();
+        names.dedup();
+        if names.len() != spec.source.len() {
+            bail!("dataset spec {}: two sources share a name", path.display());
+        }
+        if spec.train_stride == 0
+            || spec.fps.is_nan()
+            || spec.fps <= 0.0
+            || !(0.0..1.0).contains(&spec.test_fraction)
+        {
+            bail!(
+                "dataset spec {}: train_stride must be positive, fps positive and test_fraction in [0, 1)",
+                path.display()
+            );
+        }
+        Ok(spec)
+    }
+}
+
+/// A shipped mapping by name, or a mapping file relative to `base`.
+pub fn mapping_by_name(name: &str, base: &Path) -> Result<JointMap> {
+    let shipped = match name {
+        "cmu" => Some(("cmu.toml", motion_data::CMU_MAPPING)),
+        "bandai" => Some(("bandai.toml", motion_data::BANDAI_MAPPING)),
+        "mixamo" => Some(("mixamo.toml", motion_data::MIXAMO_MAPPING)),
+        "lafan1" => Some(("lafan1.toml", motion_data::LAFAN1_MAPPING)),
+        _ => None,
+    };
+    Ok(match shipped {
+        Some((file, text)) => {
+            JointMap::parse(text, &Path::new("crates/motion-data/mappings").join(file))?
+        }
+        None => JointMap::read(&base.join(name))?,
+    })
+}
+
+/// The default root of the spec sources: `$MOCAP_ROOT`, else `../shared/mocap`.
+pub fn default_mocap_root() -> PathBuf {
+    std::env::var_os("MOCAP_ROOT")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("../shared/mocap"))
+}
+
+/// Writes a dataset folder whole or not at all: into `DIR.partial`, then swapped in.
+pub fn write_dataset_dir(dataset: &motion_data::Dataset, dir: &Path) -> Result<()> {
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "dataset".into());
+    let partial = dir.with_file_name(format!("{name}.partial"));
+    let old = dir.with_file_name(format!("{name}.old"));
+    for stale in [&partial, &old] {
+        if stale.exists() {
+            std::fs::remove_dir_all(stale)
+                .with_context(|| format!("removing {}", stale.display()))?;
+        }
+    }
+    std::fs::create_dir_all(&partial).with_context(|| format!("creating {}", partial.display()))?;
+    dataset.write(&partial)?;
+    if dir.exists() {
+        std::fs::rename(dir, &old).with_context(|| format!("moving {} aside", dir.display()))?;
+    }
+    std::fs::rename(&partial, dir).with_context(|| format!("writing {}", dir.display()))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+    }
+    Ok(())
 }
 
 /// Loads every `.glb` of a folder, sorted by name.
@@ -87,10 +243,16 @@ pub fn build_default(out: &Path, characters: &Path) -> Result<()> {
         seed: BuildConfig::default().seed,
         limit_takes: None,
         results: None,
+        spec: None,
+        mocap_root: None,
+        max_takes_per_source: None,
     })
 }
 
 pub fn run(args: Args) -> Result<()> {
+    if let Some(spec) = &args.spec {
+        return run_spec(&args, spec);
+    }
     let started = Instant::now();
     let mocap = args.mocap.clone().unwrap_or_else(default_mocap_dir);
     check_mocap_dir(&mocap)?;
@@ -128,6 +290,186 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!("updated {}", results.display());
     }
     Ok(())
+}
+
+/// `cargo xtask dataset --spec FILE`: every source of the spec on every character.
+fn run_spec(args: &Args, spec_path: &Path) -> Result<()> {
+    let started = Instant::now();
+    let spec = Spec::read(spec_path)?;
+    let base = spec_path.parent().unwrap_or(Path::new("."));
+    let root = args.mocap_root.clone().unwrap_or_else(default_mocap_root);
+    let characters = load_characters(&args.characters)?;
+    let mut sources = Vec::new();
+    for source in &spec.source {
+        let folder = root.join(&source.folder);
+        if !folder.is_dir() {
+            bail!(
+                "dataset spec {}: source '{}' expects its takes in {} (the mocap root is --mocap-root, $MOCAP_ROOT or ../shared/mocap)",
+                spec_path.display(),
+                source.name,
+                folder.display()
+            );
+        }
+        let mut takes = motion_data::list_takes(&folder)?;
+        if let Some(limit) = args.max_takes_per_source {
+            takes.truncate(limit);
+        }
+        let map = mapping_by_name(&source.mapping, base)
+            .with_context(|| format!("source '{}' of {}", source.name, spec_path.display()))?;
+        sources.push(motion_data::SourceTakes {
+            name: source.name.clone(),
+            takes,
+            map,
+        });
+    }
+    let config = BuildConfig {
+        seed: spec.seed,
+        test_fraction: spec.test_fraction,
+        fps: spec.fps,
+        train_stride: spec.train_stride,
+        layout: spec.layout,
+        ..BuildConfig::default()
+    };
+    let n_jobs: usize = sources.iter().map(|s| s.takes.len()).sum::<usize>() * characters.len();
+    let bar = ProgressBar::new(n_jobs as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix} [{bar:40}] {pos}/{len} take x character  {elapsed} (eta {eta})",
+        )
+        .expect("valid template"),
+    );
+    bar.set_prefix("retarget + adapt");
+    let built = motion_data::build_sources(&sources, &characters, &config, true, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    if built.morph.n_windows() == 0 {
+        bail!(
+            "dataset spec {}: no take gave a window ({} skipped); nothing written",
+            spec_path.display(),
+            built.report.skipped.len()
+        );
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    for (variant, dataset) in [("plain", &built.plain), ("morph", &built.morph)] {
+        write_dataset_dir(dataset, &args.out.join(variant))?;
+    }
+    let elapsed = started.elapsed().as_secs_f32();
+    let command = format!(
+        "cargo xtask dataset --spec {} --characters {} --out {}{}",
+        spec_path.display(),
+        args.characters.display(),
+        args.out.display(),
+        args.max_takes_per_source
+            .map(|n| format!(" --max-takes-per-source {n}"))
+            .unwrap_or_default()
+    );
+    let summary = spec_summary(&built, &command, &args.out, elapsed);
+    println!("{summary}");
+    for skipped in &built.report.skipped {
+        eprintln!("skipped {}: {}", skipped.path.display(), skipped.reason);
+    }
+    if !built.report.skipped.is_empty() {
+        eprintln!(
+            "{} take(s) skipped (listed above); the dataset holds the rest",
+            built.report.skipped.len()
+        );
+    }
+    if let Some(results) = &args.results {
+        crate::results::update_section(results, "dataset-scale", &summary)?;
+        eprintln!("updated {}", results.display());
+    }
+    Ok(())
+}
+
+fn dir_size(dir: &Path) -> u64 {
+    ["plain", "morph"]
+        .iter()
+        .flat_map(|v| {
+            std::fs::read_dir(dir.join(v))
+                .into_iter()
+                .flatten()
+                .flatten()
+        })
+        .filter_map(|e| e.metadata().ok())
+        .map(|m| m.len())
+        .sum()
+}
+
+fn spec_summary(
+    built: &motion_data::Built,
+    command: &str,
+    out_dir: &Path,
+    elapsed_s: f32,
+) -> String {
+    let dataset = &built.morph;
+    let manifest = &dataset.manifest;
+    let mut out = String::new();
+    out.push_str(&format!(
+        "## Dataset at scale\n\nMade by `{command}` in {elapsed_s:.1} s (release build, this 2-core machine); {:.0} MB on disk (both variants), layout `{}`, {} fps, windows of {} frames (train stride {}, test stride {}), split seed {} by take within each source.\n\n",
+        dir_size(out_dir) as f64 / 1e6,
+        match manifest.layout {
+            motion_data::Layout::Windows => "windows",
+            motion_data::Layout::Sequences => "sequences",
+        },
+        manifest.fps,
+        manifest.window,
+        manifest.train_stride,
+        manifest.test_stride,
+        manifest.seed,
+    ));
+    out.push_str("| source | takes (train / test) | frames per character | train windows | test windows | skipped takes |\n|---|---:|---:|---:|---:|---:|\n");
+    for report in &built.report.by_source {
+        let take_ids: Vec<usize> = (0..manifest.takes.len())
+            .filter(|&t| manifest.takes[t].source == report.source)
+            .collect();
+        let n_test = take_ids
+            .iter()
+            .filter(|&&t| manifest.takes[t].split == Split::Test)
+            .count();
+        let count = |split: Split| {
+            (0..dataset.n_windows())
+                .filter(|&w| {
+                    manifest.takes[dataset.take[w] as usize].source == report.source
+                        && dataset.split_of(w) == split
+                })
+                .count()
+        };
+        let folder_skipped = built
+            .report
+            .skipped
+            .iter()
+            .filter(|s| s.source == report.source)
+            .count();
+        out.push_str(&format!(
+            "| {} | {} ({} / {}) | {} | {} | {} | {} |\n",
+            report.source,
+            report.takes,
+            report.takes - n_test,
+            n_test,
+            report.frames,
+            count(Split::Train),
+            count(Split::Test),
+            folder_skipped
+        ));
+    }
+    out.push_str("\nBody adaptation per source (morph; frames corrected, mean and max correction, deepest penetration before and after, plain bone-direction error):\n\n");
+    out.push_str("| source | character | frames corrected | mean correction | max correction | max penetration before | max penetration after | bone direction error |\n|---|---|---:|---:|---:|---:|---:|---:|\n");
+    for report in &built.report.by_source {
+        for (stats, (_, direction)) in report.correction.iter().zip(&report.direction_error_deg) {
+            out.push_str(&format!(
+                "| {} | {} | {:.1}% | {:.2} deg | {:.1} deg | {:.1} mm | {:.1} mm | {:.3} deg |\n",
+                report.source,
+                stats.character,
+                100.0 * stats.share_corrected,
+                stats.mean_angle_deg,
+                stats.max_angle_deg,
+                1000.0 * stats.max_penetration_before_m,
+                1000.0 * stats.max_penetration_after_m,
+                direction
+            ));
+        }
+    }
+    out
 }
 
 fn summary(built: &motion_data::Built, mocap: &Path, args: &Args, elapsed_s: f32) -> String {

@@ -324,6 +324,9 @@ fn one_window_dataset(body: &Body, euler: &[f32], root: &[f32]) -> motion_data::
                 description: String::new(),
                 split: motion_data::Split::Test,
                 frames: WINDOW,
+                source: String::new(),
+                content: String::new(),
+                style: String::new(),
             }],
             fps: 30.0,
             window: WINDOW,
@@ -332,12 +335,14 @@ fn one_window_dataset(body: &Body, euler: &[f32], root: &[f32]) -> motion_data::
             euler_order: motion_data::EULER_ORDER.into(),
             seed: 0,
             correction: Vec::new(),
+            layout: motion_data::Layout::Windows,
         },
         euler: euler.to_vec(),
         root: root.to_vec(),
         character: vec![0],
         take: vec![0],
         start: vec![0],
+        frame: Vec::new(),
     }
 }
 

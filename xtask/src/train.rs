@@ -16,8 +16,13 @@ use tokens::{Normalisation, Sample, TokenConfig, TokenDesign};
 pub enum Protocol {
     /// The paper's scale: one window per take and character (the middle one), 150 epochs.
     Paper,
-    /// Every window.
+    /// Every window, by epochs (the paper's loop).
     Full,
+    /// Every training window of every take and body, by a step budget: batches drawn at random
+    /// (seeded per step, each window mirrored with probability 1/2), a warm-up then cosine-decay
+    /// learning rate, validation every `--eval-every` steps on held-out training-split takes
+    /// (at most `--val-windows`), checkpoints at each, resumable.
+    Scale,
 }
 
 /// Options of `cargo xtask train`.
@@ -93,6 +98,26 @@ pub struct ArchArgs {
     /// Dropout probability (attention weights, residual branches, feed-forward).
     #[arg(long, default_value_t = 0.1)]
     pub dropout: f32,
+    /// Scale protocol: the step budget (Adam steps in all, counting resumed ones).
+    #[arg(long, default_value_t = 12_000)]
+    pub steps: usize,
+    /// Scale protocol: linear warm-up steps.
+    #[arg(long, default_value_t = 500)]
+    pub warmup: usize,
+    /// Scale protocol: validate (and checkpoint) every N steps.
+    #[arg(long, default_value_t = 500)]
+    pub eval_every: usize,
+    /// Scale protocol: the learning rate at the end of the cosine decay, as a share of the peak.
+    #[arg(long, default_value_t = 0.05)]
+    pub final_lr_ratio: f64,
+    /// Scale protocol: stop after this step as if interrupted (the run continues with --resume;
+    /// a way to split one budget over several sittings).
+    #[arg(long)]
+    pub stop_at: Option<usize>,
+    /// Scale protocol: at most this many validation windows (evenly spaced over the held-out
+    /// training takes).
+    #[arg(long, default_value_t = 1024)]
+    pub val_windows: usize,
 }
 
 /// The interpolation the encoder corrects (`--base`).
@@ -143,7 +168,9 @@ fn parse_on_off(text: &str) -> Result<bool, String> {
     }
 }
 
-/// Reads a dataset folder, with a hint when it is missing.
+/// Reads a dataset folder, with a hint when it is missing. A dataset stored as sequences is cut
+/// into its windows here (each re-wrapped as the windows layout stores it), so that everything
+/// downstream sees one layout; at 3.6 hours on six bodies that is about 2.5 GB of windows.
 pub fn load_dataset(dir: &Path) -> Result<Dataset> {
     if !dir.join("manifest.json").exists() {
         bail!(
@@ -151,7 +178,15 @@ pub fn load_dataset(dir: &Path) -> Result<Dataset> {
             dir.display()
         );
     }
-    Dataset::read(dir).with_context(|| format!("reading dataset {}", dir.display()))
+    let dataset =
+        Dataset::read(dir).with_context(|| format!("reading dataset {}", dir.display()))?;
+    Ok(match dataset.manifest.layout {
+        motion_data::Layout::Windows => dataset,
+        motion_data::Layout::Sequences => {
+            let all: Vec<usize> = (0..dataset.n_windows()).collect();
+            dataset.materialise(&all)
+        }
+    })
 }
 
 /// Window indices of training, validation and test.
@@ -236,6 +271,14 @@ pub fn make_splits(dataset: &Dataset, protocol: Protocol, holdout: Option<&str>)
     Ok(splits)
 }
 
+/// Keeps at most `max` of `windows`, evenly spaced (all of them when there are fewer).
+pub fn thin_out(windows: &[usize], max: usize) -> Vec<usize> {
+    if windows.len() <= max || max == 0 {
+        return windows.to_vec();
+    }
+    (0..max).map(|k| windows[k * windows.len() / max]).collect()
+}
+
 /// The samples of some windows.
 pub fn samples<'a>(dataset: &'a Dataset, windows: &[usize]) -> Vec<Sample<'a>> {
     windows
@@ -264,6 +307,8 @@ pub struct RunSpec<'a> {
     pub resume: bool,
     /// Label of the progress bar.
     pub label: String,
+    /// Epochs or a step budget.
+    pub protocol: Protocol,
 }
 
 /// What a run leaves behind.
@@ -292,7 +337,11 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
     // (window, (Euler angles, root positions)) of each extra training window.
     type Owned = (usize, (Vec<f32>, Vec<f32>));
     let mut augmented: Vec<Owned> = Vec::new();
-    if spec.arch.mirror {
+    let scale = spec.protocol == Protocol::Scale;
+    if scale && spec.arch.reverse {
+        bail!("--reverse is not available with --protocol scale");
+    }
+    if spec.arch.mirror && !scale {
         let map = motion_data::mirror_map(&dataset.manifest.joints)
             .context("mirror augmentation (train without it with --mirror off)")?;
         for &w in &spec.splits.train {
@@ -322,6 +371,22 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
         augmented.extend(reversed);
     }
     let mut train = samples(dataset, &spec.splits.train);
+    // The scale protocol mirrors on the fly; its statistics come from up to 20,000 training
+    // windows and their mirror images.
+    let stats_windows = thin_out(&spec.splits.train, 20_000);
+    if scale && spec.arch.mirror {
+        let map = motion_data::mirror_map(&dataset.manifest.joints)
+            .context("mirror augmentation (train without it with --mirror off)")?;
+        for &w in &stats_windows {
+            augmented.push((
+                w,
+                motion_data::mirror_window(dataset.window_euler(w), dataset.window_root(w), &map),
+            ));
+        }
+    }
+    if scale {
+        train = samples(dataset, &stats_windows);
+    }
     for (w, (euler, root)) in &augmented {
         let mut sample = Sample::from_dataset(dataset, *w);
         sample.euler = euler;
@@ -391,6 +456,10 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
         };
         Trainer::new(config, train_config, &device)?
     };
+    if scale {
+        drop(train);
+        return train_scale(spec, trainer, &val, &device);
+    }
     let start_epoch = trainer.state().epoch;
     let steps_per_epoch = train.len().div_ceil(spec.arch.batch_size.max(1));
     let bar =
@@ -462,6 +531,201 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
     })
 }
 
+/// The scale protocol's loop (see [`Protocol::Scale`]); the log's `epoch` column is the step.
+fn train_scale(
+    spec: &RunSpec,
+    mut trainer: Trainer,
+    val: &[Sample],
+    device: &Device,
+) -> Result<RunResult> {
+    let dataset = spec.dataset;
+    let arch = &spec.arch;
+    let total = arch.steps;
+    let eval_every = arch.eval_every.max(1);
+    let schedule = model::Schedule {
+        peak: arch.learning_rate,
+        warmup: arch.warmup,
+        total,
+        final_ratio: arch.final_lr_ratio,
+    };
+    let map = if arch.mirror {
+        Some(motion_data::mirror_map(&dataset.manifest.joints)?)
+    } else {
+        None
+    };
+    let last_dir = spec.out.join("last");
+    let best_dir = spec.out.join("best");
+    let started = Instant::now();
+    if trainer.state().history.is_empty() {
+        // Step 0: the untrained model is its base (zero-initialised output layer).
+        let base = if val.is_empty() {
+            f32::NAN
+        } else {
+            trainer.loss(val)?
+        };
+        trainer.record(EpochLog {
+            epoch: 0,
+            train_loss: f32::NAN,
+            val_loss: base,
+            seconds: 0.0,
+        });
+        trainer.save(&best_dir)?;
+    }
+    let mut best_val = trainer
+        .state()
+        .history
+        .iter()
+        .map(|h| h.val_loss)
+        .filter(|v| v.is_finite())
+        .fold(f32::INFINITY, f32::min);
+    let first_step = trainer.state().step;
+    let bar = ProgressBar::new(total.saturating_sub(first_step) as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix:>22} [{bar:30}] {pos}/{len} steps {per_sec} ETA {eta} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_prefix(spec.label.clone());
+    let train = &spec.splits.train;
+    let batch_size = arch.batch_size.max(1);
+    let (mut loss_sum, mut loss_count) = (0.0f64, 0usize);
+    let mut interval_start = Instant::now();
+    let end = arch.stop_at.map_or(total, |s| s.clamp(first_step, total));
+    for step in first_step..end {
+        trainer.set_learning_rate(schedule.at(step));
+        // The batch of this step depends only on the seed and the step: a resumed run draws the
+        // same batches.
+        let mut rng = model::Rng::new(
+            spec.seed
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add(step as u64 + 1),
+        );
+        let picks: Vec<(usize, bool)> = (0..batch_size)
+            .map(|_| {
+                let w = train[rng.below(train.len())];
+                (w, map.is_some() && rng.next_f32() < 0.5)
+            })
+            .collect();
+        let mirrored: Vec<(Vec<f32>, Vec<f32>)> = picks
+            .iter()
+            .filter(|p| p.1)
+            .map(|&(w, _)| {
+                motion_data::mirror_window(
+                    dataset.window_euler(w),
+                    dataset.window_root(w),
+                    map.as_ref().expect("mirror map"),
+                )
+            })
+            .collect();
+        let mut mirrored_iter = mirrored.iter();
+        let batch_samples: Vec<Sample> = picks
+            .iter()
+            .map(|&(w, flip)| {
+                let mut sample = Sample::from_dataset(dataset, w);
+                if flip {
+                    let (euler, root) = mirrored_iter.next().expect("one mirror per flip");
+                    sample.euler = euler;
+                    sample.root = root;
+                }
+                sample
+            })
+            .collect();
+        let batch = tokens::make_batch(
+            trainer.config().model.tokens,
+            &trainer.config().normalisation,
+            &batch_samples,
+        )?;
+        let loss = trainer.train_step(&batch)?;
+        loss_sum += loss as f64;
+        loss_count += 1;
+        bar.inc(1);
+        bar.set_message(format!("loss {loss:.4} lr {:.2e}", schedule.at(step)));
+        let done = step + 1;
+        if done % eval_every == 0 || done == total || done == end {
+            let val_loss = if val.is_empty() {
+                f32::NAN
+            } else {
+                trainer.loss(val)?
+            };
+            trainer.record(EpochLog {
+                epoch: done,
+                train_loss: (loss_sum / loss_count.max(1) as f64) as f32,
+                val_loss,
+                seconds: interval_start.elapsed().as_secs_f64(),
+            });
+            (loss_sum, loss_count) = (0.0, 0);
+            interval_start = Instant::now();
+            if val.is_empty() || val_loss < best_val {
+                best_val = val_loss;
+                trainer.save(&best_dir)?;
+            }
+            trainer.save(&last_dir)?;
+            write_step_log(&spec.out.join("log.csv"), &trainer.state().history)?;
+            plot_scale_curves(spec, &trainer.state().history)?;
+        }
+    }
+    bar.finish_and_clear();
+    if !last_dir.join(model::WEIGHTS_FILE).exists() {
+        trainer.save(&last_dir)?;
+    }
+    let history = trainer.state().history.clone();
+    plot_scale_curves(spec, &history)?;
+    let best = Model::load(&best_dir, device)?;
+    Ok(RunResult {
+        best,
+        history,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn plot_scale_curves(spec: &RunSpec, history: &[EpochLog]) -> Result<()> {
+    let base = history.first().map(|h| h.val_loss).unwrap_or(f32::NAN);
+    let last_step = history.last().map(|h| h.epoch).unwrap_or(0) as f32;
+    let mut series = vec![
+        eval::CurveSeries {
+            label: "TRAIN".into(),
+            points: history
+                .iter()
+                .filter(|h| h.train_loss.is_finite())
+                .map(|h| (h.epoch as f32, h.train_loss))
+                .collect(),
+        },
+        eval::CurveSeries {
+            label: "VALIDATION".into(),
+            points: history
+                .iter()
+                .map(|h| (h.epoch as f32, h.val_loss))
+                .collect(),
+        },
+    ];
+    if base.is_finite() {
+        series.push(eval::CurveSeries {
+            label: "BASE (VAL)".into(),
+            points: vec![(0.0, base), (last_step.max(1.0), base)],
+        });
+    }
+    eval::plot_loss_curves(
+        &spec.out.join("curves.png"),
+        &format!("{} BY STEP", spec.label.to_uppercase()),
+        &series,
+    )?;
+    Ok(())
+}
+
+fn write_step_log(path: &Path, history: &[EpochLog]) -> Result<()> {
+    let mut text = String::from("step,train_loss,val_loss,seconds\n");
+    for h in history {
+        text.push_str(&format!(
+            "{},{},{},{:.3}\n",
+            h.epoch, h.train_loss, h.val_loss, h.seconds
+        ));
+    }
+    makehuman::write_atomically(path, text.as_bytes())?;
+    Ok(())
+}
+
 /// Whether a run with this log has stopped: `patience` epochs since its best validation loss.
 pub fn stopped_early(history: &[EpochLog], patience: usize) -> bool {
     if patience == 0 {
@@ -509,6 +773,14 @@ fn write_log(path: &Path, history: &[EpochLog]) -> Result<()> {
 pub fn run(args: Args) -> Result<()> {
     let dataset = load_dataset(&args.dataset)?;
     let splits = make_splits(&dataset, args.protocol, args.holdout_character.as_deref())?;
+    let splits = if args.protocol == Protocol::Scale {
+        Splits {
+            val: thin_out(&splits.val, args.arch.val_windows),
+            ..splits
+        }
+    } else {
+        splits
+    };
     let tokens = TokenConfig {
         design: args.design,
         radius: args.radius,
@@ -529,6 +801,7 @@ pub fn run(args: Args) -> Result<()> {
         out: args.out.clone(),
         resume: args.resume,
         label: format!("{} seed {}", tokens.name(), args.seed),
+        protocol: args.protocol,
     };
     let result = train_run(&spec)?;
     let last = result.history.last();

@@ -11,16 +11,9 @@ fn root() -> &'static Path {
     Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
 }
 
+/// The 18 CMU takes embedded in the project: this test needs nothing beside the clone.
 fn mocap() -> PathBuf {
-    let dir = std::env::var_os("MOCAP_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("../shared/mocap/cmu"));
-    assert!(
-        dir.is_dir(),
-        "the CMU takes are expected in ../shared/mocap/cmu (or MOCAP_DIR): {}",
-        dir.display()
-    );
-    dir
+    root().join("fixtures/mocap/cmu")
 }
 
 fn xtask(args: &[&str]) -> Output {
@@ -45,14 +38,29 @@ fn angle_deg(a: Quat, b: Quat) -> f32 {
     2.0 * d.w.abs().min(1.0).acos().to_degrees()
 }
 
+/// Installs the pinned Khronos validator (npm, once per checkout) when it is missing.
+fn ensure_validator() {
+    static INSTALL: std::sync::Once = std::sync::Once::new();
+    INSTALL.call_once(|| {
+        let dir = root().join("tools/gltf-validator");
+        if dir.join("node_modules/gltf-validator").is_dir() {
+            return;
+        }
+        let status = Command::new("npm")
+            .args(["ci", "--no-audit", "--no-fund", "--silent"])
+            .current_dir(&dir)
+            .status()
+            .expect("the glTF validator needs Node.js with npm on PATH (npm was not found)");
+        assert!(
+            status.success(),
+            "`npm ci` in tools/gltf-validator failed (the npm registry must be reachable)"
+        );
+    });
+}
+
 fn validator(file: &Path) {
+    ensure_validator();
     let script = root().join("tools/gltf-validator/validate.mjs");
-    assert!(
-        root()
-            .join("tools/gltf-validator/node_modules/gltf-validator")
-            .is_dir(),
-        "the Khronos validator is not installed: run `(cd tools/gltf-validator && npm ci)`"
-    );
     let out = Command::new("node")
         .arg(script)
         .arg(file)

@@ -61,6 +61,9 @@ pub fn synthetic_dataset(n_takes: usize, windows_per_take: usize) -> Dataset {
                 Split::Train
             },
             frames: WINDOW * windows_per_take,
+            source: String::new(),
+            content: String::new(),
+            style: String::new(),
         })
         .collect();
     let j = joints.len();
@@ -77,12 +80,14 @@ pub fn synthetic_dataset(n_takes: usize, windows_per_take: usize) -> Dataset {
             euler_order: motion_data::EULER_ORDER.into(),
             seed: 0,
             correction: Vec::new(),
+            layout: motion_data::Layout::Windows,
         },
         euler: Vec::new(),
         root: Vec::new(),
         character: Vec::new(),
         take: Vec::new(),
         start: Vec::new(),
+        frame: Vec::new(),
     };
     for take in 0..n_takes {
         for (c, info) in dataset.manifest.characters.clone().iter().enumerate() {

@@ -40,7 +40,9 @@ pub use checkpoint::{
 };
 pub use encoder::{loss_weight_tensor, masked_l1, Base, BatchTensors, Config, Encoder, Mode};
 pub use rng::Rng;
-pub use train::{EpochLog, TrainConfig, Trainer, TrainerState, OPTIMIZER_FILE, TRAINER_FILE};
+pub use train::{
+    EpochLog, Schedule, TrainConfig, Trainer, TrainerState, OPTIMIZER_FILE, TRAINER_FILE,
+};
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]
@@ -91,7 +93,18 @@ mod tests;
 ///   thread (rayon's, `RAYON_NUM_THREADS`), and candle's own pool for element-wise operations
 ///   would otherwise compete with the shards for the same cores (training steps about 25%
 ///   slower on 2 cores).
+/// - It sets flush-to-zero and denormals-are-zero (MXCSR) on this thread and on every thread of
+///   rayon's global pool, which it builds here with a start handler (see [`flush_denormals`]).
+///   Subnormal floats arise as training goes on (attention probabilities sharpen) and each costs
+///   a microcode assist: a full-protocol training slowed from 36 s to 92 s per epoch without it.
 pub fn configure_process() {
+    flush_denormals();
+    // Fails only when the global pool already exists (a second call, or a test harness that
+    // used rayon first); its threads then keep their modes, and `flush_denormals` per shard
+    // covers the model's own parallel work.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .start_handler(|_| flush_denormals())
+        .build_global();
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
@@ -108,4 +121,31 @@ pub fn configure_process() {
             mallopt(M_TRIM_THRESHOLD, std::ffi::c_int::MAX);
         }
     }
+}
+
+/// Sets flush-to-zero and denormals-are-zero in this thread's MXCSR (x86-64; a no-op elsewhere):
+/// subnormal results become 0 and subnormal inputs read as 0. Idempotent and cheap.
+pub fn flush_denormals() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        const FTZ: u32 = 1 << 15;
+        const DAZ: u32 = 1 << 6;
+        let mut csr: u32 = 0;
+        // Safety: stmxcsr/ldmxcsr read and write this thread's SSE control register only; the
+        // value written is the current one with two mode bits set (every x86-64 CPU has DAZ).
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack, preserves_flags));
+            if csr & (FTZ | DAZ) != FTZ | DAZ {
+                csr |= FTZ | DAZ;
+                std::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack, preserves_flags));
+            }
+        }
+    }
+}
+
+/// Whether this thread flushes subnormal results to zero (what [`flush_denormals`] sets).
+pub fn denormals_flushed() -> bool {
+    let tiny = std::hint::black_box(1e-30f32);
+    let scale = std::hint::black_box(1e-10f32);
+    tiny * scale == 0.0
 }

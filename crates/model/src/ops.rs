@@ -26,6 +26,9 @@ thread_local! {
 
 /// Runs `f` with every kernel on this thread serial (for one shard of a batch split over threads).
 pub(crate) fn serially<R>(f: impl FnOnce() -> R) -> R {
+    // Shards run here on rayon's threads: make sure they flush subnormals even where the pool
+    // was built without `configure_process`'s start handler (tests, libraries).
+    crate::flush_denormals();
     let before = SERIAL.with(|s| s.replace(true));
     let out = f();
     SERIAL.with(|s| s.set(before));

@@ -49,17 +49,52 @@ impl Default for TrainConfig {
     }
 }
 
+/// A learning-rate schedule over a step budget: linear warm-up from `peak / warmup` to `peak`
+/// over the first `warmup` steps, then a cosine decay to `peak * final_ratio` at step `total`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Schedule {
+    /// Largest learning rate, reached at the end of the warm-up.
+    pub peak: f64,
+    /// Warm-up steps.
+    pub warmup: usize,
+    /// The step budget.
+    pub total: usize,
+    /// Learning rate at the end, as a share of `peak`.
+    pub final_ratio: f64,
+}
+
+impl Schedule {
+    /// The learning rate of the step with 0-based index `step`.
+    pub fn at(&self, step: usize) -> f64 {
+        if step < self.warmup {
+            return self.peak * (step + 1) as f64 / self.warmup as f64;
+        }
+        let span = self.total.saturating_sub(self.warmup).max(1) as f64;
+        let progress = ((step - self.warmup) as f64 / span).clamp(0.0, 1.0);
+        let floor = self.peak * self.final_ratio;
+        floor + (self.peak - floor) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos())
+    }
+}
+
 /// One line of the training log.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpochLog {
     /// Epoch number, from 1.
     pub epoch: usize,
-    /// Mean training loss of the epoch (with dropout).
+    /// Mean training loss of the epoch (with dropout); NaN where none was measured (stored as
+    /// `null`).
+    #[serde(deserialize_with = "nan_from_null")]
     pub train_loss: f32,
     /// Validation loss after the epoch (no dropout), NaN without validation windows.
+    #[serde(deserialize_with = "nan_from_null")]
     pub val_loss: f32,
     /// Wall time of the epoch, seconds.
     pub seconds: f64,
+}
+
+/// JSON has no NaN: serde_json writes it as `null`, read back here as NaN.
+fn nan_from_null<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<f32, D::Error> {
+    Ok(Option::<f32>::deserialize(deserializer)?.unwrap_or(f32::NAN))
 }
 
 /// The resumable state besides weights and moments: `trainer.json`.
@@ -440,6 +475,17 @@ impl Trainer {
         }
         self.state.epoch += 1;
         Ok((total / samples.len().max(1) as f64) as f32)
+    }
+
+    /// Sets the learning rate of the next steps (a schedule's; the configured rate is kept in
+    /// the state as the base).
+    pub fn set_learning_rate(&mut self, learning_rate: f64) {
+        self.adam.learning_rate = learning_rate;
+    }
+
+    /// The learning rate the next step uses.
+    pub fn learning_rate(&self) -> f64 {
+        self.adam.learning_rate
     }
 
     /// Appends a line to the log.

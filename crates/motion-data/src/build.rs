@@ -7,8 +7,8 @@ use rayon::prelude::*;
 
 use crate::collide::{BodyHulls, CollisionConfig};
 use crate::dataset::{
-    CharacterInfo, CorrectionStats, Dataset, JointInfo, Manifest, Split, TakeInfo, EULER_ORDER,
-    WINDOW,
+    rewrap_window, CharacterInfo, CorrectionStats, Dataset, JointInfo, Layout, Manifest, Split,
+    TakeInfo, EULER_ORDER, WINDOW,
 };
 use crate::retarget::{
     forward_kinematics, primary_children, resample, retarget, source_positions, to_euler_unwrapped,
@@ -29,6 +29,8 @@ pub struct BuildConfig {
     pub seed: u64,
     /// Adaptation options.
     pub collision: CollisionConfig,
+    /// How the datasets store their motion.
+    pub layout: Layout,
 }
 
 impl Default for BuildConfig {
@@ -39,6 +41,7 @@ impl Default for BuildConfig {
             test_fraction: 0.2,
             seed: 20261214,
             collision: CollisionConfig::default(),
+            layout: Layout::Windows,
         }
     }
 }
@@ -52,6 +55,10 @@ pub struct TakeSource {
     pub id: String,
     /// Description (from `INDEX.tsv` when present).
     pub description: String,
+    /// Content (from `INDEX.tsv` when it has a `content` column).
+    pub content: String,
+    /// Style (from `INDEX.tsv` when it has a `style` column).
+    pub style: String,
 }
 
 /// What the build measured besides the datasets.
@@ -59,6 +66,10 @@ pub struct TakeSource {
 pub struct BuildReport {
     /// Per character: mean angle (degrees) between retargeted and source bone directions, plain.
     pub direction_error_deg: Vec<(String, f32)>,
+    /// The same and the adaptation statistics, per source.
+    pub by_source: Vec<SourceReport>,
+    /// Takes left out (only with `skip_bad`).
+    pub skipped: Vec<SkippedTake>,
 }
 
 /// The two variants of the dataset.
@@ -77,11 +88,16 @@ pub fn list_takes(dir: &Path) -> Result<Vec<TakeSource>, Error> {
     let entries = std::fs::read_dir(dir).map_err(|err| Error::Motion {
         path: dir.to_path_buf(),
         problem: format!(
-            "cannot read the motion folder ({err}). The CMU takes live in ../shared/mocap/cmu beside the project \
-             (set MOCAP_DIR to use another place); they come from mocap.cs.cmu.edu (subjects 2, 3, 5, 6, converted to BVH)"
+            "cannot read the motion folder ({err}); it should hold .bvh or .bvh.gz takes"
         ),
     })?;
     let index = std::fs::read_to_string(dir.join("INDEX.tsv")).unwrap_or_default();
+    // Columns by their header: the first names the take (file name or id); `description`,
+    // `content` and `style` are read where present.
+    let header: Vec<&str> = index.lines().next().unwrap_or("").split('\t').collect();
+    let column = |name: &str| header.iter().position(|h| *h == name);
+    let (description_col, content_col, style_col) =
+        (column("description"), column("content"), column("style"));
     let mut takes = Vec::new();
     for entry in entries.flatten() {
         let name = entry.file_name().to_string_lossy().into_owned();
@@ -89,16 +105,23 @@ pub fn list_takes(dir: &Path) -> Result<Vec<TakeSource>, Error> {
             .strip_suffix(".bvh.gz")
             .or_else(|| name.strip_suffix(".bvh"));
         if let Some(id) = id {
-            let description = index
+            let row: Vec<&str> = index
                 .lines()
-                .find(|l| l.split('\t').next() == Some(name.as_str()))
-                .and_then(|l| l.split('\t').nth(3))
-                .unwrap_or("")
-                .to_string();
+                .skip(1)
+                .map(|l| l.split('\t').collect::<Vec<_>>())
+                .find(|cells| cells.first().is_some_and(|c| *c == name || *c == id))
+                .unwrap_or_default();
+            let cell = |col: Option<usize>| {
+                col.and_then(|c| row.get(c))
+                    .map(|v| v.to_string())
+                    .unwrap_or_default()
+            };
             takes.push(TakeSource {
                 path: entry.path(),
                 id: id.to_string(),
-                description,
+                description: cell(description_col),
+                content: cell(content_col),
+                style: cell(style_col),
             });
         }
     }
@@ -185,11 +208,11 @@ pub fn process_take(
     config: &BuildConfig,
 ) -> Result<(Clip, Clip, CorrectionStats, f32), Error> {
     let raw = retarget(bvh, bvh_path, map, &character.skeleton)?;
-    let source_of = map.resolve(&character.skeleton, bvh, bvh_path)?;
+    let rig = map.resolve(&character.skeleton, bvh, bvh_path)?;
     let primary = primary_children(&character.skeleton);
     let (mut error_sum, mut error_count) = (0.0f64, 0usize);
     for frame in (0..bvh.frames.len()).step_by(5) {
-        let source = source_positions(bvh, &bvh.frames[frame], &source_of, map.units_per_metre);
+        let source = source_positions(bvh, &bvh.frames[frame], &rig);
         let (_, target) = forward_kinematics(
             &character.skeleton,
             &raw.rotations[frame],
@@ -233,22 +256,131 @@ pub fn window_euler(angles: &[Vec<[f32; 3]>], start: usize) -> Vec<f32> {
     euler
 }
 
-fn windows_of(clip: &Clip, starts: &[usize], euler: &mut Vec<f32>, root: &mut Vec<f32>) {
+/// One source of a dataset build: its takes and the mapping that reads them.
+#[derive(Clone, Debug)]
+pub struct SourceTakes {
+    /// Name recorded in the manifest's takes (empty for a one-folder build).
+    pub name: String,
+    /// The takes.
+    pub takes: Vec<TakeSource>,
+    /// Joint mapping (and position channel convention) of the source.
+    pub map: JointMap,
+}
+
+/// A take the build left out, and why.
+#[derive(Clone, Debug)]
+pub struct SkippedTake {
+    /// Its source's name.
+    pub source: String,
+    /// The file.
+    pub path: PathBuf,
+    /// The error that stopped it, with its file and line where known.
+    pub reason: String,
+}
+
+/// Per source and character: adaptation and retargeting measurements.
+#[derive(Clone, Debug)]
+pub struct SourceReport {
+    /// Source name.
+    pub source: String,
+    /// Takes built.
+    pub takes: usize,
+    /// Frames per character (after resampling).
+    pub frames: usize,
+    /// Correction statistics per character.
+    pub correction: Vec<CorrectionStats>,
+    /// Mean bone-direction error (degrees) per character, plain.
+    pub direction_error_deg: Vec<(String, f32)>,
+}
+
+/// Unwrapped Euler angles `[F, J, 3]` and root positions `[F, 3]` of one sequence.
+type Frames = (Vec<f32>, Vec<f32>);
+
+/// One (take, character) of the build: both variants as unwrapped Euler angles `[F, J, 3]` and
+/// root positions `[F, 3]`.
+struct JobOut {
+    plain: Frames,
+    morph: Frames,
+    stats: CorrectionStats,
+    direction_error: f32,
+    frames: usize,
+}
+
+fn flatten(clip: &Clip) -> Frames {
     let angles = to_euler_unwrapped(clip);
-    for &start in starts {
-        euler.extend(window_euler(&angles, start));
-        for p in &clip.root_positions[start..start + WINDOW] {
-            root.extend_from_slice(&p.to_array());
-        }
+    let euler = angles.iter().flatten().flatten().copied().collect();
+    let root = clip
+        .root_positions
+        .iter()
+        .flat_map(|p| p.to_array())
+        .collect();
+    (euler, root)
+}
+
+/// Aggregated correction statistics of several (take) statistics of one character.
+fn merge_stats(name: &str, stats: &[&CorrectionStats]) -> CorrectionStats {
+    let frames: usize = stats.iter().map(|s| s.frames).sum();
+    let corrected: f32 = stats
+        .iter()
+        .map(|s| s.share_corrected * s.frames as f32)
+        .sum();
+    let angle_weight: f32 = stats
+        .iter()
+        .map(|s| s.share_corrected * s.frames as f32)
+        .sum();
+    CorrectionStats {
+        character: name.to_string(),
+        frames,
+        share_corrected: corrected / frames.max(1) as f32,
+        mean_angle_deg: if angle_weight > 0.0 {
+            stats
+                .iter()
+                .map(|s| s.mean_angle_deg * s.share_corrected * s.frames as f32)
+                .sum::<f32>()
+                / angle_weight
+        } else {
+            0.0
+        },
+        max_angle_deg: stats.iter().map(|s| s.max_angle_deg).fold(0.0, f32::max),
+        max_penetration_before_m: stats
+            .iter()
+            .map(|s| s.max_penetration_before_m)
+            .fold(0.0, f32::max),
+        max_penetration_after_m: stats
+            .iter()
+            .map(|s| s.max_penetration_after_m)
+            .fold(0.0, f32::max),
     }
 }
 
-/// Builds both dataset variants. `progress` is called once per finished (take, character).
+/// Builds both dataset variants from one folder's takes; stops at the first take that does not
+/// load. `progress` is called once per finished (take, character).
 pub fn build(
     takes: &[TakeSource],
     characters: &[Character],
     map: &JointMap,
     config: &BuildConfig,
+    progress: &(dyn Fn() + Sync),
+) -> Result<Built, Error> {
+    let source = SourceTakes {
+        name: String::new(),
+        takes: takes.to_vec(),
+        map: map.clone(),
+    };
+    let built = build_sources(&[source], characters, config, false, progress)?;
+    Ok(built)
+}
+
+/// Builds both dataset variants from several sources. The split is by take, within each source
+/// (`config.test_fraction` of its listed takes, seeded by `config.seed`), so a take never has
+/// windows on both sides. With `skip_bad`, a take that does not read, map or retarget is left out
+/// (listed in [`BuildReport::skipped`] with its reason); without it the build stops there.
+/// `progress` is called once per finished (take, character).
+pub fn build_sources(
+    sources: &[SourceTakes],
+    characters: &[Character],
+    config: &BuildConfig,
+    skip_bad: bool,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Built, Error> {
     let first = characters.first().ok_or_else(|| Error::Motion {
@@ -266,71 +398,145 @@ pub fn build(
             });
         }
     }
-    let bvhs: Vec<Bvh> = takes
-        .par_iter()
-        .map(|t| Bvh::read(&t.path))
-        .collect::<Result<_, _>>()?;
     let hulls: Vec<BodyHulls> = characters
         .par_iter()
         .map(|c| BodyHulls::new(c, &config.collision))
         .collect();
-    let jobs: Vec<(usize, usize)> = (0..takes.len())
-        .flat_map(|t| (0..characters.len()).map(move |c| (t, c)))
-        .collect();
-    type Job = (Clip, Clip, CorrectionStats, f32);
-    let results: Vec<Job> = jobs
+    // (source, take) of every listed take, with its split drawn per source.
+    let mut listed: Vec<(usize, usize, Split)> = Vec::new();
+    for (s, source) in sources.iter().enumerate() {
+        let splits = split_takes(source.takes.len(), config.test_fraction, config.seed);
+        listed.extend(
+            splits
+                .into_iter()
+                .enumerate()
+                .map(|(t, split)| (s, t, split)),
+        );
+    }
+    let n_chars = characters.len();
+    // Each take: read once, then retargeted and adapted for every character; its results are
+    // flattened at once so that only Euler angles and roots stay in memory.
+    let outcomes: Vec<Result<Vec<JobOut>, Error>> = listed
         .par_iter()
-        .map(|&(t, c)| {
-            let result = process_take(
-                &bvhs[t],
-                &takes[t].path,
-                map,
-                &characters[c],
-                &hulls[c],
-                config,
-            );
-            progress();
-            result
+        .map(|&(s, t, _)| {
+            let source = &sources[s];
+            let take = &source.takes[t];
+            let bvh = match Bvh::read(&take.path) {
+                Ok(bvh) => bvh,
+                Err(err) => {
+                    (0..n_chars).for_each(|_| progress());
+                    return Err(err);
+                }
+            };
+            (0..n_chars)
+                .into_par_iter()
+                .map(|c| {
+                    let result = process_take(
+                        &bvh,
+                        &take.path,
+                        &source.map,
+                        &characters[c],
+                        &hulls[c],
+                        config,
+                    )
+                    .map(|(plain, morph, stats, direction_error)| JobOut {
+                        frames: plain.n_frames(),
+                        plain: flatten(&plain),
+                        morph: flatten(&morph),
+                        stats,
+                        direction_error,
+                    });
+                    progress();
+                    result
+                })
+                .collect()
         })
-        .collect::<Result<_, _>>()?;
+        .collect();
+    let mut kept: Vec<(usize, usize, Split, Vec<JobOut>)> = Vec::new();
+    let mut skipped = Vec::new();
+    for (&(s, t, split), outcome) in listed.iter().zip(outcomes) {
+        match outcome {
+            Ok(jobs) => kept.push((s, t, split, jobs)),
+            Err(err) if skip_bad => skipped.push(SkippedTake {
+                source: sources[s].name.clone(),
+                path: sources[s].takes[t].path.clone(),
+                reason: err.to_string(),
+            }),
+            Err(err) => return Err(err),
+        }
+    }
 
-    let splits = split_takes(takes.len(), config.test_fraction, config.seed);
-    let take_infos: Vec<TakeInfo> = takes
+    let take_infos: Vec<TakeInfo> = kept
         .iter()
-        .enumerate()
-        .map(|(t, take)| TakeInfo {
-            file: take
-                .path
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default(),
-            id: take.id.clone(),
-            description: take.description.clone(),
-            split: splits[t],
-            frames: results[t * characters.len()].0.n_frames(),
+        .map(|(s, t, split, jobs)| {
+            let take = &sources[*s].takes[*t];
+            TakeInfo {
+                source: sources[*s].name.clone(),
+                content: take.content.clone(),
+                style: take.style.clone(),
+                file: take
+                    .path
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                id: take.id.clone(),
+                description: take.description.clone(),
+                split: *split,
+                frames: jobs.first().map(|j| j.frames).unwrap_or(0),
+            }
         })
         .collect();
     let character_infos: Vec<CharacterInfo> = characters.iter().map(character_info).collect();
+    let n_joints = first.skeleton.len();
 
     let make = |variant: &str,
-                pick: &dyn Fn(&Job) -> &Clip,
+                pick: &dyn Fn(&JobOut) -> &Frames,
                 correction: Vec<CorrectionStats>|
      -> Dataset {
-        let (mut euler, mut root, mut character, mut take, mut start) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for (job_idx, &(t, c)) in jobs.iter().enumerate() {
-            let clip = pick(&results[job_idx]);
-            let stride = if splits[t] == Split::Test {
-                WINDOW
-            } else {
-                config.train_stride
-            };
-            let starts = window_starts(clip.n_frames(), stride);
-            windows_of(clip, &starts, &mut euler, &mut root);
-            for &s in &starts {
-                character.push(c as u32);
-                take.push(t as u32);
-                start.push(s as u32);
+        let (mut euler, mut root, mut character, mut take, mut start, mut frame) = (
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+            Vec::new(),
+        );
+        for (take_idx, (_, _, split, jobs)) in kept.iter().enumerate() {
+            for (c, job) in jobs.iter().enumerate() {
+                let (angles, roots) = pick(job);
+                let stride = if *split == Split::Test {
+                    WINDOW
+                } else {
+                    config.train_stride
+                };
+                let starts = window_starts(job.frames, stride);
+                let first_frame = root.len() / 3;
+                match config.layout {
+                    Layout::Windows => {
+                        for &st in &starts {
+                            let width = n_joints * 3;
+                            euler.extend(rewrap_window(
+                                &angles[st * width..(st + WINDOW) * width],
+                                width,
+                            ));
+                            root.extend_from_slice(&roots[st * 3..(st + WINDOW) * 3]);
+                        }
+                    }
+                    Layout::Sequences => {
+                        if !starts.is_empty() {
+                            euler.extend_from_slice(angles);
+                            root.extend_from_slice(roots);
+                        }
+                    }
+                }
+                for &st in &starts {
+                    character.push(c as u32);
+                    take.push(take_idx as u32);
+                    start.push(st as u32);
+                    if config.layout == Layout::Sequences {
+                        frame.push((first_frame + st) as u32);
+                    }
+                }
             }
         }
         Dataset {
@@ -346,83 +552,74 @@ pub fn build(
                 euler_order: EULER_ORDER.to_string(),
                 seed: config.seed,
                 correction,
+                layout: config.layout,
             },
             euler,
             root,
             character,
             take,
             start,
+            frame,
         }
     };
 
-    // Per-character correction statistics over all takes.
+    // Per-character correction statistics over all takes, and per source.
+    let stats_of = |c: usize, source: Option<usize>| -> Vec<&CorrectionStats> {
+        kept.iter()
+            .filter(|k| source.is_none_or(|s| k.0 == s))
+            .map(|k| &k.3[c].stats)
+            .collect()
+    };
+    let direction_of = |c: usize, source: Option<usize>| -> f32 {
+        let errors: Vec<f32> = kept
+            .iter()
+            .filter(|k| source.is_none_or(|s| k.0 == s))
+            .map(|k| k.3[c].direction_error)
+            .collect();
+        errors.iter().sum::<f32>() / errors.len().max(1) as f32
+    };
     let correction: Vec<CorrectionStats> = characters
         .iter()
         .enumerate()
-        .map(|(c, character)| {
-            let stats: Vec<&CorrectionStats> = jobs
-                .iter()
-                .enumerate()
-                .filter(|(_, j)| j.1 == c)
-                .map(|(i, _)| &results[i].2)
-                .collect();
-            let frames: usize = stats.iter().map(|s| s.frames).sum();
-            let corrected: f32 = stats
-                .iter()
-                .map(|s| s.share_corrected * s.frames as f32)
-                .sum();
-            let angle_weight: f32 = stats
-                .iter()
-                .map(|s| s.share_corrected * s.frames as f32)
-                .sum();
-            CorrectionStats {
-                character: character.name.clone(),
-                frames,
-                share_corrected: corrected / frames.max(1) as f32,
-                mean_angle_deg: if angle_weight > 0.0 {
-                    stats
-                        .iter()
-                        .map(|s| s.mean_angle_deg * s.share_corrected * s.frames as f32)
-                        .sum::<f32>()
-                        / angle_weight
-                } else {
-                    0.0
-                },
-                max_angle_deg: stats.iter().map(|s| s.max_angle_deg).fold(0.0, f32::max),
-                max_penetration_before_m: stats
-                    .iter()
-                    .map(|s| s.max_penetration_before_m)
-                    .fold(0.0, f32::max),
-                max_penetration_after_m: stats
-                    .iter()
-                    .map(|s| s.max_penetration_after_m)
-                    .fold(0.0, f32::max),
-            }
-        })
+        .map(|(c, character)| merge_stats(&character.name, &stats_of(c, None)))
         .collect();
     let direction_error_deg = characters
         .iter()
         .enumerate()
-        .map(|(c, character)| {
-            let errors: Vec<f32> = jobs
+        .map(|(c, character)| (character.name.clone(), direction_of(c, None)))
+        .collect();
+    let by_source = sources
+        .iter()
+        .enumerate()
+        .map(|(s, source)| SourceReport {
+            source: source.name.clone(),
+            takes: kept.iter().filter(|k| k.0 == s).count(),
+            frames: kept
+                .iter()
+                .filter(|k| k.0 == s)
+                .map(|k| k.3.first().map(|j| j.frames).unwrap_or(0))
+                .sum(),
+            correction: characters
                 .iter()
                 .enumerate()
-                .filter(|(_, j)| j.1 == c)
-                .map(|(i, _)| results[i].3)
-                .collect();
-            (
-                character.name.clone(),
-                errors.iter().sum::<f32>() / errors.len().max(1) as f32,
-            )
+                .map(|(c, character)| merge_stats(&character.name, &stats_of(c, Some(s))))
+                .collect(),
+            direction_error_deg: characters
+                .iter()
+                .enumerate()
+                .map(|(c, character)| (character.name.clone(), direction_of(c, Some(s))))
+                .collect(),
         })
         .collect();
-    let plain = make("plain", &|r| &r.0, Vec::new());
-    let morph = make("morph", &|r| &r.1, correction);
+    let plain = make("plain", &|r| &r.plain, Vec::new());
+    let morph = make("morph", &|r| &r.morph, correction);
     Ok(Built {
         plain,
         morph,
         report: BuildReport {
             direction_error_deg,
+            by_source,
+            skipped,
         },
     })
 }

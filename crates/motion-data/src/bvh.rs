@@ -49,6 +49,21 @@ impl Channel {
     }
 }
 
+/// What a joint's position channels mean. BVH leaves it open; a source says which it uses (the
+/// `position_channels` key of its joint mapping).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PositionChannels {
+    /// The channels add to the joint's OFFSET (the CMU files: the root's OFFSET is its rest height
+    /// and its channels are small changes to it).
+    #[default]
+    Offset,
+    /// The channels are the joint's translation in its parent's frame, instead of its OFFSET (the
+    /// Bandai-Namco files: every joint has six channels, and below the hips they repeat the
+    /// OFFSET).
+    Absolute,
+}
+
 /// One joint of a BVH hierarchy.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BvhJoint {
@@ -348,8 +363,19 @@ impl Bvh {
         1.0 / self.frame_time
     }
 
-    /// Local rotation and translation of every joint in one frame (file units).
+    /// Local rotation and translation of every joint in one frame (file units), position channels
+    /// added to the OFFSET ([`PositionChannels::Offset`]).
     pub fn local_transforms(&self, frame: &[f64]) -> Vec<(DQuat, DVec3)> {
+        self.local_transforms_as(frame, PositionChannels::Offset)
+    }
+
+    /// Local rotation and translation of every joint in one frame (file units) under a convention
+    /// for the position channels.
+    pub fn local_transforms_as(
+        &self,
+        frame: &[f64],
+        convention: PositionChannels,
+    ) -> Vec<(DQuat, DVec3)> {
         let mut cursor = 0;
         self.joints
             .iter()
@@ -359,7 +385,7 @@ impl Bvh {
                 let mut has_position = false;
                 let mut position = DVec3::ZERO;
                 for &channel in &joint.channels {
-                    let value = frame[cursor];
+                    let value = frame.get(cursor).copied().unwrap_or(0.0);
                     cursor += 1;
                     match channel {
                         Channel::Xposition => (position.x, has_position) = (value, true),
@@ -369,7 +395,10 @@ impl Bvh {
                     }
                 }
                 if has_position {
-                    translation = joint.offset + position;
+                    translation = match convention {
+                        PositionChannels::Offset => joint.offset + position,
+                        PositionChannels::Absolute => position,
+                    };
                 }
                 (rotation, translation)
             })
@@ -379,7 +408,31 @@ impl Bvh {
     /// Forward kinematics of one frame: offsets in the parent's frame, channels applied in order;
     /// position channels add to the joint's OFFSET.
     pub fn pose(&self, frame: &[f64]) -> Pose {
-        let locals = self.local_transforms(frame);
+        self.pose_as(frame, PositionChannels::Offset)
+    }
+
+    /// Forward kinematics of one frame under a convention for the position channels.
+    pub fn pose_as(&self, frame: &[f64], convention: PositionChannels) -> Pose {
+        self.pose_of_locals(&self.local_transforms_as(frame, convention))
+    }
+
+    /// The rest pose: every rotation identity, every joint at its OFFSET from its parent. Under
+    /// [`PositionChannels::Offset`] that is the pose of all channels at zero, computed as such.
+    pub fn rest_pose(&self, convention: PositionChannels) -> Pose {
+        let n_channels = self.joints.iter().map(|j| j.channels.len()).sum();
+        match convention {
+            PositionChannels::Offset => self.pose(&vec![0.0; n_channels]),
+            PositionChannels::Absolute => self.pose_of_locals(
+                &self
+                    .joints
+                    .iter()
+                    .map(|j| (DQuat::IDENTITY, j.offset))
+                    .collect::<Vec<_>>(),
+            ),
+        }
+    }
+
+    fn pose_of_locals(&self, locals: &[(DQuat, DVec3)]) -> Pose {
         let mut positions = vec![DVec3::ZERO; self.joints.len()];
         let mut rotations = vec![DQuat::IDENTITY; self.joints.len()];
         for (joint_idx, joint) in self.joints.iter().enumerate() {
@@ -400,6 +453,47 @@ impl Bvh {
             positions,
             rotations,
         }
+    }
+
+    /// Checks that position channels fit `convention` on a frame: a joint below `top` (the
+    /// figure's root, whose own translation is its placement in the world) whose
+    /// position channels give it a bone more than 1.5 times or less than 2/3 of its OFFSET's
+    /// length (bones of at least `min_bone` file units) is a sign of the other convention (adding
+    /// channels that repeat the OFFSET doubles every bone; replacing an OFFSET by small changes
+    /// collapses it). Returns the first such joint and its two lengths.
+    pub fn implausible_bone(
+        &self,
+        frame: &[f64],
+        convention: PositionChannels,
+        min_bone: f64,
+        top: usize,
+    ) -> Option<(String, f64, f64)> {
+        let locals = self.local_transforms_as(frame, convention);
+        // Joints are stored parents first: a joint is below `top` when its parent is `top` or
+        // below it.
+        let mut below = vec![false; self.joints.len()];
+        for (j, joint) in self.joints.iter().enumerate() {
+            below[j] = joint.parent.is_some_and(|p| p == top || below[p]);
+        }
+        self.joints
+            .iter()
+            .zip(&locals)
+            .enumerate()
+            .find_map(|(j, (joint, local))| {
+                let positional = joint.channels.iter().any(|c| {
+                    matches!(
+                        c,
+                        Channel::Xposition | Channel::Yposition | Channel::Zposition
+                    )
+                });
+                let rest = joint.offset.length();
+                let posed = local.1.length();
+                (below[j]
+                    && positional
+                    && rest >= min_bone
+                    && !(posed <= 1.5 * rest && posed >= rest / 1.5))
+                    .then(|| (joint.name.clone(), posed, rest))
+            })
     }
 
     /// The BVH text of this hierarchy and motion (values with 6 decimals).

@@ -53,6 +53,15 @@ pub enum Split {
 /// One source take.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TakeInfo {
+    /// Name of the source it came from (a dataset spec's source; empty for a one-folder build).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub source: String,
+    /// Content of the take where the source names it (Bandai-Namco: `walk`, `wave-left-hand`...).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub content: String,
+    /// Style of the take where the source names it (`normal`, `elderly`...).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub style: String,
     /// File name of the take (e.g. `005_02.bvh.gz`).
     pub file: String,
     /// Take id (e.g. `005_02`).
@@ -109,6 +118,30 @@ pub struct Manifest {
     pub seed: u64,
     /// Correction statistics per character (empty for `plain`).
     pub correction: Vec<CorrectionStats>,
+    /// How the tensors hold the motion: `windows` (the default: every window's frames, re-wrapped)
+    /// or `sequences` (every take-character sequence's frames once; windows cut when read).
+    #[serde(default, skip_serializing_if = "Layout::is_windows")]
+    pub layout: Layout,
+}
+
+/// How a dataset's tensors hold the motion.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Layout {
+    /// `euler [N, 40, J, 3]`, `root [N, 40, 3]`: each window stored whole, its angles re-wrapped
+    /// so that its first frame lies in (-pi, pi].
+    #[default]
+    Windows,
+    /// `euler [F, J, 3]`, `root [F, 3]`: the frames of every take-character sequence once, angles
+    /// unwrapped along the take; `frame [N]` is each window's first frame in them. A window read
+    /// with [`Dataset::wrapped_window`] is re-wrapped exactly as the windows layout stores it.
+    Sequences,
+}
+
+impl Layout {
+    fn is_windows(&self) -> bool {
+        *self == Layout::Windows
+    }
 }
 
 impl Manifest {
@@ -145,6 +178,8 @@ pub struct Dataset {
     pub take: Vec<u32>,
     /// `[N]` first frame of the window in the take.
     pub start: Vec<u32>,
+    /// `[N]` first frame of the window in `euler` / `root` (sequence layout; empty otherwise).
+    pub frame: Vec<u32>,
 }
 
 impl Dataset {
@@ -163,15 +198,63 @@ impl Dataset {
         self.manifest.takes[self.take[window_idx] as usize].split
     }
 
-    /// Euler angles of one window, `[40, J, 3]`.
+    /// Euler angles of one window, `[40, J, 3]`, as stored: in the sequence layout the take's
+    /// unwrapped angles, which may lie whole turns away from (-pi, pi] (see
+    /// [`Dataset::wrapped_window`]).
     pub fn window_euler(&self, window_idx: usize) -> &[f32] {
         let size = WINDOW * self.n_joints() * 3;
-        &self.euler[window_idx * size..(window_idx + 1) * size]
+        let first = self.first_frame(window_idx) * self.n_joints() * 3;
+        &self.euler[first..first + size]
     }
 
     /// Root positions of one window, `[40, 3]`.
     pub fn window_root(&self, window_idx: usize) -> &[f32] {
-        &self.root[window_idx * WINDOW * 3..(window_idx + 1) * WINDOW * 3]
+        let first = self.first_frame(window_idx) * 3;
+        &self.root[first..first + WINDOW * 3]
+    }
+
+    fn first_frame(&self, window_idx: usize) -> usize {
+        match self.manifest.layout {
+            Layout::Windows => window_idx * WINDOW,
+            Layout::Sequences => self.frame[window_idx] as usize,
+        }
+    }
+
+    /// One window's Euler angles (re-wrapped so that its first frame lies in (-pi, pi] per
+    /// channel, as the windows layout stores them) and root positions, owned.
+    pub fn wrapped_window(&self, window_idx: usize) -> (Vec<f32>, Vec<f32>) {
+        let euler = self.window_euler(window_idx);
+        let root = self.window_root(window_idx).to_vec();
+        match self.manifest.layout {
+            Layout::Windows => (euler.to_vec(), root),
+            Layout::Sequences => (rewrap_window(euler, self.n_joints() * 3), root),
+        }
+    }
+
+    /// A dataset in the windows layout holding only `windows` (in that order), re-wrapped; the
+    /// manifest is the same but for its layout.
+    pub fn materialise(&self, windows: &[usize]) -> Dataset {
+        let mut out = Dataset {
+            manifest: Manifest {
+                layout: Layout::Windows,
+                ..self.manifest.clone()
+            },
+            euler: Vec::with_capacity(windows.len() * WINDOW * self.n_joints() * 3),
+            root: Vec::with_capacity(windows.len() * WINDOW * 3),
+            character: Vec::with_capacity(windows.len()),
+            take: Vec::with_capacity(windows.len()),
+            start: Vec::with_capacity(windows.len()),
+            frame: Vec::new(),
+        };
+        for &w in windows {
+            let (euler, root) = self.wrapped_window(w);
+            out.euler.extend(euler);
+            out.root.extend(root);
+            out.character.push(self.character[w]);
+            out.take.push(self.take[w]);
+            out.start.push(self.start[w]);
+        }
+        out
     }
 
     /// Checks that tensor sizes agree with the manifest.
@@ -182,14 +265,35 @@ impl Dataset {
             path: origin.to_path_buf(),
             problem,
         };
-        if self.euler.len() != n * WINDOW * j * 3
-            || self.root.len() != n * WINDOW * 3
-            || self.take.len() != n
-            || self.start.len() != n
-        {
+        if self.take.len() != n || self.start.len() != n {
             return Err(bad(format!(
                 "tensor sizes do not match {n} windows of {WINDOW} frames and {j} joints"
             )));
+        }
+        match self.manifest.layout {
+            Layout::Windows => {
+                if self.euler.len() != n * WINDOW * j * 3 || self.root.len() != n * WINDOW * 3 {
+                    return Err(bad(format!(
+                        "tensor sizes do not match {n} windows of {WINDOW} frames and {j} joints"
+                    )));
+                }
+            }
+            Layout::Sequences => {
+                let frames = self.root.len() / 3;
+                if self.frame.len() != n
+                    || !self.root.len().is_multiple_of(3)
+                    || self.euler.len() != frames * j * 3
+                {
+                    return Err(bad(format!(
+                        "sequence tensors do not match {n} windows and {j} joints"
+                    )));
+                }
+                if let Some(f) = self.frame.iter().find(|&&f| f as usize + WINDOW > frames) {
+                    return Err(bad(format!(
+                        "a window starts at frame {f}, past the {frames} stored frames"
+                    )));
+                }
+            }
         }
         if let Some(c) = self
             .character
@@ -230,6 +334,13 @@ impl Dataset {
         self.validate(dir)?;
         let n = self.n_windows();
         let j = self.n_joints();
+        let (euler_shape, root_shape) = match self.manifest.layout {
+            Layout::Windows => (vec![n, WINDOW, j, 3], vec![n, WINDOW, 3]),
+            Layout::Sequences => {
+                let frames = self.root.len() / 3;
+                (vec![frames, j, 3], vec![frames, 3])
+            }
+        };
         let f32_bytes = |v: &[f32]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
         let u32_bytes = |v: &[u32]| -> Vec<u8> { v.iter().flat_map(|x| x.to_le_bytes()).collect() };
         let tensors: Vec<(&str, safetensors::Dtype, Vec<usize>, Vec<u8>)> = vec![
@@ -242,13 +353,13 @@ impl Dataset {
             (
                 "euler",
                 safetensors::Dtype::F32,
-                vec![n, WINDOW, j, 3],
+                euler_shape,
                 f32_bytes(&self.euler),
             ),
             (
                 "root",
                 safetensors::Dtype::F32,
-                vec![n, WINDOW, 3],
+                root_shape,
                 f32_bytes(&self.root),
             ),
             (
@@ -264,6 +375,15 @@ impl Dataset {
                 u32_bytes(&self.take),
             ),
         ];
+        let mut tensors = tensors;
+        if self.manifest.layout == Layout::Sequences {
+            tensors.push((
+                "frame",
+                safetensors::Dtype::U32,
+                vec![n],
+                u32_bytes(&self.frame),
+            ));
+        }
         let views: Vec<(String, safetensors::tensor::TensorView)> = tensors
             .iter()
             .map(|(name, dtype, shape, bytes)| {
@@ -351,9 +471,27 @@ impl Dataset {
             character: get_u32("character")?,
             take: get_u32("take")?,
             start: get_u32("start")?,
+            frame: match manifest.layout {
+                Layout::Windows => Vec::new(),
+                Layout::Sequences => get_u32("frame")?,
+            },
             manifest,
         };
         dataset.validate(&tensors_path)?;
         Ok(dataset)
     }
+}
+
+/// Re-wraps a window's angles `[40, width]` so that its first frame lies in (-pi, pi] per
+/// channel: every channel shifted by the same whole number of turns.
+pub fn rewrap_window(euler: &[f32], width: usize) -> Vec<f32> {
+    let tau = std::f32::consts::TAU;
+    let shift: Vec<f32> = euler[..width]
+        .iter()
+        .map(|v| -(v / tau).round() * tau)
+        .collect();
+    euler
+        .chunks_exact(width)
+        .flat_map(|frame| frame.iter().zip(&shift).map(|(v, s)| v + s))
+        .collect()
 }

@@ -17,25 +17,27 @@ mod retarget;
 use std::path::PathBuf;
 
 pub use build::{
-    build, character_info, joint_infos, list_takes, process_take, split_takes, window_euler,
-    window_starts, BuildConfig, BuildReport, Built, TakeSource,
+    build, build_sources, character_info, joint_infos, list_takes, process_take, split_takes,
+    window_euler, window_starts, BuildConfig, BuildReport, Built, SkippedTake, SourceReport,
+    SourceTakes, TakeSource,
 };
-pub use bvh::{Bvh, BvhJoint, Channel, Pose};
+pub use bvh::{Bvh, BvhJoint, Channel, Pose, PositionChannels};
 pub use canonical::canonicalize_character;
 pub use collide::{BodyHulls, CollisionConfig};
 pub use gltf_anim::read_gltf_animation;
 pub use mirror::{mirror_map, mirror_window, reverse_window};
 pub use retarget::{
-    forward_kinematics, frame_align, from_euler, primary_children, resample, retarget,
-    source_positions, to_euler_unwrapped, JointMap, CMU_MAPPING, LAFAN1_MAPPING, MIXAMO_MAPPING,
+    check_position_channels, forward_kinematics, frame_align, from_euler, primary_children,
+    resample, retarget, source_positions, to_euler_unwrapped, JointMap, SourceJoint, SourceRig,
+    BANDAI_MAPPING, CMU_MAPPING, LAFAN1_MAPPING, MIXAMO_MAPPING,
 };
 
 /// A motion on a canonical skeleton: local rotations relative to the rest pose and root positions.
 pub type Clip = makehuman::Animation;
 
 pub use dataset::{
-    CharacterInfo, CorrectionStats, Dataset, JointInfo, Manifest, Split, TakeInfo, EULER_ORDER,
-    WINDOW,
+    rewrap_window, CharacterInfo, CorrectionStats, Dataset, JointInfo, Layout, Manifest, Split,
+    TakeInfo, EULER_ORDER, WINDOW,
 };
 
 /// Errors of this crate.

@@ -7,7 +7,7 @@ use glam::{EulerRot, Mat3, Quat, Vec3};
 use makehuman::Skeleton;
 use serde::Deserialize;
 
-use crate::bvh::Bvh;
+use crate::bvh::{Bvh, Pose, PositionChannels};
 use crate::{Clip, Error};
 
 /// A mapping from canonical joint names to a source skeleton's joint names.
@@ -18,7 +18,12 @@ pub struct JointMap {
     pub name: String,
     /// Source length units per metre (100 for centimetres).
     pub units_per_metre: f64,
-    /// Canonical joint -> source joint.
+    /// What the source's position channels mean (`offset`, the default: they add to the OFFSET;
+    /// `absolute`: they replace it).
+    #[serde(default)]
+    pub position_channels: PositionChannels,
+    /// Canonical joint -> source joint. A canonical joint between two mapped joints of one chain
+    /// may be left out (a source with fewer spine joints): see [`SourceJoint::Between`].
     pub joints: BTreeMap<String, String>,
     /// The file it came from and its text, for error messages.
     #[serde(skip)]
@@ -31,6 +36,66 @@ pub const CMU_MAPPING: &str = include_str!("../mappings/cmu.toml");
 pub const MIXAMO_MAPPING: &str = include_str!("../mappings/mixamo.toml");
 /// The mapping shipped for LAFAN1 BVH files.
 pub const LAFAN1_MAPPING: &str = include_str!("../mappings/lafan1.toml");
+/// The mapping shipped for the Bandai-Namco research motion datasets 1 and 2.
+pub const BANDAI_MAPPING: &str = include_str!("../mappings/bandai.toml");
+
+/// Where a canonical joint's motion comes from in a source skeleton.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum SourceJoint {
+    /// A source joint (index in the BVH hierarchy).
+    Mapped(usize),
+    /// A canonical joint the source lacks, on the chain from the mapped canonical joint `above`
+    /// (an ancestor) to the mapped canonical joint `below` (its only descendant chain). It sits on
+    /// the source bone between the two at the share `t` of the canonical rest chain's length, and
+    /// turns with `above`: every canonical bone between them points along that one source bone,
+    /// so the mapped joints' world bone directions stay the source's.
+    Between {
+        /// Canonical index of the mapped ancestor.
+        above: usize,
+        /// Canonical index of the mapped descendant.
+        below: usize,
+        /// Share of the rest chain length from `above`, in (0, 1).
+        t: f32,
+    },
+}
+
+/// The source joints of every canonical joint of a skeleton, with the source's conventions.
+#[derive(Clone, Debug)]
+pub struct SourceRig {
+    /// Per canonical joint.
+    pub joints: Vec<SourceJoint>,
+    /// Source units per metre.
+    pub units_per_metre: f64,
+    /// The source's position channel convention.
+    pub position_channels: PositionChannels,
+}
+
+impl SourceRig {
+    /// World positions (metres) and rotations of the canonical joints in a source pose.
+    pub fn world(&self, pose: &Pose) -> (Vec<Vec3>, Vec<Quat>) {
+        let to_m = 1.0 / self.units_per_metre;
+        let mut positions = vec![Vec3::ZERO; self.joints.len()];
+        let mut rotations = vec![Quat::IDENTITY; self.joints.len()];
+        for (j, source) in self.joints.iter().enumerate() {
+            if let SourceJoint::Mapped(s) = *source {
+                positions[j] = (pose.positions[s] * to_m).as_vec3();
+                rotations[j] = pose.rotations[s].as_quat();
+            }
+        }
+        for (j, source) in self.joints.iter().enumerate() {
+            if let SourceJoint::Between { above, below, t } = *source {
+                positions[j] = positions[above].lerp(positions[below], t);
+                rotations[j] = rotations[above];
+            }
+        }
+        (positions, rotations)
+    }
+
+    /// World positions and rotations of one BVH frame.
+    pub fn frame(&self, bvh: &Bvh, frame: &[f64]) -> (Vec<Vec3>, Vec<Quat>) {
+        self.world(&bvh.pose_as(frame, self.position_channels))
+    }
+}
 
 impl JointMap {
     /// Parses a mapping; `origin` names it in errors.
@@ -89,34 +154,22 @@ impl JointMap {
         }
     }
 
-    /// Source joint index of every canonical joint of `skeleton`, checked against the file.
+    /// Source joint of every canonical joint of `skeleton`, checked against the file. A
+    /// canonical joint left out of the mapping must lie between two mapped joints of one chain
+    /// (one child on the way down); anything else is an error naming the joint.
     pub fn resolve(
         &self,
         skeleton: &Skeleton,
         bvh: &Bvh,
         bvh_path: &Path,
-    ) -> Result<Vec<usize>, Error> {
-        let missing: Vec<String> = skeleton
-            .joints()
-            .iter()
-            .filter(|j| !self.joints.contains_key(&j.name))
-            .map(|j| j.name.clone())
-            .collect();
-        if !missing.is_empty() {
-            return Err(self.error(
-                "[joints]",
-                format!(
-                    "the mapping does not name a source joint for: {}",
-                    missing.join(", ")
-                ),
-            ));
-        }
-        skeleton
-            .joints()
-            .iter()
-            .map(|joint| {
-                let source = &self.joints[&joint.name];
-                bvh.find(source).ok_or_else(|| {
+    ) -> Result<SourceRig, Error> {
+        let joints = skeleton.joints();
+        let mapped = |j: usize| self.joints.contains_key(&joints[j].name);
+        let mut unplaceable = Vec::new();
+        let mut sources = Vec::with_capacity(joints.len());
+        for (j, joint) in joints.iter().enumerate() {
+            if let Some(source) = self.joints.get(&joint.name) {
+                let idx = bvh.find(source).ok_or_else(|| {
                     self.error(
                         &joint.name,
                         format!(
@@ -125,9 +178,72 @@ impl JointMap {
                             bvh_path.display()
                         ),
                     )
-                })
-            })
-            .collect()
+                })?;
+                sources.push(SourceJoint::Mapped(idx));
+                continue;
+            }
+            // Up to the nearest mapped ancestor, down the single-child chain to a mapped joint.
+            let mut above = joint.parent;
+            while let Some(a) = above.filter(|&a| !mapped(a)) {
+                above = joints[a].parent;
+            }
+            let mut below = None;
+            let mut cursor = j;
+            loop {
+                let children = skeleton.children(cursor);
+                if children.len() != 1 {
+                    break;
+                }
+                cursor = children[0];
+                if mapped(cursor) {
+                    below = Some(cursor);
+                    break;
+                }
+            }
+            match (above, below) {
+                (Some(above), Some(below)) => {
+                    // Rest chain lengths from `above` to `j` and to `below`.
+                    let chain_length = |to: usize| -> f32 {
+                        let mut length = 0.0;
+                        let mut k = to;
+                        while k != above {
+                            length += skeleton.rest_offset(k).length();
+                            match joints[k].parent {
+                                Some(p) => k = p,
+                                None => break,
+                            }
+                        }
+                        length
+                    };
+                    let total = chain_length(below);
+                    let t = if total > 1e-9 {
+                        (chain_length(j) / total).clamp(0.0, 1.0)
+                    } else {
+                        0.5
+                    };
+                    sources.push(SourceJoint::Between { above, below, t });
+                }
+                _ => {
+                    unplaceable.push(joint.name.clone());
+                    sources.push(SourceJoint::Mapped(0));
+                }
+            }
+        }
+        if !unplaceable.is_empty() {
+            return Err(self.error(
+                "[joints]",
+                format!(
+                    "the mapping does not name a source joint for: {} (a joint may be left out only \
+                     between two mapped joints of one chain)",
+                    unplaceable.join(", ")
+                ),
+            ));
+        }
+        Ok(SourceRig {
+            joints: sources,
+            units_per_metre: self.units_per_metre,
+            position_channels: self.position_channels,
+        })
     }
 }
 
@@ -170,16 +286,18 @@ pub fn retarget(
     map: &JointMap,
     skeleton: &Skeleton,
 ) -> Result<Clip, Error> {
-    let source_of = map.resolve(skeleton, bvh, bvh_path)?;
+    let rig = map.resolve(skeleton, bvh, bvh_path)?;
     let joints = skeleton.joints();
     let n = joints.len();
     let primary = primary_children(skeleton);
     let index = |name: &str| skeleton.find(name);
-    let to_m = 1.0 / map.units_per_metre;
+    if let SourceJoint::Mapped(top) = rig.joints[0] {
+        check_position_channels(bvh, bvh_path, map, top)?;
+    }
 
-    // The source's zero pose (all channels 0): every world rotation is identity.
-    let zero = bvh.pose(&vec![0.0; bvh.frames.first().map(|f| f.len()).unwrap_or(0)]);
-    let zero_pos = |j: usize| (zero.positions[source_of[j]] * to_m).as_vec3();
+    // The source's rest pose (all rotations identity).
+    let (zero_positions, _) = rig.world(&bvh.rest_pose(map.position_channels));
+    let zero_pos = |j: usize| zero_positions[j];
     let rest = |j: usize| joints[j].rest_position;
 
     // Rotation of each source joint in the common rest pose.
@@ -233,11 +351,13 @@ pub fn retarget(
     let mut rotations = Vec::with_capacity(bvh.frames.len());
     let mut root_positions = Vec::with_capacity(bvh.frames.len());
     let mut world = vec![Quat::IDENTITY; n];
+    let mut lowest = f32::INFINITY;
     for frame in &bvh.frames {
-        let pose = bvh.pose(frame);
-        let position = |j: usize| -> Vec3 { (pose.positions[source_of[j]] * to_m).as_vec3() };
+        let (positions, source_rotations) = rig.frame(bvh, frame);
+        lowest = positions.iter().map(|p| p.y).fold(lowest, f32::min);
+        let position = |j: usize| -> Vec3 { positions[j] };
         for j in 0..n {
-            let source_rotation = pose.rotations[source_of[j]].as_quat();
+            let source_rotation = source_rotations[j];
             let mut rotation = (source_rotation * inverse_reference[j]).normalize();
             if let Some(child) = primary[j] {
                 let source_dir = (position(child) - position(j)).normalize_or_zero();
@@ -267,6 +387,23 @@ pub fn retarget(
             .collect();
         rotations.push(locals);
         root_positions.push(position(0) * scale);
+    }
+    // The figure must touch the floor (y = 0) somewhere in the take: a root whose position
+    // channels are read under the wrong convention floats a leg's length above it or sinks as far
+    // below.
+    if source_leg > 1e-6 && lowest.is_finite() && lowest.abs() > 0.5 * source_leg / 2.0 {
+        return Err(Error::Motion {
+            path: bvh_path.to_path_buf(),
+            problem: format!(
+                "implausible under position_channels = \"{}\" of mapping '{}': the lowest joint \
+                 over the take is {:.2} m from the floor, more than half a leg ({:.2} m); is the \
+                 convention the source's?",
+                convention_name(map.position_channels),
+                map.name,
+                lowest,
+                source_leg / 2.0
+            ),
+        });
     }
     Ok(Clip {
         fps: bvh.fps() as f32,
@@ -365,16 +502,47 @@ pub fn from_euler(angles: [f32; 3]) -> Quat {
     Quat::from_euler(EulerRot::YXZ, angles[0], angles[1], angles[2])
 }
 
-/// Source world positions of the mapped joints of one BVH frame, in metres.
-pub fn source_positions(
+/// Source world positions of the canonical joints of one BVH frame, in metres.
+pub fn source_positions(bvh: &Bvh, frame: &[f64], rig: &SourceRig) -> Vec<Vec3> {
+    rig.frame(bvh, frame).0
+}
+
+fn convention_name(convention: PositionChannels) -> &'static str {
+    match convention {
+        PositionChannels::Offset => "offset",
+        PositionChannels::Absolute => "absolute",
+    }
+}
+
+/// Refuses a take whose first frame's position channels do not fit the mapping's convention
+/// ([`Bvh::implausible_bone`] below the source joint `top` of the canonical root, bones of at
+/// least 1 cm).
+pub fn check_position_channels(
     bvh: &Bvh,
-    frame: &[f64],
-    source_of: &[usize],
-    units_per_metre: f64,
-) -> Vec<Vec3> {
-    let pose = bvh.pose(frame);
-    source_of
-        .iter()
-        .map(|&s| (pose.positions[s] / units_per_metre).as_vec3())
-        .collect()
+    bvh_path: &Path,
+    map: &JointMap,
+    top: usize,
+) -> Result<(), Error> {
+    let Some(first) = bvh.frames.first() else {
+        return Ok(());
+    };
+    match bvh.implausible_bone(
+        first,
+        map.position_channels,
+        0.01 * map.units_per_metre,
+        top,
+    ) {
+        Some((joint, posed, rest)) => Err(Error::Motion {
+            path: bvh_path.to_path_buf(),
+            problem: format!(
+                "implausible under position_channels = \"{}\" of mapping '{}': joint '{joint}' \
+                 is {posed:.3} units from its parent in frame 1 but its OFFSET is {rest:.3}; is \
+                 the convention the source's (\"offset\" adds the channels to the OFFSET, \
+                 \"absolute\" replaces it)?",
+                convention_name(map.position_channels),
+                map.name,
+            ),
+        }),
+        None => Ok(()),
+    }
 }
