@@ -35,6 +35,10 @@ pub struct Args {
     /// Train on the other characters and test on this one.
     #[arg(long)]
     holdout_character: Option<String>,
+    /// Report on the test windows of this source only (a dataset spec's source name, e.g.
+    /// `bandai2`); training is unchanged, so with `--reuse` this re-evaluates the same runs.
+    #[arg(long)]
+    test_source: Option<String>,
     /// One seed, few epochs: a whole table in a few minutes.
     #[arg(long)]
     quick: bool,
@@ -166,6 +170,16 @@ pub fn run(args: Args) -> Result<()> {
     let mut splits = make_splits(&dataset, args.protocol, args.holdout_character.as_deref())?;
     if args.protocol == Protocol::Scale {
         splits.val = crate::train::thin_out(&splits.val, args.arch.val_windows);
+    }
+    if let Some(source) = &args.test_source {
+        if !dataset.manifest.takes.iter().any(|t| &t.source == source) {
+            bail!(
+                "--test-source {source}: no take of the dataset comes from a source of that name"
+            );
+        }
+        splits
+            .test
+            .retain(|&w| &dataset.manifest.takes[dataset.take[w] as usize].source == source);
     }
     if splits.test.is_empty() {
         bail!("the dataset has no test windows for this protocol");
@@ -357,11 +371,15 @@ pub fn run(args: Args) -> Result<()> {
         rows.push(summarise(name.into(), &[metrics]));
     }
     let protocol = format!(
-        "protocol {:?}{}, {} train / {} validation / {} test windows, {}, {n_seeds} seed(s), d_model {}, {} layers",
+        "protocol {:?}{}{}, {} train / {} validation / {} test windows, {}, {n_seeds} seed(s), d_model {}, {} layers",
         args.protocol,
         args.holdout_character
             .as_ref()
             .map(|c| format!(" (held-out character {c})"))
+            .unwrap_or_default(),
+        args.test_source
+            .as_ref()
+            .map(|s| format!(" (test windows of source {s} only)"))
             .unwrap_or_default(),
         splits.train.len(),
         splits.val.len(),
@@ -418,7 +436,14 @@ pub fn run(args: Args) -> Result<()> {
             },
         ],
     };
-    let stem = format!("ablation{suffix}{}", if args.quick { "-quick" } else { "" });
+    let stem = format!(
+        "ablation{suffix}{}{}",
+        args.test_source
+            .as_ref()
+            .map(|s| format!("-source-{s}"))
+            .unwrap_or_default(),
+        if args.quick { "-quick" } else { "" }
+    );
     let mut paths = eval::write_tables(&out, &stem, &summary)?;
     let mut markdown = summary.markdown();
     if let Some(report) = &swap_report {
@@ -678,6 +703,7 @@ mod tests {
             seeds: Some(2),
             designs: vec![TokenDesign::One, TokenDesign::TimeBone],
             holdout_character: None,
+            test_source: None,
             quick: false,
             reuse: false,
             results: dir.path().join("RESULTS.md"),

@@ -13,9 +13,9 @@ const END_MASKED: usize = 30;
 #[derive(clap::Args)]
 pub struct Args {
     /// A checkpoint folder (`model.safetensors` + `config.json`), or a training run folder
-    /// (its `best/` checkpoint is used).
+    /// (its `best/` checkpoint is used). Default: the model shipped in `models/time-bone-radius`.
     #[arg(long)]
-    pub checkpoint: PathBuf,
+    pub checkpoint: Option<PathBuf>,
     /// The character: any skinned glTF the proxies command accepts.
     #[arg(long)]
     pub character: PathBuf,
@@ -132,6 +132,9 @@ fn merge(truth: &Clip, euler: &[f32], root: &[f32]) -> Clip {
     out
 }
 
+/// The model shipped with the project (see its README for data, license and metrics).
+pub const SHIPPED_MODEL: &str = "models/time-bone-radius";
+
 /// Resolves a run folder to its best checkpoint.
 pub fn checkpoint_dir(path: &Path) -> PathBuf {
     if path.join(model::CONFIG_FILE).is_file() {
@@ -142,11 +145,15 @@ pub fn checkpoint_dir(path: &Path) -> PathBuf {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let checkpoint = checkpoint_dir(&args.checkpoint);
+    let given = args
+        .checkpoint
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(SHIPPED_MODEL));
+    let checkpoint = checkpoint_dir(&given);
     let model = model::Model::load(&checkpoint, &candle_core::Device::Cpu).with_context(|| {
         format!(
             "loading the checkpoint {} (train one with `cargo xtask train`)",
-            args.checkpoint.display()
+            given.display()
         )
     })?;
     let body = load_body(&args.character, args.character_mapping.as_deref())?;
