@@ -62,6 +62,15 @@ fn angle_deg(q: Quat) -> f64 {
 
 /// Measures every window of both datasets (which must list the same windows).
 pub fn measure(plain: &motion_data::Dataset, morph: &motion_data::Dataset) -> Result<Vec<GapRow>> {
+    measure_where(plain, morph, &|_| true)
+}
+
+/// [`measure`] over the windows `keep` accepts.
+pub fn measure_where(
+    plain: &motion_data::Dataset,
+    morph: &motion_data::Dataset,
+    keep: &dyn Fn(usize) -> bool,
+) -> Result<Vec<GapRow>> {
     if plain.n_windows() != morph.n_windows()
         || plain.character != morph.character
         || plain.take != morph.take
@@ -81,7 +90,7 @@ pub fn measure(plain: &motion_data::Dataset, morph: &motion_data::Dataset) -> Re
         })
         .collect();
     let mut counts = vec![0usize; rows.len()];
-    for w in 0..plain.n_windows() {
+    for w in (0..plain.n_windows()).filter(|&w| keep(w)) {
         let c = plain.character[w] as usize;
         let (pe, me) = (plain.window_euler(w), morph.window_euler(w));
         let correction =
@@ -134,18 +143,49 @@ pub fn markdown(rows: &[GapRow], command: &str) -> String {
 
 /// Runs `cargo xtask correction-gap`.
 pub fn run(args: Args) -> Result<()> {
-    let plain = load_dataset(&args.plain)?;
-    let morph = load_dataset(&args.morph)?;
-    let rows = measure(&plain, &morph)?;
+    // Rotations are read off the Euler angles, which whole turns do not change: a dataset stored
+    // as sequences is measured in place, without cutting its windows into memory.
+    let read = |dir: &std::path::Path| -> Result<motion_data::Dataset> {
+        match motion_data::Dataset::read(dir) {
+            Ok(d) if d.manifest.layout == motion_data::Layout::Sequences => Ok(d),
+            _ => load_dataset(dir),
+        }
+    };
+    let plain = read(&args.plain)?;
+    let morph = read(&args.morph)?;
     let command = format!(
         "cargo xtask correction-gap --plain {} --morph {}",
         args.plain.display(),
         args.morph.display()
     );
-    let md = markdown(&rows, &command);
+    let mut sources: Vec<String> = morph
+        .manifest
+        .takes
+        .iter()
+        .map(|t| t.source.clone())
+        .filter(|s| !s.is_empty())
+        .collect();
+    sources.dedup();
+    let (md, section) = if sources.is_empty() {
+        (
+            markdown(&measure(&plain, &morph)?, &command),
+            "correction-gap",
+        )
+    } else {
+        let mut md = String::new();
+        for source in &sources {
+            let rows = measure_where(&plain, &morph, &|w| {
+                &morph.manifest.takes[morph.take[w] as usize].source == source
+            })?;
+            md.push_str(&format!("**Source {source}.** "));
+            md.push_str(&markdown(&rows, &command));
+            md.push('\n');
+        }
+        (md, "correction-gap-scale")
+    };
     println!("{md}");
     if args.results.as_os_str() != "none" {
-        crate::results::update_section(&args.results, "correction-gap", &md)?;
+        crate::results::update_section(&args.results, section, &md)?;
         println!("updated {}", args.results.display());
     }
     Ok(())
