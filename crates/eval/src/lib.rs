@@ -1,5 +1,5 @@
 //! This crate provides the evaluation of in-betweening on the masked frames of a dataset's test
-//! windows: the metrics of DESIGN.md section 7, the spherical-interpolation baseline, summary
+//! windows: the metrics of the paper and of in-betweening practice (docs/DECISIONS.md, "tokens, model and evaluation"), the spherical-interpolation baseline, summary
 //! tables (Markdown, JSON, CSV) and loss-curve plots (PNG).
 //!
 //! - [`Motion`] is one predicted or true window (Euler angles and root positions).

@@ -1,6 +1,6 @@
 //! The radius-swap test of the paper's Figure 6, over a dataset's test windows: a heavy
 //! character's windows predicted with a light character's radii should move like the light one.
-//! The measure is the shoulder abduction of DESIGN.md section 7: how far the upper arms are raised
+//! The measure is the shoulder abduction (docs/DECISIONS.md, "tokens, model and evaluation"): how far the upper arms are raised
 //! from hanging straight down, averaged over both arms and the masked frames.
 
 use glam::Vec3;

@@ -1,4 +1,4 @@
-//! Self-collision-aware adaptation (DESIGN.md section 4): convex hulls of each bone's vertices,
+//! Self-collision-aware adaptation (docs/DECISIONS.md, "motion, retargeting and adaptation"): convex hulls of each bone's vertices,
 //! limb-versus-body tests, the smallest corrective rotation at the chain root, temporal smoothing
 //! and a re-check.
 

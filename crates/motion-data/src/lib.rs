@@ -1,5 +1,5 @@
 //! This crate provides motion import and export (BVH, glTF), retargeting of source motion to the
-//! canonical skeleton of any character, the self-collision-aware adaptation of DESIGN.md section 4,
+//! canonical skeleton of any character, the self-collision-aware adaptation (docs/DECISIONS.md, "motion, retargeting and adaptation"),
 //! and the windowed dataset written to disk ([`Dataset`], [`Manifest`]).
 //!
 //! It knows nothing of tokens, candle or learning: the dataset is plain tensors plus a manifest.

@@ -66,7 +66,7 @@ pub enum Error {
     NoSamples,
 }
 
-/// How morphology enters the token sequence (section 5 of DESIGN.md).
+/// How morphology enters the token sequence (the paper's three designs; docs/DECISIONS.md).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum TokenDesign {
