@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use eval::{MeanStd, Metrics, Motion, PositionStats, Summary, SummaryRow};
 use tokens::{TokenConfig, TokenDesign};
 
@@ -39,6 +39,10 @@ pub struct Args {
     /// `bandai2`); training is unchanged, so with `--reuse` this re-evaluates the same runs.
     #[arg(long)]
     test_source: Option<String>,
+    /// Report on the test windows listed in this file only (`take character start` per line, as
+    /// `correction-gap --subset-out` writes the body-dependent subset); training is unchanged.
+    #[arg(long)]
+    test_windows: Option<PathBuf>,
     /// One seed, few epochs: a whole table in a few minutes.
     #[arg(long)]
     quick: bool,
@@ -180,6 +184,38 @@ pub fn run(args: Args) -> Result<()> {
         splits
             .test
             .retain(|&w| &dataset.manifest.takes[dataset.take[w] as usize].source == source);
+    }
+    if let Some(path) = &args.test_windows {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the test window list {}", path.display()))?;
+        let mut wanted = std::collections::BTreeSet::new();
+        for (idx, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let fields: Vec<&str> = line.split_whitespace().collect();
+            let start = fields.get(2).and_then(|s| s.parse::<u32>().ok());
+            match (fields.len(), start) {
+                (3, Some(start)) => {
+                    wanted.insert((fields[0].to_string(), fields[1].to_string(), start));
+                }
+                _ => bail!(
+                    "{}:{}: expected 'take character start', found '{line}'",
+                    path.display(),
+                    idx + 1
+                ),
+            }
+        }
+        splits.test.retain(|&w| {
+            wanted.contains(&(
+                dataset.manifest.takes[dataset.take[w] as usize].id.clone(),
+                dataset.manifest.characters[dataset.character[w] as usize]
+                    .name
+                    .clone(),
+                dataset.start[w],
+            ))
+        });
     }
     if splits.test.is_empty() {
         bail!("the dataset has no test windows for this protocol");
@@ -371,7 +407,7 @@ pub fn run(args: Args) -> Result<()> {
         rows.push(summarise(name.into(), &[metrics]));
     }
     let protocol = format!(
-        "protocol {:?}{}{}, {} train / {} validation / {} test windows, {}, {n_seeds} seed(s), d_model {}, {} layers",
+        "protocol {:?}{}{}{}, {} train / {} validation / {} test windows, {}, {n_seeds} seed(s), d_model {}, {} layers",
         args.protocol,
         args.holdout_character
             .as_ref()
@@ -380,6 +416,10 @@ pub fn run(args: Args) -> Result<()> {
         args.test_source
             .as_ref()
             .map(|s| format!(" (test windows of source {s} only)"))
+            .unwrap_or_default(),
+        args.test_windows
+            .as_ref()
+            .map(|p| format!(" (the test windows listed in {})", p.display()))
             .unwrap_or_default(),
         splits.train.len(),
         splits.val.len(),
@@ -437,10 +477,15 @@ pub fn run(args: Args) -> Result<()> {
         ],
     };
     let stem = format!(
-        "ablation{suffix}{}{}",
+        "ablation{suffix}{}{}{}",
         args.test_source
             .as_ref()
             .map(|s| format!("-source-{s}"))
+            .unwrap_or_default(),
+        args.test_windows
+            .as_ref()
+            .and_then(|p| p.file_stem())
+            .map(|s| format!("-windows-{}", s.to_string_lossy()))
             .unwrap_or_default(),
         if args.quick { "-quick" } else { "" }
     );
@@ -704,6 +749,7 @@ mod tests {
             designs: vec![TokenDesign::One, TokenDesign::TimeBone],
             holdout_character: None,
             test_source: None,
+            test_windows: None,
             quick: false,
             reuse: false,
             results: dir.path().join("RESULTS.md"),

@@ -27,6 +27,32 @@ pub struct Args {
     /// Markdown file whose generated section receives the table (`none` to skip).
     #[arg(long, default_value = "none")]
     results: PathBuf,
+    /// Also write the body-dependent test subset to this file: the fifth of the test windows whose
+    /// in-gap adaptation the observed frames explain least (largest unexplained correction summed
+    /// over the gap), one `take character start` line each, for `ablation --test-windows`.
+    #[arg(long)]
+    subset_out: Option<PathBuf>,
+}
+
+/// The unexplained part of a window's adaptation inside the gap: the angle between each
+/// joint-frame's correction and the slerp of the corrections at frames 9 and 30, summed, degrees.
+pub fn window_unexplained(
+    plain: &motion_data::Dataset,
+    morph: &motion_data::Dataset,
+    w: usize,
+) -> f64 {
+    let n = plain.n_joints();
+    let (pe, me) = (plain.window_euler(w), morph.window_euler(w));
+    let correction = |f: usize, j: usize| rotation(pe, f, j, n).inverse() * rotation(me, f, j, n);
+    let mut total = 0.0;
+    for j in 0..n {
+        let (start, end) = (correction(BEFORE, j), correction(AFTER, j));
+        for f in BEFORE + 1..AFTER {
+            let t = (f - BEFORE) as f32 / (AFTER - BEFORE) as f32;
+            total += angle_deg(start.slerp(end, t).inverse() * correction(f, j));
+        }
+    }
+    total
 }
 
 /// Correction statistics of one character.
@@ -184,6 +210,34 @@ pub fn run(args: Args) -> Result<()> {
         (md, "correction-gap-scale")
     };
     println!("{md}");
+    if let Some(path) = &args.subset_out {
+        let test: Vec<usize> = (0..morph.n_windows())
+            .filter(|&w| morph.split_of(w) == motion_data::Split::Test)
+            .collect();
+        let mut scored: Vec<(f64, usize)> = test
+            .iter()
+            .map(|&w| (window_unexplained(&plain, &morph, w), w))
+            .collect();
+        scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        let keep = test.len().div_ceil(5);
+        let mut text = String::from(
+            "# body-dependent test subset: take character start (the fifth of the test windows with the largest in-gap adaptation unexplained by frames 9 and 30)\n",
+        );
+        for &(_, w) in &scored[..keep] {
+            text.push_str(&format!(
+                "{} {} {}\n",
+                morph.manifest.takes[morph.take[w] as usize].id,
+                morph.manifest.characters[morph.character[w] as usize].name,
+                morph.start[w]
+            ));
+        }
+        makehuman::write_atomically(path, text.as_bytes())?;
+        println!(
+            "wrote {} ({keep} of {} test windows)",
+            path.display(),
+            test.len()
+        );
+    }
     if args.results.as_os_str() != "none" {
         crate::results::update_section(&args.results, section, &md)?;
         println!("updated {}", args.results.display());

@@ -206,13 +206,6 @@ fn fnv(text: &str) -> u64 {
     })
 }
 
-/// SplitMix64's finaliser: every input bit reaches every output bit.
-fn mix64(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// Splits windows by the dataset's take split; validation takes are a deterministic ~10% of the
 /// training takes (by a hash of the take id). The paper protocol keeps the middle window of each
 /// take and character. With a held-out character, it alone is tested and it never trains.
@@ -229,14 +222,11 @@ pub fn make_splits(dataset: &Dataset, protocol: Protocol, holdout: Option<&str>)
     let mut train_takes: Vec<usize> = (0..dataset.manifest.takes.len())
         .filter(|&t| dataset.manifest.takes[t].split == Split::Train)
         .collect();
-    // FNV-1a's high bits follow the shared prefixes of similar names (at scale they picked no
-    // locomotion take of bandai2's for validation): the scale protocol mixes the hash first. The
-    // paper and full protocols keep their split (Table 1 unchanged).
-    let key = |id: &str| match protocol {
-        Protocol::Scale => mix64(fnv(id)),
-        _ => fnv(id),
-    };
-    train_takes.sort_by_key(|&t| (key(&dataset.manifest.takes[t].id), t));
+    // Known bias, kept for now: FNV-1a's high bits follow the shared prefixes of similar names,
+    // so at scale this picks no locomotion take of bandai2's for validation (see DECISIONS.md,
+    // seventh session). Mixing the hash would change the split of the scale runs already trained
+    // and evaluated; it waits for the next full set of runs.
+    train_takes.sort_by_key(|&t| (fnv(&dataset.manifest.takes[t].id), t));
     let n_val = if train_takes.len() >= 2 {
         (train_takes.len() / 10).max(1)
     } else {

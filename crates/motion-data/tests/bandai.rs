@@ -245,3 +245,47 @@ fn a_small_spec_build_splits_by_take_within_each_source_and_cuts_windows_on_read
     assert_eq!(materialised.window_euler(0), windowed.window_euler(3));
     assert_eq!(materialised.window_euler(1), windowed.window_euler(1));
 }
+
+#[test]
+#[ignore = "needs ../shared/mocap (the Bandai-Namco sets are CC BY-NC and never committed); .ci/run runs it with --include-ignored"]
+fn a_bandai_take_round_trips_through_bvh_export() {
+    // The source file itself: written and read back, the same pose under its convention.
+    let path = take("bandai1", "dataset-1_walk_normal_001");
+    let bvh = Bvh::read(&path).unwrap();
+    let again = Bvh::parse(&bvh.to_text(), Path::new("again.bvh")).unwrap();
+    assert_eq!(again.joints.len(), bvh.joints.len());
+    assert_eq!(again.frames.len(), bvh.frames.len());
+    for frame in [0, bvh.frames.len() / 2, bvh.frames.len() - 1] {
+        let (a, b) = (
+            bvh.pose_as(&bvh.frames[frame], PositionChannels::Absolute),
+            again.pose_as(&again.frames[frame], PositionChannels::Absolute),
+        );
+        for (p, q) in a.positions.iter().zip(&b.positions) {
+            assert!((*p - *q).length() < 1e-4, "frame {frame}: {p} against {q}");
+        }
+    }
+    // Retargeted to a body and exported on its canonical skeleton: the same rotations back.
+    let heavy = character("heavy");
+    let mut clip = retarget(&bvh, &path, &bandai(), &heavy.skeleton).unwrap();
+    clip.rotations.truncate(40);
+    clip.root_positions.truncate(40);
+    let ends: Vec<Vec3> = rig_proxy::fit_proxies(&heavy)
+        .joints
+        .iter()
+        .map(|p| Vec3::from(p.end))
+        .collect();
+    let exported = Bvh::from_clip(&heavy.skeleton, &clip, &ends);
+    let back = Bvh::parse(&exported.to_text(), Path::new("clip.bvh"))
+        .unwrap()
+        .to_canonical_clip(&heavy.skeleton.names())
+        .unwrap();
+    for f in 0..40 {
+        for j in 0..heavy.skeleton.len() {
+            let q = (clip.rotations[f][j].inverse() * back.rotations[f][j]).normalize();
+            // From the vector part, precise for small angles where acos(w) in f32 is not.
+            let d = (2.0 * q.xyz().length().atan2(q.w.abs())).to_degrees();
+            assert!(d < 1e-3, "frame {f} joint {j}: {d} degrees");
+        }
+        assert!((clip.root_positions[f] - back.root_positions[f]).length() < 1e-5);
+    }
+}
