@@ -374,7 +374,13 @@ pub fn train_run(spec: &RunSpec) -> Result<RunResult> {
             .collect();
         augmented.extend(reversed);
     }
-    let mut train = samples(dataset, &spec.splits.train);
+    // The scale protocol draws its batches from the splits directly; its statistics come from up to
+    // 20,000 training windows (below), so only the epoch protocols list every training window.
+    let mut train = if scale {
+        Vec::new()
+    } else {
+        samples(dataset, &spec.splits.train)
+    };
     // The scale protocol mirrors on the fly; its statistics come from up to 20,000 training
     // windows and their mirror images.
     let stats_windows = thin_out(&spec.splits.train, 20_000);
@@ -719,15 +725,7 @@ fn plot_scale_curves(spec: &RunSpec, history: &[EpochLog]) -> Result<()> {
 }
 
 fn write_step_log(path: &Path, history: &[EpochLog]) -> Result<()> {
-    let mut text = String::from("step,train_loss,val_loss,seconds\n");
-    for h in history {
-        text.push_str(&format!(
-            "{},{},{},{:.3}\n",
-            h.epoch, h.train_loss, h.val_loss, h.seconds
-        ));
-    }
-    makehuman::write_atomically(path, text.as_bytes())?;
-    Ok(())
+    write_log_as(path, history, "step")
 }
 
 /// Whether a run with this log has stopped: `patience` epochs since its best validation loss.
@@ -762,7 +760,12 @@ pub fn loss_series(
 }
 
 fn write_log(path: &Path, history: &[EpochLog]) -> Result<()> {
-    let mut text = String::from("epoch,train_loss,val_loss,seconds\n");
+    write_log_as(path, history, "epoch")
+}
+
+/// The log as CSV; `first` names the first column (epochs, or steps in the scale protocol).
+fn write_log_as(path: &Path, history: &[EpochLog], first: &str) -> Result<()> {
+    let mut text = format!("{first},train_loss,val_loss,seconds\n");
     for h in history {
         text.push_str(&format!(
             "{},{},{},{:.3}\n",
