@@ -290,8 +290,9 @@ pub fn run(args: Args) -> Result<()> {
             args.rounds,
             results.display()
         );
-        crate::results::update_section(results, "bench", &body)?;
-        eprintln!("updated {}", results.display());
+        if crate::results::update_section(results, "bench", &body)? {
+            eprintln!("updated {}", results.display());
+        }
     }
     Ok(())
 }

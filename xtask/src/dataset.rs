@@ -286,8 +286,9 @@ pub fn run(args: Args) -> Result<()> {
     let summary = summary(&built, &mocap, &args, elapsed);
     println!("{summary}");
     if let Some(results) = &args.results {
-        crate::results::update_section(results, "dataset", &summary)?;
-        eprintln!("updated {}", results.display());
+        if crate::results::update_section(results, "dataset", &summary)? {
+            eprintln!("updated {}", results.display());
+        }
     }
     Ok(())
 }
@@ -375,8 +376,9 @@ fn run_spec(args: &Args, spec_path: &Path) -> Result<()> {
         );
     }
     if let Some(results) = &args.results {
-        crate::results::update_section(results, "dataset-scale", &summary)?;
-        eprintln!("updated {}", results.display());
+        if crate::results::update_section(results, "dataset-scale", &summary)? {
+            eprintln!("updated {}", results.display());
+        }
     }
     Ok(())
 }

@@ -6,7 +6,6 @@ mod characters;
 mod dataset;
 mod figures;
 mod gap;
-mod meter;
 mod predict;
 mod proxies;
 mod results;

@@ -7,8 +7,7 @@ use glam::Vec3;
 use motion_data::{Bvh, Clip, JointMap, WINDOW};
 
 /// Frames kept before the gap (0..10) and the first kept frame after it (30).
-const FIRST_MASKED: usize = 10;
-const END_MASKED: usize = 30;
+use contract::{END_MASKED, FIRST_MASKED};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -215,7 +214,7 @@ pub fn run(args: Args) -> Result<()> {
     // Errors against the ground truth, on the masked frames.
     let dataset = one_window_dataset(&body, &truth_euler, &truth_root);
     let stats = eval::PositionStats::from_windows(&dataset, &[0]);
-    let meter = crate::meter::HullMeter::of(motion_data::BodyHulls::new(
+    let meter = experiments::HullMeter::of(motion_data::BodyHulls::new(
         &body.character,
         &Default::default(),
     ));

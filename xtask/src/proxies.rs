@@ -95,8 +95,9 @@ pub fn run(args: Args) -> Result<()> {
                 ));
             }
         }
-        crate::results::update_section(results, "proxies", &body)?;
-        eprintln!("updated {}", results.display());
+        if crate::results::update_section(results, "proxies", &body)? {
+            eprintln!("updated {}", results.display());
+        }
     }
     Ok(())
 }

@@ -1,21 +1,16 @@
 //! Metrics on masked frames, forward kinematics, and the SLERP baseline.
 
-use glam::{EulerRot, Quat, Vec3};
+use glam::{Quat, Vec3};
 use motion_data::Dataset;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
 
-/// Frames per window.
-const WINDOW: usize = motion_data::WINDOW;
+use contract::{masked_frames, WINDOW};
 /// Last observed frame before the gap.
-const BEFORE: usize = 9;
+const BEFORE: usize = contract::LAST_OBSERVED;
 /// First observed frame after the gap.
-const AFTER: usize = 30;
-
-pub(crate) fn masked_frames() -> std::ops::Range<usize> {
-    BEFORE + 1..AFTER
-}
+const AFTER: usize = contract::END_MASKED;
 
 /// One window of motion: `[40, J, 3]` Euler angles (YXZ, radians) and `[40, 3]` root positions.
 #[derive(Clone, Debug, PartialEq)]
@@ -37,7 +32,7 @@ impl Motion {
 
     fn local(&self, frame: usize, joint: usize, n_joints: usize) -> Quat {
         let e = &self.euler[(frame * n_joints + joint) * 3..(frame * n_joints + joint) * 3 + 3];
-        Quat::from_euler(EulerRot::YXZ, e[0], e[1], e[2])
+        contract::euler_to_quat(e)
     }
 
     fn root_at(&self, frame: usize) -> Vec3 {
@@ -451,7 +446,7 @@ pub fn cubic_baseline(
 /// The YXZ Euler angles of `q` nearest (L1) to `reference`, over both solutions and 2π shifts.
 fn euler_near(q: Quat, reference: [f32; 3]) -> [f32; 3] {
     use std::f32::consts::{PI, TAU};
-    let (y, x, z) = q.to_euler(EulerRot::YXZ);
+    let [y, x, z] = contract::quat_to_euler(q);
     let candidates = [[y, x, z], [y + PI, PI - x, z + PI]];
     let wrap = |v: f32, r: f32| v + TAU * ((r - v) / TAU).round();
     candidates

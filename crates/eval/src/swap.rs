@@ -7,9 +7,10 @@ use glam::Vec3;
 use motion_data::Dataset;
 use serde::{Deserialize, Serialize};
 
-use crate::metrics::{forward_kinematics, masked_frames, Motion, Skeleton};
+use crate::metrics::{forward_kinematics, Motion, Skeleton};
 use crate::table::MeanStd;
 use crate::Error;
+use contract::masked_frames;
 
 /// Test windows of two characters, paired by take and first frame.
 #[derive(Clone, Debug, PartialEq)]

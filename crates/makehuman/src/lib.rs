@@ -110,25 +110,11 @@ pub enum Error {
 }
 
 /// Writes bytes to `path` through a temporary file in the same folder and a rename, so a reader
-/// never sees a half-written file and an error leaves any previous file untouched.
+/// never sees a half-written file and an error leaves any previous file untouched
+/// (`contract::write_atomically`, with this crate's error).
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), Error> {
-    let write_err = |source| Error::Write {
-        path: path.to_path_buf(),
-        source,
-    };
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(dir).map_err(write_err)?;
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let temp = dir.join(format!(".{file_name}.{}.tmp", std::process::id()));
-    std::fs::write(&temp, bytes).map_err(write_err)?;
-    std::fs::rename(&temp, path).map_err(|err| {
-        let _ = std::fs::remove_file(&temp);
-        write_err(err)
+    contract::write_atomically(path, bytes).map_err(|e| Error::Write {
+        path: e.path,
+        source: e.source,
     })
 }

@@ -294,7 +294,7 @@ pub(crate) fn write_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> 
         path: path.to_path_buf(),
         problem: format!("cannot serialise: {err}"),
     })?;
-    makehuman::write_atomically(path, &bytes)?;
+    contract::write_atomically(path, &bytes)?;
     Ok(())
 }
 
@@ -304,6 +304,6 @@ pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), Err
         path: path.to_path_buf(),
         problem: format!("cannot serialise: {err}"),
     })?;
-    makehuman::write_atomically(path, &text)?;
+    contract::write_atomically(path, &text)?;
     Ok(())
 }

@@ -27,7 +27,7 @@
 
 mod checkpoint;
 mod encoder;
-pub mod ops;
+mod ops;
 mod packed;
 mod rng;
 mod simd;
@@ -74,7 +74,7 @@ pub enum Error {
     Mismatch(String),
     /// Writing failed.
     #[error(transparent)]
-    Write(#[from] makehuman::Error),
+    Write(#[from] contract::WriteError),
 }
 
 #[cfg(test)]

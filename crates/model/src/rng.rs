@@ -111,17 +111,8 @@ impl Rng {
     }
 }
 
-/// SplitMix64's increment.
-pub(crate) const GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
-
-/// SplitMix64's output function of a state.
-#[inline(always)]
-pub(crate) fn mix(state: u64) -> u64 {
-    let mut z = state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
+/// SplitMix64's increment and output function (`contract`).
+pub(crate) use contract::{splitmix_mix as mix, SPLITMIX_GAMMA as GAMMA};
 
 #[cfg(test)]
 mod tests {

@@ -246,6 +246,8 @@ multiversion! {
     }
 }
 
+// Only the softmax op that tests the row kernels against candle uses it.
+#[cfg(test)]
 multiversion! {
     /// Backward of a row softmax: `dx = y * (g - Σ y g)` per `width`-wide row; `dx` may be `g`'s
     /// own buffer only through [`softmax_backward_in_place`].

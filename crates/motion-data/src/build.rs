@@ -135,14 +135,7 @@ pub fn list_takes(dir: &Path) -> Result<Vec<TakeSource>, Error> {
     Ok(takes)
 }
 
-/// SplitMix64, a small fixed generator so the split never depends on a library's version.
-fn splitmix64(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
+use contract::splitmix64;
 
 /// The split of takes (by take, never by window): a seeded shuffle, the first
 /// `round(test_fraction * n)` takes (at least one) go to test.

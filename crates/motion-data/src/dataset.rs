@@ -7,8 +7,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::Error;
 
-/// Frames per window.
-pub const WINDOW: usize = 40;
+/// Frames per window (`contract::WINDOW`).
+pub use contract::WINDOW;
 
 /// The Euler convention of `euler`: `q = Ry(e[0]) * Rx(e[1]) * Rz(e[2])` (glam `EulerRot::YXZ`),
 /// radians, relative to the character's rest pose, unwrapped along time.

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use glam::{EulerRot, Mat3, Quat, Vec3};
+use glam::{Mat3, Quat, Vec3};
 use makehuman::Skeleton;
 use serde::Deserialize;
 
@@ -476,13 +476,7 @@ pub fn resample(clip: &Clip, fps: f32) -> Clip {
 pub fn to_euler_unwrapped(clip: &Clip) -> Vec<Vec<[f32; 3]>> {
     let mut out: Vec<Vec<[f32; 3]>> = Vec::with_capacity(clip.n_frames());
     for (frame_idx, frame) in clip.rotations.iter().enumerate() {
-        let mut angles: Vec<[f32; 3]> = frame
-            .iter()
-            .map(|q| {
-                let (a, b, c) = q.to_euler(EulerRot::YXZ);
-                [a, b, c]
-            })
-            .collect();
+        let mut angles: Vec<[f32; 3]> = frame.iter().map(|&q| contract::quat_to_euler(q)).collect();
         if frame_idx > 0 {
             for (joint_idx, values) in angles.iter_mut().enumerate() {
                 for (channel, value) in values.iter_mut().enumerate() {
@@ -499,7 +493,7 @@ pub fn to_euler_unwrapped(clip: &Clip) -> Vec<Vec<[f32; 3]>> {
 
 /// The rotation of Euler angles in [`crate::EULER_ORDER`].
 pub fn from_euler(angles: [f32; 3]) -> Quat {
-    Quat::from_euler(EulerRot::YXZ, angles[0], angles[1], angles[2])
+    contract::euler_to_quat(&angles)
 }
 
 /// Source world positions of the canonical joints of one BVH frame, in metres.

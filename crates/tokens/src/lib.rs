@@ -28,24 +28,14 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-/// Frames per window.
-pub const WINDOW: usize = 40;
-/// Last observed frame before the gap (the root translation is relative to the root here).
-pub const LAST_OBSERVED: usize = 9;
-/// First masked frame (zero-based).
-pub const FIRST_MASKED: usize = 10;
-/// One past the last masked frame: frames `FIRST_MASKED..END_MASKED` (20 frames) are masked.
-pub const END_MASKED: usize = 30;
+/// The window and its gap (defined in `contract`; the root translation is relative to the root
+/// at `LAST_OBSERVED`).
+pub use contract::{is_masked, END_MASKED, FIRST_MASKED, LAST_OBSERVED, WINDOW};
 
 /// Token type id of a frame token.
 pub const TYPE_FRAME: u32 = 0;
 /// Token type id of a morphology token.
 pub const TYPE_MORPHOLOGY: u32 = 1;
-
-/// Whether a frame is masked (to be predicted).
-pub fn is_masked(frame_idx: usize) -> bool {
-    (FIRST_MASKED..END_MASKED).contains(&frame_idx)
-}
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]

@@ -1,5 +1,6 @@
 use super::*;
 use crate::synthetic_dataset;
+use glam::EulerRot;
 
 fn setup() -> (Dataset, Vec<usize>, PositionStats) {
     let dataset = synthetic_dataset(4, 1);

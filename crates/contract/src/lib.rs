@@ -1,0 +1,158 @@
+//! What every crate agrees on, in one place: the 40-frame window and its masked gap, the Euler
+//! convention of every stored angle, atomic file writes, and the seeded generator (SplitMix64).
+//!
+//! **Invariant:** depends on glam and thiserror only; every other crate of the workspace may
+//! depend on it.
+
+use std::path::{Path, PathBuf};
+
+use glam::{EulerRot, Quat};
+
+/// Frames per window.
+pub const WINDOW: usize = 40;
+/// The last observed frame before the gap.
+pub const LAST_OBSERVED: usize = 9;
+/// The first masked frame.
+pub const FIRST_MASKED: usize = 10;
+/// One past the last masked frame, and the first observed frame after the gap: frames
+/// `FIRST_MASKED..END_MASKED` (20 frames) are masked.
+pub const END_MASKED: usize = 30;
+
+/// Whether frame `frame_idx` of a window is masked (hidden from the model).
+pub fn is_masked(frame_idx: usize) -> bool {
+    (FIRST_MASKED..END_MASKED).contains(&frame_idx)
+}
+
+/// The masked frames of a window.
+pub fn masked_frames() -> std::ops::Range<usize> {
+    FIRST_MASKED..END_MASKED
+}
+
+/// The Euler convention of every stored angle triple `e`: `q = Ry(e[0]) * Rx(e[1]) * Rz(e[2])`.
+pub const EULER: EulerRot = EulerRot::YXZ;
+
+/// The rotation of an angle triple in [`EULER`] order (radians).
+pub fn euler_to_quat(e: &[f32]) -> Quat {
+    Quat::from_euler(EULER, e[0], e[1], e[2])
+}
+
+/// The angle triple of a rotation in [`EULER`] order (radians; glam's principal branch).
+pub fn quat_to_euler(q: Quat) -> [f32; 3] {
+    let (a, b, c) = q.to_euler(EULER);
+    [a, b, c]
+}
+
+/// A file that could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot write {path}: {source}")]
+pub struct WriteError {
+    /// The file.
+    pub path: PathBuf,
+    /// Why.
+    #[source]
+    pub source: std::io::Error,
+}
+
+/// Writes a file atomically: a temporary file in the same folder (created if needed), then a
+/// rename, so a reader sees the old file or the new one, never a part; on failure the temporary
+/// file is removed and the old file is untouched.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
+    let write_err = |source| WriteError {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(write_err)?;
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let temp = dir.join(format!(".{file_name}.{}.tmp", std::process::id()));
+    std::fs::write(&temp, bytes).map_err(write_err)?;
+    std::fs::rename(&temp, path).map_err(|err| {
+        let _ = std::fs::remove_file(&temp);
+        write_err(err)
+    })
+}
+
+/// SplitMix64's increment (the golden ratio in 64 bits).
+pub const SPLITMIX_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// SplitMix64's output function of a state.
+#[inline]
+pub fn splitmix_mix(state: u64) -> u64 {
+    let mut z = state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// SplitMix64: advances `state` and returns the next draw. A small fixed generator, so that splits
+/// and initialisations never depend on a library's version.
+#[inline]
+pub fn splitmix64(state: &mut u64) -> u64 {
+    *state = state.wrapping_add(SPLITMIX_GAMMA);
+    splitmix_mix(*state)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_gap_is_twenty_frames_between_the_observed_quarters() {
+        assert_eq!(masked_frames().len(), 20);
+        assert!(!is_masked(LAST_OBSERVED) && is_masked(FIRST_MASKED));
+        assert!(is_masked(END_MASKED - 1) && !is_masked(END_MASKED));
+        assert_eq!(WINDOW - END_MASKED, LAST_OBSERVED + 1);
+    }
+
+    #[test]
+    fn euler_round_trips_and_is_y_then_x_then_z() {
+        let e = [0.3f32, -0.4, 1.1];
+        let q = euler_to_quat(&e);
+        let expected =
+            Quat::from_rotation_y(e[0]) * Quat::from_rotation_x(e[1]) * Quat::from_rotation_z(e[2]);
+        assert!(q.dot(expected).abs() > 1.0 - 1e-6);
+        let back = quat_to_euler(q);
+        for k in 0..3 {
+            assert!((back[k] - e[k]).abs() < 1e-5, "{back:?}");
+        }
+    }
+
+    #[test]
+    fn splitmix64_matches_its_published_first_outputs() {
+        // The reference outputs of SplitMix64 seeded with 1234567 (Vigna's splitmix64.c).
+        let mut state = 1234567u64;
+        let first: Vec<u64> = (0..3).map(|_| splitmix64(&mut state)).collect();
+        assert_eq!(
+            first,
+            vec![
+                6457827717110365317,
+                3203168211198807973,
+                9817491932198370423
+            ]
+        );
+    }
+
+    #[test]
+    fn an_atomic_write_replaces_the_file_and_a_failed_one_leaves_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("sub/file.txt");
+        write_atomically(&path, b"one").unwrap();
+        write_atomically(&path, b"two").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"two");
+        // A folder in the way: the write fails, names the file, and leaves no temporary behind.
+        let blocked = dir.path().join("sub");
+        let err = write_atomically(&blocked, b"x").unwrap_err();
+        assert!(err.to_string().contains("sub"), "{err}");
+        let names: Vec<_> = std::fs::read_dir(dir.path().join("sub"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("file.txt")]);
+    }
+}

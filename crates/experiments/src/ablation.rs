@@ -1,0 +1,555 @@
+//! The paper's ablation: three designs, radius off and on, several seeds; Table 1 plus the
+//! baselines and the other metrics, and the radius-swap report.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use eval::{MeanStd, Metrics, Motion, PositionStats, Summary, SummaryRow};
+use tokens::{TokenConfig, TokenDesign};
+
+use crate::data::{load_dataset, make_splits, samples};
+use crate::run::{best_epoch, finished_run, train_run, Progress, RunSpec};
+use crate::{Protocol, TrainOptions};
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    /// Dataset folder.
+    pub dataset: PathBuf,
+    /// Folder of the dataset's character `.glb` files (for the self-penetration metric).
+    pub characters: PathBuf,
+    /// Which windows and loop.
+    pub protocol: Protocol,
+    /// Epochs per run (epoch protocols).
+    pub epochs: usize,
+    /// Seeds per configuration.
+    pub seeds: usize,
+    /// Designs whose seed count differs from `seeds`.
+    pub seeds_of: Vec<(TokenDesign, usize)>,
+    /// Designs (empty: all three).
+    pub designs: Vec<TokenDesign>,
+    /// Train on the other characters and test on this one.
+    pub holdout_character: Option<String>,
+    /// Report on the test windows of this source only.
+    pub test_source: Option<String>,
+    /// Report on the test windows listed in this file only (`take character start` per line).
+    pub test_windows: Option<PathBuf>,
+    /// Names the tables `-quick`.
+    pub quick: bool,
+    /// Reuse runs already trained (and continue interrupted scale runs).
+    pub reuse: bool,
+    /// Folder of the tables (default `results/<dataset name>`).
+    pub out: Option<PathBuf>,
+    /// Folder of the run checkpoints (default `runs/ablation-<dataset name><suffix>`).
+    pub runs: Option<PathBuf>,
+    /// Architecture and training options of every run.
+    pub options: TrainOptions,
+}
+
+impl Plan {
+    /// The seeds of one design.
+    pub fn seeds_for(&self, design: TokenDesign) -> usize {
+        self.seeds_of
+            .iter()
+            .rev()
+            .find(|(d, _)| *d == design)
+            .map_or(self.seeds, |&(_, n)| n)
+    }
+}
+
+/// What the ablation measured and wrote.
+pub struct Report {
+    /// The table.
+    pub summary: Summary,
+    /// The radius-swap report, when the dataset has its characters.
+    pub swap: Option<eval::SwapReport>,
+    /// Table and swap report as Markdown.
+    pub markdown: String,
+    /// The name of the generated RESULTS.md section it belongs in.
+    pub section: String,
+    /// The files written.
+    pub paths: Vec<PathBuf>,
+}
+
+fn to_motion(prediction: model::Prediction) -> Motion {
+    Motion {
+        euler: prediction.euler,
+        root: prediction.root,
+    }
+}
+
+fn summarise(name: String, metrics: &[Metrics]) -> SummaryRow {
+    let of = |f: fn(&Metrics) -> f64| MeanStd::of(&metrics.iter().map(f).collect::<Vec<_>>());
+    SummaryRow {
+        name,
+        loss: of(|m| m.paper_loss),
+        rotation_deg: of(|m| m.rotation_error_deg),
+        position_cm: of(|m| m.position_error_cm),
+        root_cm: of(|m| m.root_error_cm),
+        l2q: of(|m| m.l2q),
+        l2p: of(|m| m.l2p),
+        npss: of(|m| m.npss),
+        penetration_mm: if metrics.iter().all(|m| m.penetration_mm.is_some()) && !metrics.is_empty()
+        {
+            Some(MeanStd::of(
+                &metrics
+                    .iter()
+                    .filter_map(|m| m.penetration_mm)
+                    .collect::<Vec<_>>(),
+            ))
+        } else {
+            None
+        },
+        ..SummaryRow::default()
+    }
+}
+
+/// Runs the ablation: trains (or reuses) every configuration, evaluates it on the test windows
+/// beside the interpolation baselines, and writes the tables (`<stem>.json`, `.csv`, `.md`, the
+/// swap report and the loss curves) to the plan's output folder.
+pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
+    let args = plan;
+    let dataset = load_dataset(&args.dataset)?;
+    let meter = match crate::meter::HullMeter::for_dataset(&dataset, &args.characters) {
+        Ok(meter) => Some(meter),
+        Err(err) => {
+            progress.note(&format!(
+                "note: the self-penetration metric is left out: {err:#}"
+            ));
+            None
+        }
+    };
+    let meter = meter.as_ref().map(|m| m as &dyn eval::PenetrationMeter);
+    let name = args
+        .dataset
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| dataset.manifest.variant.clone());
+    let (epochs, n_seeds) = (args.epochs, args.seeds);
+    if n_seeds == 0 || epochs == 0 || args.seeds_of.iter().any(|&(_, n)| n == 0) {
+        bail!("--seeds and --epochs must be at least 1");
+    }
+    let designs = if args.designs.is_empty() {
+        TokenDesign::ALL.to_vec()
+    } else {
+        args.designs.clone()
+    };
+    let mut splits = make_splits(&dataset, args.protocol, args.holdout_character.as_deref())?;
+    if args.protocol == Protocol::Scale {
+        splits.val = crate::data::thin_out(&splits.val, args.options.val_windows);
+    }
+    if let Some(source) = &args.test_source {
+        if !dataset.manifest.takes.iter().any(|t| &t.source == source) {
+            bail!(
+                "--test-source {source}: no take of the dataset comes from a source of that name"
+            );
+        }
+        splits
+            .test
+            .retain(|&w| &dataset.manifest.takes[dataset.take[w] as usize].source == source);
+    }
+    if let Some(path) = &args.test_windows {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the test window list {}", path.display()))?;
+        let mut wanted = std::collections::BTreeSet::new();
+        for (idx, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let fields: Vec<&str> = line.split_whitespace().collect();
+            let start = fields.get(2).and_then(|s| s.parse::<u32>().ok());
+            match (fields.len(), start) {
+                (3, Some(start)) => {
+                    wanted.insert((fields[0].to_string(), fields[1].to_string(), start));
+                }
+                _ => bail!(
+                    "{}:{}: expected 'take character start', found '{line}'",
+                    path.display(),
+                    idx + 1
+                ),
+            }
+        }
+        splits.test.retain(|&w| {
+            wanted.contains(&(
+                dataset.manifest.takes[dataset.take[w] as usize].id.clone(),
+                dataset.manifest.characters[dataset.character[w] as usize]
+                    .name
+                    .clone(),
+                dataset.start[w],
+            ))
+        });
+    }
+    if splits.test.is_empty() {
+        bail!("the dataset has no test windows for this protocol");
+    }
+    // Tables and runs of other protocols and held-out characters live beside the default ones.
+    let suffix = format!(
+        "{}{}",
+        match args.protocol {
+            Protocol::Full => "-full",
+            Protocol::Scale => "-scale",
+            Protocol::Paper => "",
+        },
+        args.holdout_character
+            .as_ref()
+            .map(|c| format!("-holdout-{c}"))
+            .unwrap_or_default()
+    );
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("results").join(&name));
+    let runs = args
+        .runs
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("runs").join(format!("ablation-{name}{suffix}")));
+    std::fs::create_dir_all(&out)?;
+    let position_stats = PositionStats::from_windows(&dataset, &splits.train);
+    let test_samples = samples(&dataset, &splits.test);
+    let started = Instant::now();
+    let mut rows = Vec::new();
+    let mut losses_by_config = Vec::new();
+    let mut trained_epochs = Vec::new();
+    let (mut n_runs, mut n_reused, mut reused_seconds) = (0usize, 0usize, 0.0f64);
+    let swap_pairs = match eval::SwapPairs::find(&dataset, &splits.test, SWAP.0, SWAP.1) {
+        Ok(pairs) => Some(pairs),
+        Err(err) => {
+            progress.note(&format!("note: the radius-swap report is left out: {err}"));
+            None
+        }
+    };
+    let mut swap_report = match &swap_pairs {
+        Some(pairs) => Some(eval::SwapReport::new(&dataset, pairs)?),
+        None => None,
+    };
+    for &design in &designs {
+        for radius in [false, true] {
+            let tokens = TokenConfig { design, radius };
+            let mut metrics = Vec::new();
+            let mut curves = Vec::new();
+            let mut runtime = Vec::new();
+            let mut minutes = Vec::new();
+            let mut swaps = Vec::new();
+            for seed in 0..args.seeds_for(design) as u64 {
+                let spec = RunSpec {
+                    dataset: &dataset,
+                    splits: &splits,
+                    tokens,
+                    seed,
+                    epochs,
+                    options: args.options.clone(),
+                    out: runs.join(format!("{}-seed{seed}", tokens.name())),
+                    resume: false,
+                    label: format!("{} s{seed}", tokens.name()),
+                    protocol: args.protocol,
+                };
+                n_runs += 1;
+                let result = match finished_run(&spec, epochs).filter(|_| args.reuse) {
+                    Some(result) => {
+                        progress.note(&format!("reusing {}", spec.out.display()));
+                        n_reused += 1;
+                        reused_seconds += result.seconds;
+                        result
+                    }
+                    None => {
+                        // An interrupted scale run continues from its last checkpoint.
+                        let resumable = args.protocol == Protocol::Scale
+                            && args.reuse
+                            && spec.out.join("last").join(model::TRAINER_FILE).exists();
+                        train_run(
+                            &RunSpec {
+                                resume: resumable,
+                                ..spec
+                            },
+                            progress,
+                        )?
+                    }
+                };
+                minutes.push(result.seconds / 60.0);
+                trained_epochs.push(format!(
+                    "{} s{seed} {}/{}",
+                    tokens.name(),
+                    best_epoch(&result.history),
+                    result.history.last().map_or(0, |h| h.epoch)
+                ));
+                let predictions: Vec<Motion> = result
+                    .best
+                    .predict(&test_samples)?
+                    .into_iter()
+                    .map(to_motion)
+                    .collect();
+                metrics.push(eval::evaluate(
+                    &dataset,
+                    &splits.test,
+                    &predictions,
+                    &position_stats,
+                    meter,
+                )?);
+                if let (true, Some(pairs)) = (radius, &swap_pairs) {
+                    swaps.push(measure_swap(
+                        &dataset,
+                        pairs,
+                        &result.best,
+                        &splits.test,
+                        &predictions,
+                        &position_stats,
+                        meter,
+                    )?);
+                }
+                runtime.push(batch1_ms(&result.best, &test_samples[..1])?);
+                curves.extend(crate::run::loss_series(
+                    &result.history,
+                    &format!("S{seed} TRAIN"),
+                    &format!("S{seed} VAL"),
+                ));
+            }
+            eval::plot_loss_curves(
+                &out.join(format!("curves-{}{suffix}.png", tokens.name())),
+                &tokens.name().to_uppercase(),
+                &curves,
+            )?;
+            let label = format!(
+                "{}{}",
+                design.paper_name(),
+                if radius { " + radius" } else { "" }
+            );
+            if let (false, Some(report)) = (swaps.is_empty(), swap_report.as_mut()) {
+                report.rows.push(eval::SwapRow {
+                    name: label.clone(),
+                    measures: swaps,
+                });
+            }
+            let mut row = summarise(label, &metrics);
+            runtime.sort_by(|a, b| a.total_cmp(b));
+            row.runtime_ms = Some(runtime[runtime.len() / 2]);
+            row.train_minutes = Some(minutes.iter().sum::<f64>() / minutes.len() as f64);
+            losses_by_config.push((tokens, row.loss.mean));
+            rows.push(row);
+        }
+    }
+    // Decrement with radius: (loss without - loss with) / loss without.
+    for row_idx in 0..rows.len() {
+        let (tokens, loss) = losses_by_config[row_idx];
+        if tokens.radius {
+            if let Some((_, without)) = losses_by_config
+                .iter()
+                .find(|(t, _)| t.design == tokens.design && !t.radius)
+            {
+                rows[row_idx].decrement_pct = Some(100.0 * (without - loss) / without);
+            }
+        }
+    }
+    let n = dataset.n_joints();
+    type Interpolation = Box<dyn Fn(&Motion, usize) -> Motion>;
+    // The classical curves: SLERP (the paper's baseline), and what the encoder starts from and
+    // corrects (its base, with a zero-initialised output layer the untrained model exactly).
+    let (angle_share, root_share, cubic_label) = match args.options.base.base() {
+        model::Base::Cubic {
+            angle_share,
+            root_share,
+        } => (
+            angle_share,
+            root_share,
+            "Cubic interpolation (the models' base)",
+        ),
+        model::Base::None => (0.5, 1.0, "Cubic interpolation"),
+    };
+    let baselines: [(&str, Interpolation); 3] = [
+        ("SLERP baseline", Box::new(eval::slerp_baseline)),
+        ("Linear interpolation", Box::new(eval::linear_baseline)),
+        (
+            cubic_label,
+            Box::new(move |m, n| eval::cubic_baseline(m, n, angle_share, root_share)),
+        ),
+    ];
+    for (name, interpolate) in baselines {
+        let predictions: Vec<Motion> = splits
+            .test
+            .iter()
+            .map(|&w| interpolate(&Motion::from_dataset(&dataset, w), n))
+            .collect();
+        let metrics = eval::evaluate(&dataset, &splits.test, &predictions, &position_stats, meter)?;
+        rows.push(summarise(name.into(), &[metrics]));
+    }
+    let seeds_text = if args.seeds_of.is_empty() {
+        format!("{n_seeds} seed(s)")
+    } else {
+        let overrides: Vec<String> = designs
+            .iter()
+            .map(|&d| format!("{} {}", d.paper_name(), args.seeds_for(d)))
+            .collect();
+        format!("seeds per design: {}", overrides.join(", "))
+    };
+    let protocol = format!(
+        "protocol {:?}{}{}{}, {} train / {} validation / {} test windows, {}, {}, d_model {}, {} layers",
+        args.protocol,
+        args.holdout_character
+            .as_ref()
+            .map(|c| format!(" (held-out character {c})"))
+            .unwrap_or_default(),
+        args.test_source
+            .as_ref()
+            .map(|s| format!(" (test windows of source {s} only)"))
+            .unwrap_or_default(),
+        args.test_windows
+            .as_ref()
+            .map(|p| format!(" (the test windows listed in {})", p.display()))
+            .unwrap_or_default(),
+        splits.train.len(),
+        splits.val.len(),
+        splits.test.len(),
+        if args.protocol == Protocol::Scale {
+            format!(
+                "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, the best validation checkpoint evaluated",
+                args.options.steps,
+                args.options.batch_size,
+                args.options.warmup,
+                args.options.learning_rate,
+                args.options.final_lr_ratio,
+                args.options.eval_every,
+                if args.options.mirror { "on" } else { "off" },
+                args.options.dropout
+            )
+        } else if args.options.patience > 0 {
+            format!(
+                "up to {epochs} epochs (stopping {} epochs after the best validation loss)",
+                args.options.patience
+            )
+        } else {
+            format!("{epochs} epochs")
+        },
+        seeds_text,
+        args.options.d_model,
+        args.options.layers,
+    )
+    .to_lowercase();
+    let summary = Summary {
+        dataset: name.clone(),
+        protocol,
+        rows,
+        notes: vec![
+            "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Position: mean distance of global joint positions; Root: of the root (hips) position alone. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm.".into(),
+            if args.protocol == Protocol::Scale {
+                format!(
+                    "Best validation step / steps trained: {}.",
+                    trained_epochs.join(", ")
+                )
+            } else {
+                format!(
+                    "Best validation epoch / epochs trained: {}.",
+                    trained_epochs.join(", ")
+                )
+            },
+            if n_reused > 0 {
+                format!(
+                    "Total wall time {:.1} min; {n_reused} of {n_runs} runs were reused from earlier training (`--reuse`; their logged epochs took {:.1} min).",
+                    started.elapsed().as_secs_f64() / 60.0,
+                    reused_seconds / 60.0
+                )
+            } else {
+                format!("Total wall time {:.1} min.", started.elapsed().as_secs_f64() / 60.0)
+            },
+        ],
+    };
+    let stem = format!(
+        "ablation{suffix}{}{}{}",
+        args.test_source
+            .as_ref()
+            .map(|s| format!("-source-{s}"))
+            .unwrap_or_default(),
+        args.test_windows
+            .as_ref()
+            .and_then(|p| p.file_stem())
+            .map(|s| format!("-windows-{}", s.to_string_lossy()))
+            .unwrap_or_default(),
+        if args.quick { "-quick" } else { "" }
+    );
+    let mut paths = eval::write_tables(&out, &stem, &summary)?;
+    let mut markdown = summary.markdown();
+    if let Some(report) = &swap_report {
+        markdown.push('\n');
+        markdown.push_str(&report.markdown());
+        let path = out.join(format!("{stem}-swap.json"));
+        makehuman::write_atomically(&path, serde_json::to_string_pretty(report)?.as_bytes())?;
+        paths.push(path);
+    }
+    Ok(Report {
+        summary,
+        swap: swap_report,
+        markdown,
+        section: format!("{stem}-{name}"),
+        paths,
+    })
+}
+
+/// The characters of the radius-swap report: heavy's test windows predicted with slim's radii.
+const SWAP: (&str, &str) = ("heavy", "slim");
+
+/// One model's radius-swap measurements; `predictions` are its predictions of `test`.
+fn measure_swap(
+    dataset: &motion_data::Dataset,
+    pairs: &eval::SwapPairs,
+    model: &model::Model,
+    test: &[usize],
+    predictions: &[Motion],
+    position_stats: &PositionStats,
+    meter: Option<&dyn eval::PenetrationMeter>,
+) -> Result<eval::SwapMeasure> {
+    let own = |w: usize| -> Result<Motion> {
+        let i = test
+            .iter()
+            .position(|&t| t == w)
+            .ok_or_else(|| anyhow::anyhow!("window {w} is not a test window"))?;
+        Ok(predictions[i].clone())
+    };
+    let heavy: Vec<usize> = pairs.pairs.iter().map(|p| p.0).collect();
+    let light: Vec<usize> = pairs.pairs.iter().map(|p| p.1).collect();
+    let light_radii = &dataset.manifest.characters[pairs.light].radii_m;
+    let swapped_samples: Vec<tokens::Sample> = heavy
+        .iter()
+        .map(|&w| tokens::Sample {
+            radii_m: light_radii,
+            ..tokens::Sample::from_dataset(dataset, w)
+        })
+        .collect();
+    let swapped: Vec<Motion> = model
+        .predict(&swapped_samples)?
+        .into_iter()
+        .map(to_motion)
+        .collect();
+    let own_heavy: Vec<Motion> = heavy.iter().map(|&w| own(w)).collect::<Result<_>>()?;
+    let own_light: Vec<Motion> = light.iter().map(|&w| own(w)).collect::<Result<_>>()?;
+    let elevation = |windows: &[usize], motions: &[Motion]| -> Result<f64> {
+        let mut total = 0.0;
+        for (&w, m) in windows.iter().zip(motions) {
+            total += eval::arm_elevation_deg(dataset, w, m)?;
+        }
+        Ok(total / windows.len().max(1) as f64)
+    };
+    let penetration = |motions: &[Motion]| -> Result<Option<f64>> {
+        Ok(eval::evaluate(dataset, &heavy, motions, position_stats, meter)?.penetration_mm)
+    };
+    Ok(eval::SwapMeasure {
+        own_deg: elevation(&heavy, &own_heavy)?,
+        swapped_deg: elevation(&heavy, &swapped)?,
+        light_deg: elevation(&light, &own_light)?,
+        own_penetration_mm: penetration(&own_heavy)?,
+        swapped_penetration_mm: penetration(&swapped)?,
+    })
+}
+
+fn batch1_ms(model: &model::Model, one: &[tokens::Sample]) -> Result<f64> {
+    let batch = tokens::make_batch(model.config.model.tokens, &model.config.normalisation, one)?;
+    let tensors = model::BatchTensors::new(&batch, model.device())?;
+    model.forward(&tensors)?;
+    let mut times = Vec::new();
+    for _ in 0..20 {
+        let start = Instant::now();
+        model.forward(&tensors)?;
+        times.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(|a, b| a.total_cmp(b));
+    Ok(times[times.len() / 2])
+}

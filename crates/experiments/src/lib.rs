@@ -1,0 +1,23 @@
+//! The experiments as a library: protocols and splits, augmentation, one training run (the
+//! paper's epoch loop with early stopping, the scale protocol's step loop; checkpoints, logs,
+//! curves, resume), the ablation runner returning its tables, the correction-gap measure and the
+//! self-penetration meter. The `xtask` binary parses arguments, shows progress and prints.
+//!
+//! **Invariant:** no command-line parsing (the optional `clap` feature only derives `ValueEnum`
+//! for the option enums), no printing to the terminal (progress and notes go through
+//! [`Progress`]), no network or subprocess work.
+
+pub mod ablation;
+mod data;
+pub mod gap;
+mod meter;
+mod options;
+mod run;
+
+pub use data::{load_dataset, make_splits, samples, thin_out, Splits};
+pub use meter::HullMeter;
+pub use options::{BaseChoice, Protocol, TrainOptions};
+pub use run::{
+    best_epoch, finished_run, loss_series, stopped_early, train_run, Progress, RunResult, RunSpec,
+    Silent,
+};

@@ -1,0 +1,115 @@
+//! The options of a training run and their defaults (the model's from [`model::Config::paper`]).
+
+use tokens::{TokenConfig, TokenDesign};
+
+/// Which windows a run uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum Protocol {
+    /// The paper's scale: one window per take and character (the middle one), 150 epochs.
+    Paper,
+    /// Every window, by epochs (the paper's loop).
+    Full,
+    /// Every training window of every take and body, by a step budget: batches drawn at random
+    /// (seeded per step, each window mirrored with probability 1/2), a warm-up then cosine-decay
+    /// learning rate, validation every `eval_every` steps on held-out training-split takes
+    /// (at most `val_windows`), checkpoints at each, resumable.
+    Scale,
+}
+
+/// The interpolation the encoder corrects.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum BaseChoice {
+    /// Predict the masked frames from scratch.
+    None,
+    /// Straight lines between frames 9 and 30.
+    Linear,
+    /// The default cubic curve ([`model::Base::cubic_default`]).
+    Cubic,
+}
+
+impl BaseChoice {
+    /// The model's setting.
+    pub fn base(self) -> model::Base {
+        match self {
+            BaseChoice::None => model::Base::None,
+            BaseChoice::Linear => model::Base::linear(),
+            BaseChoice::Cubic => model::Base::cubic_default(),
+        }
+    }
+}
+
+/// Architecture and training options of one run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainOptions {
+    /// Model width.
+    pub d_model: usize,
+    /// Encoder layers.
+    pub layers: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// Feed-forward width.
+    pub d_ff: usize,
+    /// Windows per step.
+    pub batch_size: usize,
+    /// Epoch protocols: stop once this many epochs pass without a better validation loss (0:
+    /// train every epoch). The best-validation checkpoint is the one evaluated either way.
+    pub patience: usize,
+    /// Adam learning rate (the peak of the scale protocol's schedule).
+    pub learning_rate: f64,
+    /// What the encoder corrects.
+    pub base: BaseChoice,
+    /// Also train on the left-right mirror image of every training window.
+    pub mirror: bool,
+    /// Epoch protocols: also train on every training window (and mirror image) played backwards.
+    pub reverse: bool,
+    /// Dropout probability (attention weights, residual branches, feed-forward).
+    pub dropout: f32,
+    /// Scale protocol: the step budget (Adam steps in all, counting resumed ones).
+    pub steps: usize,
+    /// Scale protocol: linear warm-up steps.
+    pub warmup: usize,
+    /// Scale protocol: validate (and checkpoint) every N steps.
+    pub eval_every: usize,
+    /// Scale protocol: the learning rate at the end of the cosine decay, as a share of the peak.
+    pub final_lr_ratio: f64,
+    /// Scale protocol: stop after this step as if interrupted (the run continues when resumed).
+    pub stop_at: Option<usize>,
+    /// Scale protocol: at most this many validation windows (evenly spaced over the held-out
+    /// training takes).
+    pub val_windows: usize,
+}
+
+impl Default for TrainOptions {
+    /// The paper's model ([`model::Config::paper`]) and training recipe, with the scale
+    /// protocol's budget.
+    fn default() -> Self {
+        let paper = model::Config::paper(
+            TokenConfig {
+                design: TokenDesign::TimeBone,
+                radius: true,
+            },
+            1,
+        );
+        TrainOptions {
+            d_model: paper.d_model,
+            layers: paper.n_layers,
+            heads: paper.n_heads,
+            d_ff: paper.d_ff,
+            batch_size: 32,
+            patience: 20,
+            learning_rate: 1e-3,
+            base: BaseChoice::Cubic,
+            mirror: true,
+            reverse: false,
+            dropout: paper.dropout,
+            steps: 12_000,
+            warmup: 500,
+            eval_every: 500,
+            final_lr_ratio: 0.05,
+            stop_at: None,
+            val_windows: 1024,
+        }
+    }
+}

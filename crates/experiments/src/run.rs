@@ -1,0 +1,545 @@
+//! One training run: augmentation, the epoch loop with early stopping, the scale protocol's step
+//! loop, checkpoints, the CSV log and the loss curves.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use candle_core::Device;
+use model::{CheckpointConfig, Config, EpochLog, Model, TrainConfig, Trainer};
+use motion_data::Dataset;
+use tokens::{Normalisation, Sample, TokenConfig};
+
+use crate::data::{samples, thin_out, Splits};
+use crate::{Protocol, TrainOptions};
+
+/// What a long computation reports as it goes (the command line draws a progress bar; a library
+/// user may ignore it: [`Silent`]).
+pub trait Progress {
+    /// A new phase of `total` steps begins.
+    fn start(&self, _label: &str, _total: u64) {}
+    /// One step of the phase is done.
+    fn step(&self, _message: &str) {}
+    /// The phase is over.
+    fn finish(&self) {}
+    /// A line for the user (a run reused, a metric left out).
+    fn note(&self, _text: &str) {}
+}
+
+/// Reports nothing.
+pub struct Silent;
+
+impl Progress for Silent {}
+
+/// Everything one training run needs.
+pub struct RunSpec<'a> {
+    /// The dataset.
+    pub dataset: &'a Dataset,
+    /// Its splits.
+    pub splits: &'a Splits,
+    /// Token design and radius.
+    pub tokens: TokenConfig,
+    /// Seed.
+    pub seed: u64,
+    /// Total epochs.
+    pub epochs: usize,
+    /// Architecture and training options.
+    pub options: TrainOptions,
+    /// Output folder (log.csv, best/, last/, curves.png).
+    pub out: PathBuf,
+    /// Continue from `out/last`.
+    pub resume: bool,
+    /// Label of the progress reports.
+    pub label: String,
+    /// Epochs or a step budget.
+    pub protocol: Protocol,
+}
+
+/// What a run leaves behind.
+pub struct RunResult {
+    /// The model of the best validation epoch (the last one without validation windows).
+    pub best: Model,
+    /// The log.
+    pub history: Vec<EpochLog>,
+    /// Wall time of this invocation's training, seconds.
+    pub seconds: f64,
+}
+
+/// Trains one configuration.
+pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
+    let device = Device::Cpu;
+    let dataset = spec.dataset;
+    let joint_names: Vec<String> = dataset
+        .manifest
+        .joints
+        .iter()
+        .map(|j| j.name.clone())
+        .collect();
+    // Augmentation: the left-right mirror image of every training window is a second training
+    // window (motion_data::mirror_window; exact for these symmetric characters), and with
+    // `--reverse` each of those played backwards is another (motion_data::reverse_window).
+    // (window, (Euler angles, root positions)) of each extra training window.
+    type Owned = (usize, (Vec<f32>, Vec<f32>));
+    let mut augmented: Vec<Owned> = Vec::new();
+    let scale = spec.protocol == Protocol::Scale;
+    if scale && spec.options.reverse {
+        bail!("reverse augmentation (--reverse) is not available with the scale protocol");
+    }
+    if spec.options.mirror && !scale {
+        let map = motion_data::mirror_map(&dataset.manifest.joints)
+            .context("mirror augmentation (train without it with --mirror off)")?;
+        for &w in &spec.splits.train {
+            augmented.push((
+                w,
+                motion_data::mirror_window(dataset.window_euler(w), dataset.window_root(w), &map),
+            ));
+        }
+    }
+    if spec.options.reverse {
+        type Borrowed<'a> = (usize, (&'a [f32], &'a [f32]));
+        let forward: Vec<Borrowed> = spec
+            .splits
+            .train
+            .iter()
+            .map(|&w| (w, (dataset.window_euler(w), dataset.window_root(w))))
+            .chain(
+                augmented
+                    .iter()
+                    .map(|(w, (euler, root))| (*w, (&euler[..], &root[..]))),
+            )
+            .collect();
+        let reversed: Vec<Owned> = forward
+            .into_iter()
+            .map(|(w, (euler, root))| (w, motion_data::reverse_window(euler, root)))
+            .collect();
+        augmented.extend(reversed);
+    }
+    // The scale protocol draws its batches from the splits directly; its statistics come from up to
+    // 20,000 training windows (below), so only the epoch protocols list every training window.
+    let mut train = if scale {
+        Vec::new()
+    } else {
+        samples(dataset, &spec.splits.train)
+    };
+    // The scale protocol mirrors on the fly; its statistics come from up to 20,000 training
+    // windows and their mirror images.
+    let stats_windows = thin_out(&spec.splits.train, 20_000);
+    if scale && spec.options.mirror {
+        let map = motion_data::mirror_map(&dataset.manifest.joints)
+            .context("mirror augmentation (train without it with --mirror off)")?;
+        for &w in &stats_windows {
+            augmented.push((
+                w,
+                motion_data::mirror_window(dataset.window_euler(w), dataset.window_root(w), &map),
+            ));
+        }
+    }
+    if scale {
+        train = samples(dataset, &stats_windows);
+    }
+    for (w, (euler, root)) in &augmented {
+        let mut sample = Sample::from_dataset(dataset, *w);
+        sample.euler = euler;
+        sample.root = root;
+        train.push(sample);
+    }
+    let val = samples(dataset, &spec.splits.val);
+    let last_dir = spec.out.join("last");
+    let best_dir = spec.out.join("best");
+    let mut trainer = if spec.resume {
+        let trainer = Trainer::resume(&last_dir, &device)
+            .with_context(|| format!("resuming from {}", last_dir.display()))?;
+        trainer
+            .config()
+            .check_compatible(&joint_names, Some(spec.tokens))
+            .with_context(|| {
+                format!(
+                    "resuming {} on {}",
+                    last_dir.display(),
+                    dataset.manifest.variant
+                )
+            })?;
+        trainer
+    } else {
+        let normalisation = Normalisation::from_samples(&train)?;
+        let config = CheckpointConfig {
+            model: Config {
+                d_model: spec.options.d_model,
+                n_layers: spec.options.layers,
+                n_heads: spec.options.heads,
+                d_ff: spec.options.d_ff,
+                dropout: spec.options.dropout,
+                base: spec.options.base.base(),
+                ..Config::paper(spec.tokens, dataset.n_joints())
+            },
+            normalisation,
+            joint_names,
+            joint_depths: dataset.manifest.joints.iter().map(|j| j.depth).collect(),
+            dataset: dataset.manifest.variant.clone(),
+            seed: spec.seed,
+            morphology_range: {
+                let mut used: Vec<usize> = spec
+                    .splits
+                    .train
+                    .iter()
+                    .map(|&w| dataset.character[w] as usize)
+                    .collect();
+                used.sort();
+                used.dedup();
+                let characters: Vec<(&[f32], &[f32])> = used
+                    .iter()
+                    .map(|&c| {
+                        (
+                            &dataset.manifest.characters[c].bone_lengths_m[..],
+                            &dataset.manifest.characters[c].radii_m[..],
+                        )
+                    })
+                    .collect();
+                model::MorphologyRange::of(&characters)
+            },
+        };
+        let train_config = TrainConfig {
+            seed: spec.seed,
+            batch_size: spec.options.batch_size,
+            learning_rate: spec.options.learning_rate,
+            zero_head: true,
+        };
+        Trainer::new(config, train_config, &device)?
+    };
+    if scale {
+        drop(train);
+        return train_scale(spec, trainer, &val, &device, progress);
+    }
+    let start_epoch = trainer.state().epoch;
+    let steps_per_epoch = train.len().div_ceil(spec.options.batch_size.max(1));
+    progress.start(
+        &spec.label,
+        ((spec.epochs.saturating_sub(start_epoch)) * steps_per_epoch) as u64,
+    );
+    let started = Instant::now();
+    let mut best_val = trainer
+        .state()
+        .history
+        .iter()
+        .map(|h| h.val_loss)
+        .filter(|v| v.is_finite())
+        .fold(f32::INFINITY, f32::min);
+    for epoch in start_epoch..spec.epochs {
+        if stopped_early(&trainer.state().history, spec.options.patience) {
+            break;
+        }
+        let epoch_start = Instant::now();
+        let train_loss = trainer.train_epoch(&train, |_, _, loss| {
+            progress.step(&format!("epoch {} loss {loss:.4}", epoch + 1));
+        })?;
+        let val_loss = if val.is_empty() {
+            f32::NAN
+        } else {
+            trainer.loss(&val)?
+        };
+        trainer.record(EpochLog {
+            epoch: epoch + 1,
+            train_loss,
+            val_loss,
+            seconds: epoch_start.elapsed().as_secs_f64(),
+        });
+        let improved = val.is_empty() || val_loss < best_val;
+        if improved {
+            best_val = val_loss;
+            trainer.save(&best_dir)?;
+        }
+        let last = epoch + 1 == spec.epochs
+            || stopped_early(&trainer.state().history, spec.options.patience);
+        if last || (epoch + 1) % 10 == 0 {
+            trainer.save(&last_dir)?;
+        }
+        write_log(&spec.out.join("log.csv"), &trainer.state().history)?;
+    }
+    progress.finish();
+    let history = trainer.state().history.clone();
+    if !best_dir.join(model::WEIGHTS_FILE).exists() {
+        trainer.save(&best_dir)?;
+    }
+    let series = loss_series(&history, "TRAIN", "VALIDATION");
+    eval::plot_loss_curves(
+        &spec.out.join("curves.png"),
+        &spec.label.to_uppercase(),
+        &series,
+    )?;
+    let best = Model::load(&best_dir, &device)?;
+    Ok(RunResult {
+        best,
+        history,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// The scale protocol's loop (see [`Protocol::Scale`]); the log's `epoch` column is the step.
+fn train_scale(
+    spec: &RunSpec,
+    mut trainer: Trainer,
+    val: &[Sample],
+    device: &Device,
+    progress: &dyn Progress,
+) -> Result<RunResult> {
+    let dataset = spec.dataset;
+    let arch = &spec.options;
+    let total = arch.steps;
+    let eval_every = arch.eval_every.max(1);
+    let schedule = model::Schedule {
+        peak: arch.learning_rate,
+        warmup: arch.warmup,
+        total,
+        final_ratio: arch.final_lr_ratio,
+    };
+    let map = if arch.mirror {
+        Some(motion_data::mirror_map(&dataset.manifest.joints)?)
+    } else {
+        None
+    };
+    let last_dir = spec.out.join("last");
+    let best_dir = spec.out.join("best");
+    let started = Instant::now();
+    if trainer.state().history.is_empty() {
+        // Step 0: the untrained model is its base (zero-initialised output layer).
+        let base = if val.is_empty() {
+            f32::NAN
+        } else {
+            trainer.loss(val)?
+        };
+        trainer.record(EpochLog {
+            epoch: 0,
+            train_loss: f32::NAN,
+            val_loss: base,
+            seconds: 0.0,
+        });
+        trainer.save(&best_dir)?;
+    }
+    let mut best_val = trainer
+        .state()
+        .history
+        .iter()
+        .map(|h| h.val_loss)
+        .filter(|v| v.is_finite())
+        .fold(f32::INFINITY, f32::min);
+    let first_step = trainer.state().step;
+    progress.start(&spec.label, total.saturating_sub(first_step) as u64);
+    let train = &spec.splits.train;
+    let batch_size = arch.batch_size.max(1);
+    let (mut loss_sum, mut loss_count) = (0.0f64, 0usize);
+    let mut interval_start = Instant::now();
+    let end = arch.stop_at.map_or(total, |s| s.clamp(first_step, total));
+    for step in first_step..end {
+        trainer.set_learning_rate(schedule.at(step));
+        // The batch of this step depends only on the seed and the step: a resumed run draws the
+        // same batches.
+        let mut rng = model::Rng::new(
+            spec.seed
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add(step as u64 + 1),
+        );
+        let picks: Vec<(usize, bool)> = (0..batch_size)
+            .map(|_| {
+                let w = train[rng.below(train.len())];
+                (w, map.is_some() && rng.next_f32() < 0.5)
+            })
+            .collect();
+        let mirrored: Vec<(Vec<f32>, Vec<f32>)> = picks
+            .iter()
+            .filter(|p| p.1)
+            .map(|&(w, _)| {
+                motion_data::mirror_window(
+                    dataset.window_euler(w),
+                    dataset.window_root(w),
+                    map.as_ref().expect("mirror map"),
+                )
+            })
+            .collect();
+        let mut mirrored_iter = mirrored.iter();
+        let batch_samples: Vec<Sample> = picks
+            .iter()
+            .map(|&(w, flip)| {
+                let mut sample = Sample::from_dataset(dataset, w);
+                if flip {
+                    let (euler, root) = mirrored_iter.next().expect("one mirror per flip");
+                    sample.euler = euler;
+                    sample.root = root;
+                }
+                sample
+            })
+            .collect();
+        let batch = tokens::make_batch(
+            trainer.config().model.tokens,
+            &trainer.config().normalisation,
+            &batch_samples,
+        )?;
+        let loss = trainer.train_step(&batch)?;
+        loss_sum += loss as f64;
+        loss_count += 1;
+        progress.step(&format!("loss {loss:.4} lr {:.2e}", schedule.at(step)));
+        let done = step + 1;
+        if done % eval_every == 0 || done == total || done == end {
+            let val_loss = if val.is_empty() {
+                f32::NAN
+            } else {
+                trainer.loss(val)?
+            };
+            trainer.record(EpochLog {
+                epoch: done,
+                train_loss: (loss_sum / loss_count.max(1) as f64) as f32,
+                val_loss,
+                seconds: interval_start.elapsed().as_secs_f64(),
+            });
+            (loss_sum, loss_count) = (0.0, 0);
+            interval_start = Instant::now();
+            if val.is_empty() || val_loss < best_val {
+                best_val = val_loss;
+                trainer.save(&best_dir)?;
+            }
+            trainer.save(&last_dir)?;
+            write_step_log(&spec.out.join("log.csv"), &trainer.state().history)?;
+            plot_scale_curves(spec, &trainer.state().history)?;
+        }
+    }
+    progress.finish();
+    if !last_dir.join(model::WEIGHTS_FILE).exists() {
+        trainer.save(&last_dir)?;
+    }
+    let history = trainer.state().history.clone();
+    plot_scale_curves(spec, &history)?;
+    let best = Model::load(&best_dir, device)?;
+    Ok(RunResult {
+        best,
+        history,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn plot_scale_curves(spec: &RunSpec, history: &[EpochLog]) -> Result<()> {
+    let base = history.first().map(|h| h.val_loss).unwrap_or(f32::NAN);
+    let last_step = history.last().map(|h| h.epoch).unwrap_or(0) as f32;
+    let mut series = vec![
+        eval::CurveSeries {
+            label: "TRAIN".into(),
+            points: history
+                .iter()
+                .filter(|h| h.train_loss.is_finite())
+                .map(|h| (h.epoch as f32, h.train_loss))
+                .collect(),
+        },
+        eval::CurveSeries {
+            label: "VALIDATION".into(),
+            points: history
+                .iter()
+                .map(|h| (h.epoch as f32, h.val_loss))
+                .collect(),
+        },
+    ];
+    if base.is_finite() {
+        series.push(eval::CurveSeries {
+            label: "BASE (VAL)".into(),
+            points: vec![(0.0, base), (last_step.max(1.0), base)],
+        });
+    }
+    eval::plot_loss_curves(
+        &spec.out.join("curves.png"),
+        &format!("{} BY STEP", spec.label.to_uppercase()),
+        &series,
+    )?;
+    Ok(())
+}
+
+fn write_step_log(path: &Path, history: &[EpochLog]) -> Result<()> {
+    write_log_as(path, history, "step")
+}
+
+/// Whether a run with this log has stopped: `patience` epochs since its best validation loss.
+pub fn stopped_early(history: &[EpochLog], patience: usize) -> bool {
+    if patience == 0 {
+        return false;
+    }
+    let best = history
+        .iter()
+        .filter(|h| h.val_loss.is_finite())
+        .min_by(|a, b| a.val_loss.total_cmp(&b.val_loss));
+    match (best, history.last()) {
+        (Some(best), Some(last)) => last.epoch - best.epoch >= patience,
+        _ => false,
+    }
+}
+
+/// The training and validation curves of a log, labelled.
+pub fn loss_series(
+    history: &[EpochLog],
+    train_label: &str,
+    val_label: &str,
+) -> Vec<eval::CurveSeries> {
+    let series = |label: &str, value: fn(&EpochLog) -> f32| eval::CurveSeries {
+        label: label.to_string(),
+        points: history.iter().map(|h| (h.epoch as f32, value(h))).collect(),
+    };
+    vec![
+        series(train_label, |h| h.train_loss),
+        series(val_label, |h| h.val_loss),
+    ]
+}
+
+fn write_log(path: &Path, history: &[EpochLog]) -> Result<()> {
+    write_log_as(path, history, "epoch")
+}
+
+/// The log as CSV; `first` names the first column (epochs, or steps in the scale protocol).
+fn write_log_as(path: &Path, history: &[EpochLog], first: &str) -> Result<()> {
+    let mut text = format!("{first},train_loss,val_loss,seconds\n");
+    for h in history {
+        text.push_str(&format!(
+            "{},{},{},{:.3}\n",
+            h.epoch, h.train_loss, h.val_loss, h.seconds
+        ));
+    }
+    makehuman::write_atomically(path, text.as_bytes())?;
+    Ok(())
+}
+
+/// A run already trained to `epochs` epochs (or to its step budget, in the scale protocol) whose
+/// best model fits the spec's dataset and tokens: its best model and its history.
+pub fn finished_run(spec: &RunSpec, epochs: usize) -> Option<RunResult> {
+    let text = std::fs::read_to_string(spec.out.join("last").join(model::TRAINER_FILE)).ok()?;
+    let state: model::TrainerState = serde_json::from_str(&text).ok()?;
+    let finished = match spec.protocol {
+        Protocol::Scale => state.step >= spec.options.steps,
+        _ => state.epoch >= epochs || stopped_early(&state.history, spec.options.patience),
+    };
+    if !finished {
+        return None;
+    }
+    let best = Model::load(&spec.out.join("best"), &Device::Cpu).ok()?;
+    best.config
+        .check_compatible(
+            &spec
+                .dataset
+                .manifest
+                .joints
+                .iter()
+                .map(|j| j.name.clone())
+                .collect::<Vec<_>>(),
+            Some(spec.tokens),
+        )
+        .ok()?;
+    let seconds = state.history.iter().map(|h| h.seconds).sum();
+    Some(RunResult {
+        best,
+        history: state.history,
+        seconds,
+    })
+}
+
+/// The epoch (or step) of the lowest validation loss (the last one without validation windows).
+pub fn best_epoch(history: &[EpochLog]) -> usize {
+    history
+        .iter()
+        .filter(|h| h.val_loss.is_finite())
+        .min_by(|a, b| a.val_loss.total_cmp(&b.val_loss))
+        .or(history.last())
+        .map_or(0, |h| h.epoch)
+}

@@ -1,0 +1,295 @@
+//! The experiments library end to end on small data: one run (scale protocol resume, the
+//! overfitting guard, epoch resume and mismatch), the splits, and a tiny ablation.
+
+use std::path::PathBuf;
+
+use experiments::ablation::Plan;
+use experiments::{
+    best_epoch, load_dataset, make_splits, stopped_early, train_run, BaseChoice, Protocol, RunSpec,
+    Silent, Splits, TrainOptions,
+};
+use tokens::{TokenConfig, TokenDesign};
+
+fn tiny_arch() -> TrainOptions {
+    TrainOptions {
+        d_model: 16,
+        layers: 1,
+        heads: 2,
+        d_ff: 32,
+        batch_size: 8,
+        patience: 20,
+        learning_rate: 1e-3,
+        base: BaseChoice::Cubic,
+        // The synthetic skeleton has no left-right pairs (the mirror is tested on real
+        // data in motion-data's tests).
+        mirror: false,
+        reverse: true,
+        dropout: 0.1,
+        steps: 30,
+        warmup: 5,
+        eval_every: 10,
+        final_lr_ratio: 0.05,
+        stop_at: None,
+        val_windows: 1024,
+    }
+}
+
+/// The trainer can still learn: 32 real windows (embedded CMU takes on one body) fitted to
+/// at most 30% of their base's loss in 800 steps. Guards against a recipe or a
+/// kernel change that silently stops the encoder from fitting anything.
+#[test]
+fn the_trainer_overfits_32_real_windows() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let mut takes = motion_data::list_takes(&root.join("fixtures/mocap/cmu")).unwrap();
+    takes.retain(|t| t.id.starts_with("005_"));
+    let (character, _) = rig_proxy::load_character(
+        &root.join("fixtures/characters/slim.glb"),
+        &Default::default(),
+    )
+    .unwrap();
+    let config = motion_data::BuildConfig {
+        test_fraction: 0.0,
+        ..Default::default()
+    };
+    let built = motion_data::build(
+        &takes,
+        &[character],
+        &motion_data::JointMap::cmu(),
+        &config,
+        &|| {},
+    )
+    .unwrap();
+    let dataset = built.plain;
+    let windows: Vec<usize> = (0..dataset.n_windows())
+        .filter(|&w| dataset.split_of(w) == motion_data::Split::Train)
+        .take(32)
+        .collect();
+    assert_eq!(windows.len(), 32);
+    let splits = Splits {
+        train: windows.clone(),
+        val: windows,
+        test: Vec::new(),
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let spec = RunSpec {
+        dataset: &dataset,
+        splits: &splits,
+        tokens: TokenConfig {
+            design: TokenDesign::TimeBone,
+            radius: true,
+        },
+        seed: 0,
+        epochs: 1,
+        options: TrainOptions {
+            d_model: 64,
+            layers: 2,
+            heads: 4,
+            d_ff: 128,
+            batch_size: 32,
+            mirror: false,
+            reverse: false,
+            dropout: 0.0,
+            steps: 800,
+            warmup: 20,
+            eval_every: 800,
+            final_lr_ratio: 0.05,
+            ..tiny_arch()
+        },
+        out: dir.path().to_path_buf(),
+        resume: false,
+        label: "overfit".into(),
+        protocol: Protocol::Scale,
+    };
+    let result = train_run(&spec, &Silent).unwrap();
+    let base = result.history[0].val_loss;
+    let fitted = result.history.last().unwrap().val_loss;
+    assert!(
+        fitted <= 0.3 * base,
+        "32 windows fitted to {fitted} against their base's {base}"
+    );
+}
+
+#[test]
+fn a_scale_run_interrupted_and_resumed_ends_where_an_uninterrupted_one_does() {
+    let dataset = eval::synthetic_dataset(8, 3);
+    let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let tokens = TokenConfig {
+        design: TokenDesign::TimeBone,
+        radius: true,
+    };
+    let arch = TrainOptions {
+        reverse: false,
+        ..tiny_arch()
+    };
+    let spec = |out: &str, stop_at: Option<usize>, resume: bool| RunSpec {
+        dataset: &dataset,
+        splits: &splits,
+        tokens,
+        seed: 3,
+        epochs: 1,
+        options: TrainOptions {
+            stop_at,
+            ..arch.clone()
+        },
+        out: dir.path().join(out),
+        resume,
+        label: "scale".into(),
+        protocol: Protocol::Scale,
+    };
+    let whole = train_run(&spec("whole", None, false), &Silent).unwrap();
+    let first = train_run(&spec("split", Some(17), false), &Silent).unwrap();
+    assert_eq!(first.history.last().unwrap().epoch, 17);
+    let resumed = train_run(&spec("split", None, true), &Silent).unwrap();
+    // Step 0 is the base; the schedule and the batches depend only on the step.
+    assert_eq!(whole.history[0].epoch, 0);
+    assert_eq!(whole.history.last().unwrap().epoch, 30);
+    let last = |h: &[model::EpochLog]| h.last().unwrap().val_loss;
+    assert_eq!(last(&whole.history), last(&resumed.history));
+    let log = std::fs::read_to_string(dir.path().join("whole/log.csv")).unwrap();
+    assert!(log.starts_with("step,"), "{log}");
+    assert_eq!(log.lines().count(), 1 + 4, "{log}");
+    assert!(dir.path().join("whole/curves.png").exists());
+}
+
+#[test]
+fn a_tiny_ablation_writes_its_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("synthetic");
+    eval::synthetic_dataset(8, 2).write(&data).unwrap();
+    let plan = Plan {
+        dataset: data.clone(),
+        characters: PathBuf::from("fixtures/characters"),
+        protocol: Protocol::Full,
+        epochs: 2,
+        seeds: 2,
+        // Time-Bone-token with one seed: per-design seed counts.
+        seeds_of: vec![(TokenDesign::TimeBone, 1)],
+        designs: vec![TokenDesign::One, TokenDesign::TimeBone],
+        holdout_character: None,
+        test_source: None,
+        test_windows: None,
+        quick: false,
+        reuse: false,
+        out: Some(dir.path().join("results")),
+        runs: Some(dir.path().join("runs")),
+        options: tiny_arch(),
+    };
+    let report = experiments::ablation::run(&plan, &Silent).unwrap();
+    assert_eq!(report.section, "ablation-full-synthetic");
+    let md = std::fs::read_to_string(dir.path().join("results/ablation-full.md")).unwrap();
+    assert!(
+        md.contains("| One-token + radius |") && md.contains("SLERP baseline"),
+        "{md}"
+    );
+    assert!(
+        report
+            .summary
+            .protocol
+            .contains("one-token 2, time-bone-token 1"),
+        "{}",
+        report.summary.protocol
+    );
+    let csv = std::fs::read_to_string(dir.path().join("results/ablation-full.csv")).unwrap();
+    assert_eq!(
+        csv.lines().count(),
+        1 + 4 + 3,
+        "header, 4 models, 3 baselines"
+    );
+    assert!(dir
+        .path()
+        .join("results/curves-one-radius-full.png")
+        .exists());
+    // The swap report: a row per configuration with radius, measured on heavy's windows.
+    assert!(
+        report.markdown.contains("Radius swap ("),
+        "{}",
+        report.markdown
+    );
+    assert!(
+        report.markdown.contains("| One-token + radius | "),
+        "{}",
+        report.markdown
+    );
+    let swap: eval::SwapReport = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("results/ablation-full-swap.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(swap.rows.len(), 2);
+    // Two seeds of One-token, one of Time-Bone-token.
+    assert_eq!(swap.rows[0].measures.len(), 2);
+    assert_eq!(swap.rows[1].measures.len(), 1);
+    assert!(swap.rows.iter().all(|r| r
+        .measures
+        .iter()
+        .all(|m| m.own_deg.is_finite() && m.swapped_deg.is_finite())));
+    let log = std::fs::read_to_string(dir.path().join("runs/one-radius-seed1/log.csv")).unwrap();
+    assert_eq!(log.lines().count(), 3);
+    assert!(!dir.path().join("runs/time-bone-radius-seed1").exists());
+}
+
+#[test]
+fn early_stopping_counts_epochs_since_the_best_validation_loss() {
+    let log = |val: &[f32]| -> Vec<model::EpochLog> {
+        val.iter()
+            .enumerate()
+            .map(|(i, &v)| model::EpochLog {
+                epoch: i + 1,
+                train_loss: 1.0,
+                val_loss: v,
+                seconds: 0.0,
+            })
+            .collect()
+    };
+    let history = log(&[0.5, 0.3, 0.4, 0.35, 0.3]);
+    // Best at epoch 2 (a tie later is not an improvement): 3 epochs since.
+    assert!(stopped_early(&history, 3));
+    assert!(!stopped_early(&history, 4));
+    assert!(!stopped_early(&history, 0));
+    assert_eq!(best_epoch(&history), 2);
+    assert!(!stopped_early(&log(&[f32::NAN; 5]), 1));
+    assert_eq!(best_epoch(&log(&[f32::NAN; 5])), 5);
+}
+
+#[test]
+fn holdout_and_resume_and_mismatch() {
+    let dataset = eval::synthetic_dataset(8, 2);
+    let splits = make_splits(&dataset, Protocol::Paper, Some("heavy")).unwrap();
+    assert!(splits.test.iter().all(|&w| dataset.character[w] == 1));
+    assert!(splits
+        .train
+        .iter()
+        .chain(&splits.val)
+        .all(|&w| dataset.character[w] == 0));
+    assert!(make_splits(&dataset, Protocol::Full, Some("nobody")).is_err());
+    let full = make_splits(&dataset, Protocol::Full, None).unwrap();
+    assert!(!full.val.is_empty() && full.train.len() > splits.train.len());
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let bone = |radius: bool, epochs: usize, resume: bool| RunSpec {
+        dataset: &dataset,
+        splits: &full,
+        tokens: TokenConfig {
+            design: TokenDesign::Bone,
+            radius,
+        },
+        seed: 0,
+        epochs,
+        options: tiny_arch(),
+        out: out.clone(),
+        resume,
+        label: "bone".into(),
+        protocol: Protocol::Full,
+    };
+    train_run(&bone(true, 1, false), &Silent).unwrap();
+    let resumed = train_run(&bone(true, 2, true), &Silent).unwrap();
+    assert_eq!(resumed.history.len(), 2);
+    let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
+    assert_eq!(log.lines().count(), 3, "{log}");
+    let Err(err) = train_run(&bone(false, 3, true), &Silent) else {
+        panic!("a bone-radius checkpoint resumed without radius");
+    };
+    assert!(format!("{err:#}").contains("bone-radius"), "{err:#}");
+    let missing = load_dataset(&dir.path().join("nothing")).unwrap_err();
+    assert!(missing.to_string().contains("cargo xtask dataset"));
+}
