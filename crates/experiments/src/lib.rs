@@ -12,6 +12,7 @@ mod data;
 pub mod gap;
 mod meter;
 mod options;
+pub mod predict;
 mod run;
 
 pub use data::{load_dataset, make_splits, samples, thin_out, Splits};

@@ -131,6 +131,22 @@ impl JointMap {
         .expect("shipped mapping parses")
     }
 
+    /// The identity mapping of a source that already uses the canonical joint names
+    /// (`makehuman::CANONICAL_JOINTS`), in centimetres, offset position channels: what an animated
+    /// glTF on the canonical skeleton reads as.
+    pub fn canonical() -> Self {
+        JointMap {
+            name: "canonical".into(),
+            units_per_metre: 100.0,
+            position_channels: PositionChannels::Offset,
+            joints: makehuman::CANONICAL_JOINTS
+                .iter()
+                .map(|(n, _)| (n.to_string(), n.to_string()))
+                .collect(),
+            origin: None,
+        }
+    }
+
     fn line_of(&self, key: &str) -> usize {
         self.origin
             .as_ref()

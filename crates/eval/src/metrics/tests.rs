@@ -124,15 +124,11 @@ fn baseline_is_wrong_on_real_curves() {
     assert!(m.paper_loss > 1e-3 && m.position_error_cm > 0.1, "{m:?}");
 }
 
-struct Floor;
-impl PenetrationMeter for Floor {
-    fn penetration_m(&self, _: usize, _: &[Quat], positions: &[Vec3]) -> f32 {
-        positions
-            .iter()
-            .map(|p| (1.5 - p.y).max(0.0))
-            .fold(0.0, f32::max)
-            * 0.0
-            + 0.002
+/// A meter that reads only the character: 2 mm for the first, 4 mm for the second, ...
+struct PerCharacter;
+impl PenetrationMeter for PerCharacter {
+    fn penetration_m(&self, character_idx: usize, _: &[Quat], _: &[Vec3]) -> f32 {
+        0.002 * (character_idx + 1) as f32
     }
 }
 
@@ -144,10 +140,26 @@ fn penetration_hook_and_mismatch() {
         &windows,
         &truths(&dataset, &windows),
         &stats,
-        Some(&Floor),
+        Some(&PerCharacter),
     )
     .unwrap();
-    assert!((m.penetration_mm.unwrap() - 2.0).abs() < 1e-4);
+    // Every window has the same number of masked frames: the mean is the windows' mean.
+    let expected_mm = windows
+        .iter()
+        .map(|&w| 2.0 * (dataset.character[w] + 1) as f64)
+        .sum::<f64>()
+        / windows.len() as f64;
+    assert!(
+        windows
+            .iter()
+            .any(|&w| dataset.character[w] != dataset.character[windows[0]]),
+        "the windows span two characters"
+    );
+    assert!(
+        (m.penetration_mm.unwrap() - expected_mm).abs() < 1e-4,
+        "{:?} against {expected_mm}",
+        m.penetration_mm
+    );
     assert_eq!(m.penetration_share, Some(1.0));
     let err = evaluate(&dataset, &windows[..1], &[], &stats, None).unwrap_err();
     assert!(err.to_string().contains("1 windows but 0 predictions"));
