@@ -4,6 +4,7 @@ mod ablation;
 mod bench;
 mod characters;
 mod dataset;
+mod fetch;
 mod figures;
 mod gap;
 mod predict;
@@ -31,6 +32,8 @@ enum Command {
     Proxies(proxies::Args),
     /// Retarget and adapt the motion capture to every character; write the plain and morph datasets.
     Dataset(dataset::Args),
+    /// Download the public Bandai-Namco motion sets (checksummed, resumable) beside the embedded CMU takes.
+    FetchMocap(fetch::Args),
     /// Write one take of a dataset as an animated character (glTF), optionally beside another variant.
     ExportClip(dataset::ExportArgs),
     /// Draw frames of a take on a character before and after the self-collision adaptation.
@@ -61,6 +64,7 @@ fn main() {
         Command::Characters(args) => characters::run(args),
         Command::Proxies(args) => proxies::run(args),
         Command::Dataset(args) => dataset::run(args),
+        Command::FetchMocap(args) => fetch::run(args),
         Command::ExportClip(args) => dataset::export_clip(args),
         Command::FigureAdaptation(args) => figures::run(args),
         Command::Train(args) => train::run(args),
