@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use glam::{Quat, Vec2, Vec3};
 use motion_data::{BuildConfig, JointMap};
-use rig_proxy::draw::{Canvas, View};
+use pictures::{Canvas, View};
 
 #[derive(clap::Args)]
 pub struct Args {

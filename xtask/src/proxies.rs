@@ -56,7 +56,7 @@ pub fn run(args: Args) -> Result<()> {
                 .map(|dir| dir.join(format!("{}_figure2.png", character.name)))
         });
         if let Some(png) = png {
-            rig_proxy::figure2(&character, &morphology, 700)
+            pictures::figure2(&character, &morphology, 700)
                 .write_png(&png)
                 .with_context(|| format!("drawing {}", png.display()))?;
             eprintln!("wrote {}", png.display());

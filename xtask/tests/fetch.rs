@@ -26,9 +26,7 @@ enum Behaviour {
 
 /// Serves `/<set>/<name>` from `files` until the test ends; returns its base URL and the log of
 /// `(path, range header)` of every request.
-fn serve(
-    files: BTreeMap<String, (Vec<u8>, Behaviour)>,
-) -> (String, RequestLog) {
+fn serve(files: BTreeMap<String, (Vec<u8>, Behaviour)>) -> (String, RequestLog) {
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());
     let log = Arc::new(Mutex::new(Vec::new()));

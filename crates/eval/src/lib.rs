@@ -1,6 +1,6 @@
 //! This crate provides the evaluation of in-betweening on the masked frames of a dataset's test
 //! windows: the metrics of the paper and of in-betweening practice (docs/DECISIONS.md, "tokens, model and evaluation"), the spherical-interpolation baseline, summary
-//! tables (Markdown, JSON, CSV) and loss-curve plots (PNG).
+//! tables (Markdown, JSON, CSV).
 //!
 //! - [`Motion`] is one predicted or true window (Euler angles and root positions).
 //! - [`evaluate`] compares predictions with the dataset and returns [`Metrics`]: the paper's loss,
@@ -9,8 +9,7 @@
 //! - [`slerp_baseline`] interpolates local rotations between frames 9 and 30 and the root linearly.
 //! - [`PenetrationMeter`] is the hook for the self-penetration metric: the collision hulls belong to
 //!   `motion-data`, so the caller passes a meter (or `None`, and the metric is left out).
-//! - [`Summary`] and [`write_tables`] render rows of mean and standard deviation over seeds;
-//!   [`plot_loss_curves`] draws training and validation curves.
+//! - [`Summary`] and [`write_tables`] render rows of mean and standard deviation over seeds.
 //! - [`SwapPairs`], [`SwapReport`] and [`arm_elevation_deg`] are the radius-swap test of the
 //!   paper's Figure 6 over the test windows (a heavy body predicted with a light body's radii).
 //! - [`synthetic_dataset`] is a tiny deterministic dataset for tests and smoke runs.
@@ -22,7 +21,6 @@
 #![deny(missing_docs)]
 
 mod metrics;
-mod plot;
 mod swap;
 mod synthetic;
 mod table;
@@ -31,7 +29,6 @@ pub use metrics::{
     cubic_baseline, evaluate, forward_kinematics, linear_baseline, slerp_baseline, Metrics, Motion,
     PenetrationMeter, PositionStats, Skeleton,
 };
-pub use plot::{plot_loss_curves, CurveSeries};
 pub use swap::{arm_elevation_deg, SwapMeasure, SwapPairs, SwapReport, SwapRow};
 pub use synthetic::synthetic_dataset;
 pub use table::{write_tables, MeanStd, Summary, SummaryRow};
@@ -47,9 +44,6 @@ pub enum Error {
     /// Writing an output failed.
     #[error(transparent)]
     Write(#[from] makehuman::Error),
-    /// Drawing failed.
-    #[error(transparent)]
-    Draw(#[from] rig_proxy::Error),
     /// Serialising failed.
     #[error("cannot serialise {path}: {problem}")]
     Serialise {

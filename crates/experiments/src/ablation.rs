@@ -305,7 +305,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
                     &format!("S{seed} VAL"),
                 ));
             }
-            eval::plot_loss_curves(
+            pictures::plot_loss_curves(
                 &out.join(format!("curves-{}{suffix}.png", tokens.name())),
                 &tokens.name().to_uppercase(),
                 &curves,

@@ -334,12 +334,12 @@ pub fn picture_strip(
     rows: &[(&str, &Clip)],
     model: &model::Model,
     swapped: bool,
-) -> rig_proxy::draw::Canvas {
+) -> pictures::Canvas {
     let frames: Vec<usize> = (FIRST_MASKED..END_MASKED).step_by(4).collect();
     let names = body.character.skeleton.names();
-    let strip_rows: Vec<rig_proxy::draw::StripRow> = rows
+    let strip_rows: Vec<pictures::StripRow> = rows
         .iter()
-        .map(|(label, clip)| rig_proxy::draw::StripRow {
+        .map(|(label, clip)| pictures::StripRow {
             label: label.to_string(),
             frames: frames
                 .iter()
@@ -349,7 +349,7 @@ pub fn picture_strip(
                         &clip.rotations[f],
                         clip.root_positions[f],
                     );
-                    rig_proxy::draw::posed_segments(&body.morphology, &r, &p)
+                    pictures::posed_segments(&body.morphology, &r, &p)
                 })
                 .collect(),
             radii: radii.to_vec(),
@@ -363,5 +363,5 @@ pub fn picture_strip(
         model.config.model.tokens.name(),
         if swapped { " - RADIUS SWAP" } else { "" }
     );
-    rig_proxy::draw::picture_strip(&strip_rows, &frames, &names, facing, &title)
+    pictures::picture_strip(&strip_rows, &frames, &names, facing, &title)
 }

@@ -261,7 +261,7 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
         trainer.save(&best_dir)?;
     }
     let series = loss_series(&history, "TRAIN", "VALIDATION");
-    eval::plot_loss_curves(
+    pictures::plot_loss_curves(
         &spec.out.join("curves.png"),
         &spec.label.to_uppercase(),
         &series,
@@ -419,7 +419,7 @@ fn plot_scale_curves(spec: &RunSpec, history: &[EpochLog]) -> Result<()> {
     let base = history.first().map(|h| h.val_loss).unwrap_or(f32::NAN);
     let last_step = history.last().map(|h| h.epoch).unwrap_or(0) as f32;
     let mut series = vec![
-        eval::CurveSeries {
+        pictures::CurveSeries {
             label: "TRAIN".into(),
             points: history
                 .iter()
@@ -427,7 +427,7 @@ fn plot_scale_curves(spec: &RunSpec, history: &[EpochLog]) -> Result<()> {
                 .map(|h| (h.epoch as f32, h.train_loss))
                 .collect(),
         },
-        eval::CurveSeries {
+        pictures::CurveSeries {
             label: "VALIDATION".into(),
             points: history
                 .iter()
@@ -436,12 +436,12 @@ fn plot_scale_curves(spec: &RunSpec, history: &[EpochLog]) -> Result<()> {
         },
     ];
     if base.is_finite() {
-        series.push(eval::CurveSeries {
+        series.push(pictures::CurveSeries {
             label: "BASE (VAL)".into(),
             points: vec![(0.0, base), (last_step.max(1.0), base)],
         });
     }
-    eval::plot_loss_curves(
+    pictures::plot_loss_curves(
         &spec.out.join("curves.png"),
         &format!("{} BY STEP", spec.label.to_uppercase()),
         &series,
@@ -473,8 +473,8 @@ pub fn loss_series(
     history: &[EpochLog],
     train_label: &str,
     val_label: &str,
-) -> Vec<eval::CurveSeries> {
-    let series = |label: &str, value: fn(&EpochLog) -> f32| eval::CurveSeries {
+) -> Vec<pictures::CurveSeries> {
+    let series = |label: &str, value: fn(&EpochLog) -> f32| pictures::CurveSeries {
         label: label.to_string(),
         points: history.iter().map(|h| (h.epoch as f32, value(h))).collect(),
     };

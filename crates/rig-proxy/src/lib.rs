@@ -8,7 +8,6 @@
 //! - [`fit_proxies`] assigns each vertex to its highest-weight joint and fits, per bone, a cylinder
 //!   around the bone segment: the paper's radius (largest distance) and a robust 95th percentile,
 //!   collected in a [`Morphology`].
-//! - [`draw`] is a tiny deterministic raster canvas, used for the paper's Figure 2 ([`figure2`]).
 //!
 //! ```no_run
 //! # fn main() -> Result<(), rig_proxy::Error> {
@@ -22,13 +21,11 @@
 //! `no_vertices = true`, never an invented value.
 #![deny(missing_docs)]
 
-pub mod draw;
 mod load;
 mod proxy;
 
 use std::path::PathBuf;
 
-pub use draw::figure2;
 pub use load::{load_character, LoadConfig, LoadReport};
 pub use proxy::{
     bone_segments, distance_to_segment, fit_proxies, primary_children, Morphology, Proxy,

@@ -171,8 +171,8 @@ fn penetration_hook_and_mismatch() {
 }
 
 #[test]
-fn tables_and_plots_are_written() {
-    use crate::{plot_loss_curves, write_tables, CurveSeries, MeanStd, Summary, SummaryRow};
+fn tables_are_written() {
+    use crate::{write_tables, MeanStd, Summary, SummaryRow};
     let dir = tempfile::tempdir().unwrap();
     let summary = Summary {
         dataset: "synthetic".into(),
@@ -189,13 +189,6 @@ fn tables_and_plots_are_written() {
     assert_eq!(paths.len(), 3);
     let md = std::fs::read_to_string(&paths[0]).unwrap();
     assert!(md.contains("| One-token | 2.0000 ± 1.0000 |"), "{md}");
-    let png = dir.path().join("curves.png");
-    let series = vec![CurveSeries {
-        label: "train".into(),
-        points: vec![(1.0, 1.0), (2.0, 0.5)],
-    }];
-    plot_loss_curves(&png, "LOSS", &series).unwrap();
-    assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
 }
 
 #[test]

@@ -1,12 +1,14 @@
-//! A small deterministic raster canvas (points, lines, translucent polygons, a 5x7 font) and the
-//! paper's Figure 2: mesh, skeleton and proxy cylinders, front and side views.
+//! A small deterministic raster canvas (points, lines, translucent polygons, a 5x7 font), the
+//! paper's Figure 2 (mesh, skeleton and proxy cylinders, front and side views) and picture strips.
 
 use std::path::Path;
 
 use glam::{Vec2, Vec3};
 use makehuman::Character;
 
-use crate::{Error, Morphology};
+use rig_proxy::Morphology;
+
+use crate::Error;
 
 /// An RGB image with alpha-blended drawing.
 pub struct Canvas {
@@ -118,23 +120,33 @@ impl Canvas {
         }
     }
 
-    /// Encodes the canvas as PNG bytes.
-    pub fn png_bytes(&self) -> Vec<u8> {
+    /// Encodes the canvas as PNG bytes (an empty canvas cannot be encoded).
+    pub fn png_bytes(&self) -> Result<Vec<u8>, png::EncodingError> {
         let mut out = Vec::new();
         {
             let mut encoder = png::Encoder::new(&mut out, self.width as u32, self.height as u32);
             encoder.set_color(png::ColorType::Rgb);
             encoder.set_depth(png::BitDepth::Eight);
-            let mut writer = encoder.write_header().expect("in-memory PNG header");
+            let mut writer = encoder.write_header()?;
             let data: Vec<u8> = self.pixels.iter().flatten().copied().collect();
-            writer.write_image_data(&data).expect("in-memory PNG data");
+            writer.write_image_data(&data)?;
         }
-        out
+        Ok(out)
     }
 
     /// Writes the canvas as a PNG file (atomically).
     pub fn write_png(&self, path: &Path) -> Result<(), Error> {
-        makehuman::write_atomically(path, &self.png_bytes()).map_err(Error::from)
+        let bytes = self.png_bytes().map_err(|err| Error::Encode {
+            path: path.to_path_buf(),
+            problem: err.to_string(),
+        })?;
+        contract::write_atomically(path, &bytes)?;
+        Ok(())
+    }
+
+    /// The colour of one pixel (`None` outside the canvas).
+    pub fn pixel(&self, x: usize, y: usize) -> Option<[u8; 3]> {
+        (x < self.width && y < self.height).then(|| self.pixels[y * self.width + x])
     }
 }
 

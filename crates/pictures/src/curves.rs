@@ -1,9 +1,9 @@
-//! Loss curves as PNG, drawn on `rig-proxy`'s small raster canvas.
+//! Loss curves as PNG, drawn on the raster canvas.
 
 use std::path::Path;
 
+use crate::Canvas;
 use glam::Vec2;
-use rig_proxy::draw::Canvas;
 
 use crate::Error;
 
