@@ -566,6 +566,15 @@ pub struct ExportArgs {
 }
 
 pub fn export_clip(args: ExportArgs) -> Result<()> {
+    let character_file = args.characters.join(format!("{}.glb", args.character));
+    crate::results::refuse_overwriting_inputs(
+        &[("--out", &args.out)],
+        &[
+            &character_file,
+            &args.dataset.join("dataset.safetensors"),
+            &args.dataset.join("manifest.json"),
+        ],
+    )?;
     let dataset = motion_data::Dataset::read(&args.dataset)?;
     let manifest = &dataset.manifest;
     let take = manifest

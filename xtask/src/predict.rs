@@ -57,6 +57,19 @@ pub fn run(args: Args) -> Result<()> {
         .checkpoint
         .clone()
         .unwrap_or_else(|| PathBuf::from(SHIPPED_MODEL));
+    let mut inputs = vec![args.character.as_path(), args.clip.as_path()];
+    inputs.extend(args.radius_from.as_deref());
+    inputs.extend(args.mapping.as_deref());
+    inputs.extend(args.character_mapping.as_deref());
+    let checkpoint_files = [
+        predict::checkpoint_dir(&given).join(model::WEIGHTS_FILE),
+        predict::checkpoint_dir(&given).join(model::CONFIG_FILE),
+    ];
+    inputs.extend(checkpoint_files.iter().map(PathBuf::as_path));
+    let mut outputs = vec![("--out", args.out.as_path())];
+    outputs.extend(args.bvh.as_deref().map(|p| ("--bvh", p)));
+    outputs.extend(args.png.as_deref().map(|p| ("--png", p)));
+    crate::results::refuse_overwriting_inputs(&outputs, &inputs)?;
     let checkpoint = predict::checkpoint_dir(&given);
     let model = model::Model::load(&checkpoint, &candle_core::Device::Cpu).with_context(|| {
         format!(
@@ -119,12 +132,18 @@ pub fn run(args: Args) -> Result<()> {
             args.radius_from.is_some(),
         )
     });
+    // Encode everything before writing anything, so that a failure leaves no partial set.
+    let png_bytes = png
+        .as_ref()
+        .map(|canvas| canvas.png_bytes())
+        .transpose()
+        .context("encoding the picture strip")?;
     makehuman::write_scene_glb(&args.out, &instances, "in-betweening")?;
     if let (Some(path), Some(bvh)) = (&args.bvh, &bvh_out) {
         bvh.write(path)?;
     }
-    if let (Some(path), Some(canvas)) = (&args.png, &png) {
-        canvas.write_png(path)?;
+    if let (Some(path), Some(bytes)) = (&args.png, &png_bytes) {
+        makehuman::write_atomically(path, bytes)?;
     }
 
     println!(

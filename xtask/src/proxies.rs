@@ -35,6 +35,12 @@ pub fn run(args: Args) -> Result<()> {
     if args.png.is_some() && args.files.len() > 1 {
         anyhow::bail!("--png takes one input file; use --png-dir DIR for several");
     }
+    // No output may replace an input: Figure 2 PNGs and the results file against the GLBs.
+    let inputs: Vec<&std::path::Path> = args.files.iter().map(PathBuf::as_path).collect();
+    let mut outputs: Vec<(&str, &std::path::Path)> = Vec::new();
+    outputs.extend(args.png.as_deref().map(|p| ("--png", p)));
+    outputs.extend(args.results.as_deref().map(|p| ("--results", p)));
+    crate::results::refuse_overwriting_inputs(&outputs, &inputs)?;
     let config = rig_proxy::LoadConfig { skin: args.skin };
     let mut all = Vec::new();
     for file in &args.files {
@@ -56,6 +62,7 @@ pub fn run(args: Args) -> Result<()> {
                 .map(|dir| dir.join(format!("{}_figure2.png", character.name)))
         });
         if let Some(png) = png {
+            crate::results::refuse_overwriting_inputs(&[("--png-dir", &png)], &inputs)?;
             pictures::figure2(&character, &morphology, 700)
                 .write_png(&png)
                 .with_context(|| format!("drawing {}", png.display()))?;

@@ -13,7 +13,15 @@ pub fn update_section(path: &Path, name: &str, body: &str) -> Result<bool> {
     }
     let begin = format!("<!-- BEGIN {name} (generated: do not edit by hand) -->");
     let end = format!("<!-- END {name} -->");
-    let old = std::fs::read_to_string(path).unwrap_or_else(|_| "# Results\n".to_string());
+    // Only a missing file starts afresh; one that cannot be read as text is left alone.
+    let old = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(err) if err.kind() == std::io::ErrorKind::NotFound => "# Results\n".to_string(),
+        Err(err) => anyhow::bail!(
+            "cannot update {}: {err} (it is not a Markdown file this command may rewrite)",
+            path.display()
+        ),
+    };
     let block = format!("{begin}\n{}\n{end}", body.trim_end());
     let new = match (old.find(&begin), old.find(&end)) {
         (Some(start), Some(stop)) if stop > start => {
@@ -24,6 +32,25 @@ pub fn update_section(path: &Path, name: &str, body: &str) -> Result<bool> {
     makehuman::write_atomically(path, new.as_bytes())
         .with_context(|| format!("updating {}", path.display()))?;
     Ok(true)
+}
+
+/// Refuses to run when an output (flag, path) would replace one of the command's inputs (the same
+/// file, through any path).
+pub fn refuse_overwriting_inputs(outputs: &[(&str, &Path)], inputs: &[&Path]) -> Result<()> {
+    let resolved = |p: &Path| std::fs::canonicalize(p).ok();
+    for (flag, output) in outputs {
+        let Some(out) = resolved(output) else {
+            continue; // does not exist yet: replaces nothing
+        };
+        if let Some(input) = inputs.iter().find(|i| resolved(i).as_ref() == Some(&out)) {
+            anyhow::bail!(
+                "{flag} {} is one of this command's inputs ({}); choose another output path",
+                output.display(),
+                input.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -44,6 +71,25 @@ mod tests {
         );
         assert!(!text.contains("first"), "{text}");
         assert_eq!(text.matches("BEGIN table").count(), 1, "{text}");
+        // A file that is not text is refused and left as it was.
+        let binary = dir.path().join("figure.png");
+        std::fs::write(&binary, [0x89, b'P', b'N', b'G', 0xff, 0xfe]).unwrap();
+        let err = update_section(&binary, "table", "x")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("figure.png"), "{err}");
+        assert_eq!(std::fs::read(&binary).unwrap().len(), 6);
+        // An output that is an input is refused, through any path.
+        let input = dir.path().join("in.glb");
+        std::fs::write(&input, b"glb").unwrap();
+        let same = dir.path().join(".").join("in.glb");
+        let err = refuse_overwriting_inputs(&[("--out", &same)], &[&input])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("--out") && err.contains("in.glb"), "{err}");
+        assert!(
+            refuse_overwriting_inputs(&[("--out", &dir.path().join("new.glb"))], &[&input]).is_ok()
+        );
         // `--results none`: no file of that name appears.
         let cwd = std::env::current_dir().unwrap();
         assert!(!update_section(Path::new("none"), "table", "x").unwrap());

@@ -317,3 +317,57 @@ fn predict_end_to_end() {
     );
     assert!(!nothing.exists(), "nothing is written on error");
 }
+
+/// With the shipped model: a start past the end of the clip (even one that would overflow) and an
+/// output path that is one of the inputs are refused, naming the flag, and write nothing.
+#[test]
+fn predict_refuses_a_start_past_the_end_and_an_output_that_is_an_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = mocap().join("005_01.bvh.gz");
+    let character = root().join("fixtures/characters/slim.glb");
+    let out = dir.path().join("pred.glb");
+    for start in ["18446744073709551615", "100000"] {
+        let output = xtask(&[
+            "predict",
+            "--character",
+            character.to_str().unwrap(),
+            "--clip",
+            clip.to_str().unwrap(),
+            "--start",
+            start,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{stderr}");
+        assert!(
+            stderr.contains("--start") && stderr.contains("past the end"),
+            "{stderr}"
+        );
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(!out.exists());
+    }
+    // The clip given again as --bvh: refused before anything is written, the clip intact.
+    let copy = dir.path().join("clip.bvh.gz");
+    std::fs::copy(&clip, &copy).unwrap();
+    let before = std::fs::read(&copy).unwrap();
+    let output = xtask(&[
+        "predict",
+        "--character",
+        character.to_str().unwrap(),
+        "--clip",
+        copy.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--bvh",
+        copy.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("--bvh") && stderr.contains("one of this command's inputs"),
+        "{stderr}"
+    );
+    assert_eq!(std::fs::read(&copy).unwrap(), before);
+    assert!(!out.exists());
+}

@@ -78,6 +78,25 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
     })
 }
 
+/// Limits on what the readers accept, checked before anything is allocated for it: a file past one
+/// is refused with its name and the limit, never read into memory it cannot hold.
+pub mod limits {
+    /// Frames in one motion file (about 9 hours at 30 fps, 2.3 hours at 120 fps).
+    pub const MAX_FRAMES: usize = 1_000_000;
+    /// Joints in one skeleton (BVH hierarchy or glTF skin).
+    pub const MAX_JOINTS: usize = 4096;
+    /// Frame rates a motion file may state, frames per second.
+    pub const FPS_RANGE: std::ops::RangeInclusive<f64> = 1.0..=1000.0;
+    /// Seconds of motion in one file (10 hours): a take is resampled to 30 fps, so this bounds
+    /// the frames any rate can produce.
+    pub const MAX_DURATION_S: f64 = 36_000.0;
+    /// Bytes a compressed file may inflate to.
+    pub const MAX_DECOMPRESSED_BYTES: u64 = 512 << 20;
+    /// Largest magnitude of a coordinate or an angle in a motion file (in the file's units; a
+    /// kilometre in centimetres is 1e5).
+    pub const MAX_ABS_VALUE: f64 = 1e6;
+}
+
 /// SplitMix64's increment (the golden ratio in 64 bits).
 pub const SPLITMIX_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
 

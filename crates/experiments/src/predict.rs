@@ -154,7 +154,7 @@ pub fn in_between(
             clip.n_frames()
         );
     }
-    if start + WINDOW > clip.n_frames() {
+    if start > clip.n_frames() - WINDOW {
         bail!(
             "--start {} is past the end: the clip {} has {} frames at 30 fps, so the last valid start is {}",
             start,

@@ -149,8 +149,18 @@ fn parse_vec3(lines: &Lines<'_>, line: usize, fields: &[&str]) -> Result<DVec3, 
     let mut values = [0.0; 3];
     for (slot, text) in fields[1..].iter().enumerate() {
         values[slot] = text
-            .parse()
-            .map_err(|_| lines.err(line, format!("offset value '{text}' is not a number")))?;
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite() && v.abs() <= contract::limits::MAX_ABS_VALUE)
+            .ok_or_else(|| {
+                lines.err(
+                    line,
+                    format!(
+                        "offset value '{text}' is not a finite number of magnitude at most {:e}",
+                        contract::limits::MAX_ABS_VALUE
+                    ),
+                )
+            })?;
     }
     Ok(DVec3::from_array(values))
 }
@@ -164,15 +174,28 @@ impl Bvh {
             problem: format!("cannot read: {err}"),
         })?;
         let text = if path.extension().is_some_and(|e| e == "gz") {
-            let mut text = String::new();
+            let limit = contract::limits::MAX_DECOMPRESSED_BYTES;
+            let mut inflated = Vec::new();
             flate2::read::GzDecoder::new(&bytes[..])
-                .read_to_string(&mut text)
+                .take(limit + 1)
+                .read_to_end(&mut inflated)
                 .map_err(|err| Error::Bvh {
                     path: path.to_path_buf(),
                     line: 0,
                     problem: format!("cannot decompress (truncated or not gzip?): {err}"),
                 })?;
-            text
+            if inflated.len() as u64 > limit {
+                return Err(Error::Bvh {
+                    path: path.to_path_buf(),
+                    line: 0,
+                    problem: format!("inflates to more than {} MiB", limit >> 20),
+                });
+            }
+            String::from_utf8(inflated).map_err(|_| Error::Bvh {
+                path: path.to_path_buf(),
+                line: 0,
+                problem: "decompresses to bytes that are not UTF-8 text".into(),
+            })?
         } else {
             String::from_utf8(bytes).map_err(|_| Error::Bvh {
                 path: path.to_path_buf(),
@@ -248,6 +271,15 @@ impl Bvh {
                             })
                         })
                         .collect::<Result<Vec<_>, _>>()?;
+                    if joints.len() >= contract::limits::MAX_JOINTS {
+                        return Err(lines.err(
+                            line,
+                            format!(
+                                "more than {} joints in the hierarchy",
+                                contract::limits::MAX_JOINTS
+                            ),
+                        ));
+                    }
                     joints.push(BvhJoint {
                         name: fields[1].to_string(),
                         parent,
@@ -297,6 +329,24 @@ impl Bvh {
         let n_frames: usize = fields[1]
             .parse()
             .map_err(|_| lines.err(line, format!("frame count '{}' is not a number", fields[1])))?;
+        if n_frames == 0 || n_frames > contract::limits::MAX_FRAMES {
+            return Err(lines.err(
+                line,
+                format!(
+                    "frame count {n_frames}: a take has 1 to {} frames",
+                    contract::limits::MAX_FRAMES
+                ),
+            ));
+        }
+        // Each frame is one line: a count beyond the lines left is a truncated file (said before
+        // anything is allocated for the frames).
+        let left = lines.lines.len().saturating_sub(lines.cursor + 1);
+        if n_frames > left {
+            return Err(lines.err(
+                line,
+                format!("announces {n_frames} frames but only {left} lines follow (the file is truncated)"),
+            ));
+        }
         let (line, fields) = lines.next("'Frame Time: t'")?;
         if fields.len() != 3 || fields[0] != "Frame" || fields[1] != "Time:" {
             return Err(lines.err(line, "expected 'Frame Time: t'"));
@@ -304,10 +354,25 @@ impl Bvh {
         let frame_time: f64 = fields[2]
             .parse()
             .map_err(|_| lines.err(line, "frame time is not a number"))?;
-        if !(frame_time > 0.0 && frame_time.is_finite()) {
+        let rates = contract::limits::FPS_RANGE;
+        if !(frame_time > 0.0 && frame_time.is_finite() && rates.contains(&(1.0 / frame_time))) {
             return Err(lines.err(
                 line,
-                format!("frame time must be positive, found {frame_time}"),
+                format!(
+                    "frame time {frame_time}: a take runs at {} to {} frames per second",
+                    rates.start(),
+                    rates.end()
+                ),
+            ));
+        }
+        if n_frames as f64 * frame_time > contract::limits::MAX_DURATION_S {
+            return Err(lines.err(
+                line,
+                format!(
+                    "{n_frames} frames of {frame_time} s are {:.0} s of motion; a take lasts at most {} s",
+                    n_frames as f64 * frame_time,
+                    contract::limits::MAX_DURATION_S
+                ),
             ));
         }
         let n_channels: usize = joints.iter().map(|j| j.channels.len()).sum();
@@ -332,9 +397,15 @@ impl Bvh {
                 .map(|t| {
                     t.parse::<f64>()
                         .ok()
-                        .filter(|v| v.is_finite())
+                        .filter(|v| v.is_finite() && v.abs() <= contract::limits::MAX_ABS_VALUE)
                         .ok_or_else(|| {
-                            lines.err(line, format!("value '{t}' is not a finite number"))
+                            lines.err(
+                                line,
+                                format!(
+                                    "value '{t}' is not a finite number of magnitude at most {:e}",
+                                    contract::limits::MAX_ABS_VALUE
+                                ),
+                            )
                         })
                 })
                 .collect::<Result<Vec<_>, _>>()?;

@@ -1,0 +1,143 @@
+//! Hostile motion files: every one is refused with the file, the line where it applies, and the
+//! problem, without panicking and without allocating for what the file only claims to hold.
+
+use std::io::Write;
+use std::path::Path;
+
+use motion_data::Bvh;
+
+fn bvh(offset: &str, frames_line: &str, frame_time: &str, rows: &[&str]) -> String {
+    format!(
+        "HIERARCHY\nROOT Hips\n{{\n  OFFSET {offset}\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n  End Site\n  {{\n    OFFSET 0 10 0\n  }}\n}}\nMOTION\n{frames_line}\nFrame Time: {frame_time}\n{}",
+        rows.iter().map(|r| format!("{r}\n")).collect::<String>()
+    )
+}
+
+fn refused(text: &str, expected: &[&str]) {
+    let path = Path::new("hostile.bvh");
+    match Bvh::parse(text, path) {
+        Ok(_) => panic!("accepted:\n{text}"),
+        Err(err) => {
+            let message = err.to_string();
+            assert!(message.contains("hostile.bvh"), "{message}");
+            for part in expected {
+                assert!(message.contains(part), "'{part}' not in: {message}");
+            }
+        }
+    }
+}
+
+const ROW: &str = "0 90 0 0 0 0";
+
+#[test]
+fn a_sound_file_parses() {
+    let parsed = Bvh::parse(
+        &bvh("0 0 0", "Frames: 2", "0.0333333", &[ROW, ROW]),
+        Path::new("ok.bvh"),
+    )
+    .unwrap();
+    assert_eq!(parsed.frames.len(), 2);
+}
+
+#[test]
+fn frame_counts_that_are_zero_huge_or_beyond_the_file_are_refused() {
+    refused(
+        &bvh("0 0 0", "Frames: 0", "0.0333333", &[]),
+        &["hostile.bvh:12:", "frame count 0"],
+    );
+    refused(
+        &bvh("0 0 0", "Frames: 99999999999", "0.0333333", &[ROW]),
+        &["frame count 99999999999"],
+    );
+    refused(
+        &bvh("0 0 0", "Frames: 18446744073709551615", "0.0333333", &[ROW]),
+        &["frame count"],
+    );
+    refused(
+        &bvh("0 0 0", "Frames: 5000", "0.0333333", &[ROW]),
+        &["announces 5000 frames but only 1"],
+    );
+}
+
+#[test]
+fn frame_times_outside_the_rates_of_motion_capture_are_refused() {
+    for time in ["1e6", "1000", "0.00001", "0", "-0.03", "nan"] {
+        refused(
+            &bvh("0 0 0", "Frames: 1", time, &[ROW]),
+            &["hostile.bvh:13:"],
+        );
+    }
+    // Over ten hours at one frame per second: each frame is fine, the take is not.
+    let rows = vec![ROW; 36_001];
+    refused(
+        &bvh("0 0 0", "Frames: 36001", "1", &rows),
+        &["36001 s of motion"],
+    );
+}
+
+#[test]
+fn non_finite_or_absurd_numbers_are_refused_where_they_stand() {
+    refused(
+        &bvh("nan 0 0", "Frames: 1", "0.0333333", &[ROW]),
+        &["hostile.bvh:4:", "offset value 'nan'"],
+    );
+    refused(
+        &bvh("1e308 0 0", "Frames: 1", "0.0333333", &[ROW]),
+        &["hostile.bvh:4:", "'1e308'"],
+    );
+    refused(
+        &bvh("0 0 0", "Frames: 1", "0.0333333", &["1e30 90 0 0 0 0"]),
+        &["hostile.bvh:14:", "'1e30'"],
+    );
+    refused(
+        &bvh("0 0 0", "Frames: 1", "0.0333333", &["0 inf 0 0 0 0"]),
+        &["hostile.bvh:14:", "'inf'"],
+    );
+}
+
+#[test]
+fn a_compressed_file_that_inflates_without_bound_or_to_binary_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let bomb = dir.path().join("bomb.bvh.gz");
+    let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    let zeros = vec![b' '; 1 << 20];
+    for _ in 0..(contract::limits::MAX_DECOMPRESSED_BYTES >> 20) + 1 {
+        encoder.write_all(&zeros).unwrap();
+    }
+    std::fs::write(&bomb, encoder.finish().unwrap()).unwrap();
+    let err = Bvh::read(&bomb).unwrap_err().to_string();
+    assert!(
+        err.contains("bomb.bvh.gz") && err.contains("inflates to more than"),
+        "{err}"
+    );
+    let binary = dir.path().join("binary.bvh.gz");
+    let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    encoder.write_all(&[0xff, 0xfe, 0x00, 0x80]).unwrap();
+    std::fs::write(&binary, encoder.finish().unwrap()).unwrap();
+    let err = Bvh::read(&binary).unwrap_err().to_string();
+    assert!(
+        err.contains("binary.bvh.gz") && err.contains("not UTF-8"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_hierarchy_past_the_joint_limit_is_refused() {
+    let n = contract::limits::MAX_JOINTS + 1;
+    let mut text = String::from(
+        "HIERARCHY\nROOT j0\n{\n OFFSET 0 0 0\n CHANNELS 3 Zrotation Xrotation Yrotation\n",
+    );
+    for k in 1..n {
+        text.push_str(&format!(
+            "JOINT j{k}\n{{\n OFFSET 0 1 0\n CHANNELS 3 Zrotation Xrotation Yrotation\n"
+        ));
+    }
+    text.push_str("End Site\n{\n OFFSET 0 1 0\n}\n");
+    for _ in 0..n {
+        text.push_str("}\n");
+    }
+    text.push_str("MOTION\nFrames: 1\nFrame Time: 0.0333333\n");
+    text.push_str(&vec!["0"; 3 * n].join(" "));
+    text.push('\n');
+    refused(&text, &["more than 4096 joints"]);
+}
