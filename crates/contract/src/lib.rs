@@ -90,6 +90,8 @@ pub mod limits {
     /// Seconds of motion in one file (10 hours): a take is resampled to 30 fps, so this bounds
     /// the frames any rate can produce.
     pub const MAX_DURATION_S: f64 = 36_000.0;
+    /// Bytes of one external glTF buffer file.
+    pub const MAX_BUFFER_BYTES: u64 = 1 << 30;
     /// Bytes a compressed file may inflate to.
     pub const MAX_DECOMPRESSED_BYTES: u64 = 512 << 20;
     /// Largest magnitude of a coordinate or an angle in a motion file (in the file's units; a

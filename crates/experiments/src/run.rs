@@ -232,6 +232,13 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
         let train_loss = trainer.train_epoch(&train, |_, _, loss| {
             progress.step(&format!("epoch {} loss {loss:.4}", epoch + 1));
         })?;
+        if !train_loss.is_finite() {
+            bail!(
+                "epoch {}: the training loss is {train_loss} (the learning rate, or a non-finite value in the data); the last good checkpoint is in {}",
+                epoch + 1,
+                last_dir.display()
+            );
+        }
         let val_loss = if val.is_empty() {
             f32::NAN
         } else {
@@ -374,6 +381,14 @@ fn train_scale(
             &batch_samples,
         )?;
         let loss = trainer.train_step(&batch)?;
+        if !loss.is_finite() {
+            bail!(
+                "step {}: the training loss is {loss} (the learning rate {:.2e}, or a non-finite value in the data); the last good checkpoint is in {}",
+                step + 1,
+                schedule.at(step),
+                last_dir.display()
+            );
+        }
         loss_sum += loss as f64;
         loss_count += 1;
         progress.step(&format!("loss {loss:.4} lr {:.2e}", schedule.at(step)));

@@ -79,6 +79,55 @@ impl MorphologyRange {
 }
 
 impl CheckpointConfig {
+    /// Checks that every per-joint list has the model's joint count and every statistic is finite
+    /// (standard deviations positive), so that a hand-edited or damaged `config.json` is refused
+    /// where it is read instead of producing garbage or a panic later.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        self.model.validate()?;
+        let n = self.model.n_joints;
+        let width = tokens::frame_values_width(n);
+        let mut problems = Vec::new();
+        let mut sized = |name: &str, len: usize, want: usize| {
+            if len != want {
+                problems.push(format!("{name} has {len} values, the model needs {want}"));
+            }
+        };
+        sized("joint_names", self.joint_names.len(), n);
+        sized("joint_depths", self.joint_depths.len(), n);
+        let norm = &self.normalisation;
+        sized("normalisation.frame_mean", norm.frame_mean.len(), width);
+        sized("normalisation.frame_std", norm.frame_std.len(), width);
+        sized("normalisation.morph_mean", norm.morph_mean.len(), 2 * n);
+        sized("normalisation.morph_std", norm.morph_std.len(), 2 * n);
+        if let Some(range) = &self.morphology_range {
+            sized(
+                "morphology_range.lengths_min_m",
+                range.lengths_min_m.len(),
+                n,
+            );
+            sized(
+                "morphology_range.lengths_max_m",
+                range.lengths_max_m.len(),
+                n,
+            );
+            sized("morphology_range.radii_min_m", range.radii_min_m.len(), n);
+            sized("morphology_range.radii_max_m", range.radii_max_m.len(), n);
+        }
+        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+        let positive = |v: &[f32]| v.iter().all(|x| x.is_finite() && *x > 0.0);
+        if !finite(&norm.frame_mean) || !finite(&norm.morph_mean) {
+            problems.push("a normalisation mean is not finite".into());
+        }
+        if !positive(&norm.frame_std) || !positive(&norm.morph_std) {
+            problems.push("a normalisation standard deviation is not positive and finite".into());
+        }
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(problems.join("; "))
+        }
+    }
+
     /// Errors unless the checkpoint fits a dataset with these joints (and, if given, this design).
     pub fn check_compatible(
         &self,
@@ -249,10 +298,15 @@ pub(crate) fn read_config(dir: &Path) -> Result<CheckpointConfig, Error> {
         path: path.clone(),
         source,
     })?;
-    serde_json::from_str(&text).map_err(|err| Error::Checkpoint {
-        path,
-        problem: format!("not a model config: {err}"),
-    })
+    let config: CheckpointConfig =
+        serde_json::from_str(&text).map_err(|err| Error::Checkpoint {
+            path: path.clone(),
+            problem: format!("not a model config: {err}"),
+        })?;
+    config
+        .validate()
+        .map_err(|problem| Error::Checkpoint { path, problem })?;
+    Ok(config)
 }
 
 pub(crate) fn read_tensors(

@@ -148,6 +148,48 @@ fn default_eps() -> f64 {
 }
 
 impl Config {
+    /// Checks the sizes before anything is allocated for them: joints 1 to
+    /// `contract::limits::MAX_JOINTS`, width 1 to 8,192 and a multiple of the heads, 1 to 64
+    /// layers, feed-forward 1 to 65,536, dropout in [0, 1), a positive finite layer-norm epsilon.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let mut problems = Vec::new();
+        if self.n_joints == 0 || self.n_joints > contract::limits::MAX_JOINTS {
+            problems.push(format!(
+                "n_joints {} (1 to {})",
+                self.n_joints,
+                contract::limits::MAX_JOINTS
+            ));
+        }
+        if self.d_model == 0 || self.d_model > 8192 {
+            problems.push(format!("d_model {} (1 to 8192)", self.d_model));
+        }
+        if self.n_heads == 0
+            || (self.d_model / self.n_heads.max(1)) * self.n_heads.max(1) != self.d_model
+        {
+            problems.push(format!(
+                "n_heads {} (at least 1, dividing d_model {})",
+                self.n_heads, self.d_model
+            ));
+        }
+        if self.n_layers == 0 || self.n_layers > 64 {
+            problems.push(format!("n_layers {} (1 to 64)", self.n_layers));
+        }
+        if self.d_ff == 0 || self.d_ff > 65_536 {
+            problems.push(format!("d_ff {} (1 to 65536)", self.d_ff));
+        }
+        if !(0.0..1.0).contains(&self.dropout) {
+            problems.push(format!("dropout {} (0 to below 1)", self.dropout));
+        }
+        if !(self.layer_norm_eps > 0.0 && self.layer_norm_eps.is_finite()) {
+            problems.push(format!("layer_norm_eps {} (positive)", self.layer_norm_eps));
+        }
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(problems.join(", "))
+        }
+    }
+
     /// The paper's defaults (3 layers, 256 wide, 8 heads, feed-forward 1024, dropout 0.1), with
     /// our cubic base ([`Base::cubic_default`]).
     pub fn paper(tokens: TokenConfig, n_joints: usize) -> Config {

@@ -280,6 +280,16 @@ impl Trainer {
         train: TrainConfig,
         device: &Device,
     ) -> Result<Trainer, Error> {
+        config
+            .validate()
+            .map_err(|problem| Error::Mismatch(format!("the model options: {problem}")))?;
+        if !(train.learning_rate > 0.0 && train.learning_rate.is_finite()) || train.batch_size == 0
+        {
+            return Err(Error::Mismatch(format!(
+                "learning rate {} (positive and finite) and batch size {} (at least 1)",
+                train.learning_rate, train.batch_size
+            )));
+        }
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
         let encoder = Encoder::new(&config.model, vb)?;

@@ -31,8 +31,7 @@ pub fn read_gltf_animation(
     let (character, _) = rig_proxy::load_character(path, &Default::default())
         .map_err(|e| err(path, e.to_string()))?;
     let bytes = std::fs::read(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
-    let document = gltf::Gltf::from_slice(&bytes)
-        .map_err(|e| err(path, format!("not a valid glTF file: {e}")))?;
+    let document = rig_proxy::read_document(path, &bytes).map_err(|e| err(path, e.to_string()))?;
     let blob = document.blob.clone().unwrap_or_default();
     let buffer_data = |buffer: gltf::Buffer<'_>| -> Option<&[u8]> {
         match buffer.source() {
@@ -96,6 +95,42 @@ pub fn read_gltf_animation(
             }
             _ => continue,
         };
+        // Keys: finite, increasing times, one value each, finite values, no zero rotation.
+        let channel_name = format!("animation {chosen}, the {kind} channel of node {node}");
+        if input.is_empty() || values.len() < input.len() {
+            return Err(err(
+                path,
+                format!(
+                    "{channel_name} has {} key times and {} values",
+                    input.len(),
+                    values.len()
+                ),
+            ));
+        }
+        if input
+            .iter()
+            .any(|t| !t.is_finite() || t.abs() as f64 > contract::limits::MAX_DURATION_S)
+            || input.windows(2).any(|w| w[1] < w[0])
+        {
+            return Err(err(
+                path,
+                format!(
+                    "{channel_name} has key times that are not finite, increasing and within {} s",
+                    contract::limits::MAX_DURATION_S
+                ),
+            ));
+        }
+        if values.iter().flatten().any(|v| !v.is_finite())
+            || (kind == "rotation"
+                && values
+                    .iter()
+                    .any(|q| Quat::from_array(*q).length_squared() < 1e-12))
+        {
+            return Err(err(
+                path,
+                format!("{channel_name} has a value that is not finite (or a zero rotation)"),
+            ));
+        }
         if times.is_empty() {
             times = input.clone();
         }

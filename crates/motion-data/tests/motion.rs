@@ -193,8 +193,9 @@ fn malformed_bvh_files_name_the_file_and_line() {
     check(
         "truncated.bvh",
         &format!("{TINY}0 90 0 0 0 0 1 2 3\n"),
-        19,
-        "truncated",
+        // The frame count's line: it announces more frames than the file holds.
+        17,
+        "announces 2 frames but only 1 lines follow (the file is truncated)",
     );
     check(
         "channels.bvh",

@@ -21,12 +21,13 @@
 //! `no_vertices = true`, never an invented value.
 #![deny(missing_docs)]
 
+mod check;
 mod load;
 mod proxy;
 
 use std::path::PathBuf;
 
-pub use load::{load_character, LoadConfig, LoadReport};
+pub use load::{load_character, read_document, LoadConfig, LoadReport};
 pub use proxy::{
     bone_segments, distance_to_segment, fit_proxies, primary_children, Morphology, Proxy,
 };

@@ -34,12 +34,53 @@ fn err(path: &Path, problem: impl Into<String>) -> Error {
     }
 }
 
+/// Parses a glTF or GLB file's bytes after checking what the gltf crate assumes (see
+/// `check.rs`): indices in range, accessors inside their views and buffers, a node tree without
+/// cycles. Errors name the file and the first problems found.
+pub fn read_document(path: &Path, bytes: &[u8]) -> Result<gltf::Gltf, Error> {
+    let binary = bytes.starts_with(b"glTF");
+    let is_glb_name = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("glb"));
+    if is_glb_name && !binary {
+        return Err(err(
+            path,
+            "not a binary glTF file (it does not start with the 'glTF' magic)",
+        ));
+    }
+    let (json_bytes, blob_len) = if binary {
+        let glb = gltf::Glb::from_slice(bytes)
+            .map_err(|e| err(path, format!("not a valid binary glTF file: {e}")))?;
+        (glb.json.into_owned(), glb.bin.map(|b| b.len() as u64))
+    } else {
+        (bytes.to_vec(), None)
+    };
+    let json: serde_json::Value = serde_json::from_slice(&json_bytes)
+        .map_err(|e| err(path, format!("its glTF JSON does not parse: {e}")))?;
+    let problems = crate::check::problems(&json, blob_len);
+    if !problems.is_empty() {
+        let shown: Vec<&str> = problems.iter().take(5).map(String::as_str).collect();
+        return Err(err(
+            path,
+            format!(
+                "not a sound glTF file: {}{}",
+                shown.join("; "),
+                if problems.len() > 5 {
+                    format!(" (and {} more)", problems.len() - 5)
+                } else {
+                    String::new()
+                }
+            ),
+        ));
+    }
+    gltf::Gltf::from_slice(bytes).map_err(|e| err(path, format!("not a valid glTF file: {e}")))
+}
+
 /// Loads a skinned character from a glTF file: skeleton (from the skin's joints and inverse bind
 /// matrices), bind-pose mesh and skin weights of every mesh bound to that skin.
 pub fn load_character(path: &Path, config: &LoadConfig) -> Result<(Character, LoadReport), Error> {
     let bytes = std::fs::read(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
-    let document = gltf::Gltf::from_slice(&bytes)
-        .map_err(|e| err(path, format!("not a valid glTF file: {e}")))?;
+    let document = read_document(path, &bytes)?;
     let mut buffers = Vec::new();
     for buffer in document.buffers() {
         let data = match buffer.source() {
@@ -51,7 +92,11 @@ pub fn load_character(path: &Path, config: &LoadConfig) -> Result<(Character, Lo
                 return Err(err(path, "embedded data: URIs are not supported; export as .glb or with a separate .bin file"))
             }
             gltf::buffer::Source::Uri(uri) => {
-                let bin_path = path.parent().unwrap_or(Path::new(".")).join(uri);
+                let bin_path = crate::check::buffer_file(path, uri).map_err(|p| err(path, p))?;
+                let size = std::fs::metadata(&bin_path).map(|m| m.len()).unwrap_or(0);
+                if size > contract::limits::MAX_BUFFER_BYTES {
+                    return Err(err(path, format!("its buffer {} has {size} bytes, more than the {} MiB a character may have", bin_path.display(), contract::limits::MAX_BUFFER_BYTES >> 20)));
+                }
                 std::fs::read(&bin_path).map_err(|e| err(path, format!("cannot read its buffer {}: {e}", bin_path.display())))?
             }
         };
@@ -109,6 +154,16 @@ pub fn load_character(path: &Path, config: &LoadConfig) -> Result<(Character, Lo
 
     // Joint hierarchy: each joint's parent is its nearest ancestor node that is also a joint.
     let joint_nodes: Vec<usize> = skin.joints().map(|node| node.index()).collect();
+    if joint_nodes.len() > contract::limits::MAX_JOINTS {
+        return Err(err(
+            path,
+            format!(
+                "the skin has {} joints, more than {}",
+                joint_nodes.len(),
+                contract::limits::MAX_JOINTS
+            ),
+        ));
+    }
     let mut node_parent: BTreeMap<usize, usize> = BTreeMap::new();
     for node in document.nodes() {
         for child in node.children() {
@@ -133,6 +188,9 @@ pub fn load_character(path: &Path, config: &LoadConfig) -> Result<(Character, Lo
             None
         })
         .collect();
+    if joint_nodes.is_empty() {
+        return Err(err(path, "the skin lists no joints"));
+    }
     let roots: Vec<usize> = (0..joint_nodes.len())
         .filter(|&i| parent_of[i].is_none())
         .collect();
@@ -167,16 +225,42 @@ pub fn load_character(path: &Path, config: &LoadConfig) -> Result<(Character, Lo
         })
         .collect();
 
+    // A joint named twice would be found by name as the wrong one.
+    let mut seen = std::collections::BTreeSet::new();
+    if let Some(name) = names.iter().find(|n| !seen.insert(n.as_str())) {
+        return Err(err(
+            path,
+            format!("two joints of the skin are named '{name}'"),
+        ));
+    }
     // Order joints parents-first (depth-first from the root, children in skin order).
+    let mut children_of: Vec<Vec<usize>> = vec![Vec::new(); joint_nodes.len()];
+    for (c, p) in parent_of.iter().enumerate() {
+        if let Some(p) = p {
+            children_of[*p].push(c);
+        }
+    }
     let mut order = Vec::with_capacity(joint_nodes.len());
     let mut stack = vec![roots[0]];
     while let Some(skin_idx) = stack.pop() {
         order.push(skin_idx);
-        let mut children: Vec<usize> = (0..joint_nodes.len())
-            .filter(|&c| parent_of[c] == Some(skin_idx))
+        stack.extend(children_of[skin_idx].iter().rev());
+    }
+    if order.len() != joint_nodes.len() {
+        let lost: Vec<&str> = (0..joint_nodes.len())
+            .filter(|i| !order.contains(i))
+            .map(|i| names[i].as_str())
+            .take(5)
             .collect();
-        children.reverse();
-        stack.extend(children);
+        return Err(err(
+            path,
+            format!(
+                "{} of the skin's {} joints are not below its root ({}...)",
+                joint_nodes.len() - order.len(),
+                joint_nodes.len(),
+                lost.join(", ")
+            ),
+        ));
     }
     let mut new_of_skin = vec![0usize; joint_nodes.len()];
     for (new, &skin_idx) in order.iter().enumerate() {

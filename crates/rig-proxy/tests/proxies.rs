@@ -223,7 +223,16 @@ fn garbage_file_is_an_error_naming_it() {
         .unwrap_err()
         .to_string();
     assert!(
-        err.contains("garbage.glb") && err.contains("not a valid glTF"),
+        err.contains("garbage.glb") && err.contains("not a binary glTF file"),
+        "{err}"
+    );
+    let json = dir.path().join("garbage.gltf");
+    std::fs::write(&json, b"this is not json").unwrap();
+    let err = load_character(&json, &LoadConfig::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("garbage.gltf") && err.contains("JSON does not parse"),
         "{err}"
     );
 }

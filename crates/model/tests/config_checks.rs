@@ -1,0 +1,67 @@
+//! A damaged or hand-edited checkpoint config is refused where it is read, naming the file and
+//! the field, instead of a panic or garbage later; absurd sizes are refused before allocating.
+
+use std::path::Path;
+
+fn shipped() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/time-bone-radius")
+}
+
+/// A copy of the shipped checkpoint with its config.json edited by `edit`.
+fn edited(edit: impl Fn(&mut serde_json::Value)) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    for file in [model::WEIGHTS_FILE, model::CONFIG_FILE] {
+        std::fs::copy(shipped().join(file), dir.path().join(file)).unwrap();
+    }
+    let path = dir.path().join(model::CONFIG_FILE);
+    let mut config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    edit(&mut config);
+    std::fs::write(&path, serde_json::to_string(&config).unwrap()).unwrap();
+    dir
+}
+
+fn refused(dir: &Path, expected: &str) {
+    match model::Model::load(dir, &candle_core::Device::Cpu) {
+        Ok(_) => panic!("loaded"),
+        Err(err) => {
+            let message = err.to_string();
+            assert!(
+                message.contains("config.json") && message.contains(expected),
+                "{message}"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_shipped_config_is_sound() {
+    let dir = edited(|_| {});
+    assert!(model::Model::load(dir.path(), &candle_core::Device::Cpu).is_ok());
+}
+
+#[test]
+fn short_lists_and_bad_statistics_are_named() {
+    let dir = edited(|c| c["morphology_range"]["lengths_min_m"] = serde_json::json!([]));
+    refused(dir.path(), "morphology_range.lengths_min_m has 0 values");
+    let dir = edited(|c| {
+        let std = c["normalisation"]["frame_std"].as_array_mut().unwrap();
+        std[0] = serde_json::json!(0.0);
+    });
+    refused(dir.path(), "standard deviation is not positive");
+    let dir = edited(|c| {
+        c["normalisation"]["frame_mean"]
+            .as_array_mut()
+            .unwrap()
+            .pop();
+    });
+    refused(dir.path(), "normalisation.frame_mean has");
+}
+
+#[test]
+fn absurd_sizes_are_refused_before_allocating() {
+    let dir = edited(|c| c["model"]["d_model"] = serde_json::json!(1_000_000_000u64));
+    refused(dir.path(), "d_model 1000000000");
+    let dir = edited(|c| c["model"]["n_heads"] = serde_json::json!(7));
+    refused(dir.path(), "n_heads 7");
+}

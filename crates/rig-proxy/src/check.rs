@@ -1,0 +1,293 @@
+//! Checks of a glTF document's JSON before the gltf crate reads it: every index in range, every
+//! accessor inside its buffer view and every view inside its buffer (with a stride no smaller than
+//! the element), a node tree without cycles or shared children, buffer URIs that stay beside the
+//! file. The gltf crate assumes much of this and can panic or loop when it does not hold.
+
+use std::path::{Component, Path, PathBuf};
+
+use serde_json::Value;
+
+/// Components of an accessor type.
+fn components(kind: &str) -> Option<u64> {
+    Some(match kind {
+        "SCALAR" => 1,
+        "VEC2" => 2,
+        "VEC3" => 3,
+        "VEC4" => 4,
+        "MAT2" => 4,
+        "MAT3" => 9,
+        "MAT4" => 16,
+        _ => return None,
+    })
+}
+
+/// Bytes of a component type.
+fn component_bytes(code: u64) -> Option<u64> {
+    Some(match code {
+        5120 | 5121 => 1,
+        5122 | 5123 => 2,
+        5125 | 5126 => 4,
+        _ => return None,
+    })
+}
+
+fn array<'a>(json: &'a Value, key: &str) -> &'a [Value] {
+    json.get(key)
+        .and_then(Value::as_array)
+        .map(Vec::as_slice)
+        .unwrap_or(&[])
+}
+
+fn uint(value: &Value, key: &str) -> Option<u64> {
+    value.get(key).and_then(Value::as_u64)
+}
+
+/// The problems of a document, worded for the user (empty when it is sound). `blob_len` is the
+/// binary chunk's length of a `.glb`.
+pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
+    let mut out = Vec::new();
+    let (buffers, views, accessors, nodes) = (
+        array(json, "buffers"),
+        array(json, "bufferViews"),
+        array(json, "accessors"),
+        array(json, "nodes"),
+    );
+    let index = |value: Option<&Value>, len: usize, what: &str, out: &mut Vec<String>| {
+        if let Some(v) = value {
+            match v.as_u64() {
+                Some(i) if (i as usize) < len => {}
+                _ => out.push(format!("{what} refers to {v}, but there are {len}")),
+            }
+        }
+    };
+    for (b, buffer) in buffers.iter().enumerate() {
+        if buffer.get("uri").is_none() {
+            if let (Some(length), Some(blob)) = (uint(buffer, "byteLength"), blob_len) {
+                if length > blob {
+                    out.push(format!(
+                        "buffer {b} declares {length} bytes, the binary chunk has {blob}"
+                    ));
+                }
+            }
+        }
+    }
+    for (v, view) in views.iter().enumerate() {
+        index(
+            view.get("buffer"),
+            buffers.len(),
+            &format!("bufferView {v}"),
+            &mut out,
+        );
+        let buffer_len = uint(view, "buffer")
+            .and_then(|b| buffers.get(b as usize))
+            .and_then(|b| uint(b, "byteLength"));
+        let (offset, length) = (
+            uint(view, "byteOffset").unwrap_or(0),
+            uint(view, "byteLength"),
+        );
+        match (length, buffer_len) {
+            (Some(length), Some(buffer_len)) if offset.saturating_add(length) > buffer_len => out
+                .push(format!(
+                    "bufferView {v} (bytes {offset}..{}) lies outside its buffer of {buffer_len} bytes",
+                    offset.saturating_add(length)
+                )),
+            (None, _) => out.push(format!("bufferView {v} has no byteLength")),
+            _ => {}
+        }
+    }
+    for (a, accessor) in accessors.iter().enumerate() {
+        let elem = accessor
+            .get("type")
+            .and_then(Value::as_str)
+            .and_then(components)
+            .zip(uint(accessor, "componentType").and_then(component_bytes))
+            .map(|(n, b)| n * b);
+        let Some(elem) = elem else {
+            out.push(format!("accessor {a} has an unknown type or componentType"));
+            continue;
+        };
+        let count = uint(accessor, "count").unwrap_or(0);
+        if count > u32::MAX as u64 {
+            out.push(format!("accessor {a} has a count of {count}"));
+            continue;
+        }
+        let Some(view_idx) = accessor.get("bufferView") else {
+            continue; // all zeros (or sparse): nothing to read out of range
+        };
+        index(
+            Some(view_idx),
+            views.len(),
+            &format!("accessor {a}"),
+            &mut out,
+        );
+        let Some(view) = view_idx.as_u64().and_then(|v| views.get(v as usize)) else {
+            continue;
+        };
+        let stride = uint(view, "byteStride").unwrap_or(elem);
+        if stride < elem {
+            out.push(format!(
+                "accessor {a} has elements of {elem} bytes but its bufferView's byteStride is {stride}"
+            ));
+            continue;
+        }
+        if count > 0 {
+            let need = uint(accessor, "byteOffset")
+                .unwrap_or(0)
+                .saturating_add(stride.saturating_mul(count - 1))
+                .saturating_add(elem);
+            if let Some(length) = uint(view, "byteLength") {
+                if need > length {
+                    out.push(format!(
+                        "accessor {a} needs {need} bytes of its bufferView, which has {length}"
+                    ));
+                }
+            }
+        }
+    }
+    for (m, mesh) in array(json, "meshes").iter().enumerate() {
+        for (p, primitive) in array(mesh, "primitives").iter().enumerate() {
+            let what = format!("mesh {m} primitive {p}");
+            if let Some(attributes) = primitive.get("attributes").and_then(Value::as_object) {
+                for (name, value) in attributes {
+                    index(
+                        Some(value),
+                        accessors.len(),
+                        &format!("{what} attribute {name}"),
+                        &mut out,
+                    );
+                }
+            }
+            index(
+                primitive.get("indices"),
+                accessors.len(),
+                &format!("{what} indices"),
+                &mut out,
+            );
+            for (t, target) in array(primitive, "targets").iter().enumerate() {
+                if let Some(target) = target.as_object() {
+                    for (name, value) in target {
+                        index(
+                            Some(value),
+                            accessors.len(),
+                            &format!("{what} target {t} {name}"),
+                            &mut out,
+                        );
+                    }
+                }
+            }
+        }
+    }
+    for (s, skin) in array(json, "skins").iter().enumerate() {
+        index(
+            skin.get("inverseBindMatrices"),
+            accessors.len(),
+            &format!("skin {s} inverseBindMatrices"),
+            &mut out,
+        );
+        for joint in array(skin, "joints") {
+            index(
+                Some(joint),
+                nodes.len(),
+                &format!("skin {s} joint"),
+                &mut out,
+            );
+        }
+    }
+    for (n, animation) in array(json, "animations").iter().enumerate() {
+        for (k, sampler) in array(animation, "samplers").iter().enumerate() {
+            index(
+                sampler.get("input"),
+                accessors.len(),
+                &format!("animation {n} sampler {k} input"),
+                &mut out,
+            );
+            index(
+                sampler.get("output"),
+                accessors.len(),
+                &format!("animation {n} sampler {k} output"),
+                &mut out,
+            );
+        }
+    }
+    // The node tree: children in range, one parent each, no cycles.
+    let mut parent: Vec<Option<usize>> = vec![None; nodes.len()];
+    for (n, node) in nodes.iter().enumerate() {
+        index(
+            node.get("mesh"),
+            array(json, "meshes").len(),
+            &format!("node {n} mesh"),
+            &mut out,
+        );
+        index(
+            node.get("skin"),
+            array(json, "skins").len(),
+            &format!("node {n} skin"),
+            &mut out,
+        );
+        for child in array(node, "children") {
+            match child.as_u64().map(|c| c as usize) {
+                Some(c) if c < nodes.len() => {
+                    if let Some(other) = parent[c] {
+                        out.push(format!(
+                            "node {c} is a child of both node {other} and node {n}"
+                        ));
+                    } else {
+                        parent[c] = Some(n);
+                    }
+                }
+                _ => out.push(format!(
+                    "node {n} has a child {child}, but there are {} nodes",
+                    nodes.len()
+                )),
+            }
+        }
+    }
+    // Walking up from every node reaches a root in at most `nodes.len()` steps unless there is a
+    // cycle; each node is visited once overall (the state of a finished walk is remembered).
+    let mut state = vec![0u8; nodes.len()]; // 0 unseen, 1 on the current walk, 2 reaches a root
+    for start in 0..nodes.len() {
+        let mut walk = Vec::new();
+        let mut current = Some(start);
+        while let Some(n) = current {
+            match state[n] {
+                2 => break,
+                1 => {
+                    out.push(format!("the node hierarchy has a cycle through node {n}"));
+                    break;
+                }
+                _ => {
+                    state[n] = 1;
+                    walk.push(n);
+                    current = parent[n];
+                }
+            }
+        }
+        for n in walk {
+            state[n] = 2;
+        }
+        if out.iter().any(|p| p.contains("cycle")) {
+            break;
+        }
+    }
+    out
+}
+
+/// The file a buffer URI names, when it stays beside the glTF file: a relative path of plain
+/// components (no `..`, no absolute path, no scheme), to a regular file.
+pub(crate) fn buffer_file(gltf_path: &Path, uri: &str) -> Result<PathBuf, String> {
+    let relative = Path::new(uri);
+    let plain = relative
+        .components()
+        .all(|c| matches!(c, Component::Normal(_)));
+    if uri.contains(':') || !plain {
+        return Err(format!(
+            "buffer URI '{uri}' does not name a file beside the glTF file (only relative paths without '..')"
+        ));
+    }
+    let file = gltf_path.parent().unwrap_or(Path::new(".")).join(relative);
+    match std::fs::metadata(&file) {
+        Ok(meta) if meta.is_file() => Ok(file),
+        Ok(_) => Err(format!("buffer URI '{uri}' is not a regular file")),
+        Err(e) => Err(format!("cannot read its buffer {}: {e}", file.display())),
+    }
+}

@@ -1,0 +1,208 @@
+//! Damaged glTF characters: each is refused with the file and the problem, without a panic or an
+//! endless loop. They are the real `slim.glb` fixture with one thing changed in its JSON.
+
+use std::path::{Path, PathBuf};
+
+use serde_json::{json, Value};
+
+fn fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/characters/slim.glb")
+}
+
+/// The fixture's JSON and binary chunk.
+fn parts() -> (Value, Vec<u8>) {
+    let bytes = std::fs::read(fixture()).unwrap();
+    let glb = gltf::Glb::from_slice(&bytes).unwrap();
+    (
+        serde_json::from_slice(&glb.json).unwrap(),
+        glb.bin.unwrap().into_owned(),
+    )
+}
+
+/// A GLB of this JSON and binary chunk.
+fn glb(json: &Value, bin: &[u8]) -> Vec<u8> {
+    let mut text = serde_json::to_vec(json).unwrap();
+    while !text.len().is_multiple_of(4) {
+        text.push(b' ');
+    }
+    let mut bin = bin.to_vec();
+    while !bin.len().is_multiple_of(4) {
+        bin.push(0);
+    }
+    let total = 12 + 8 + text.len() + 8 + bin.len();
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(total as u32).to_le_bytes());
+    out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+    out.extend_from_slice(&0x4E4F_534Au32.to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+    out.extend_from_slice(&0x004E_4942u32.to_le_bytes());
+    out.extend_from_slice(&bin);
+    out
+}
+
+fn refused_with(edit: impl Fn(&mut Value), expected: &str) {
+    let (mut json, bin) = parts();
+    edit(&mut json);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("damaged.glb");
+    std::fs::write(&path, glb(&json, &bin)).unwrap();
+    match rig_proxy::load_character(&path, &Default::default()) {
+        Ok(_) => panic!("loaded a file where {expected}"),
+        Err(err) => {
+            let message = err.to_string();
+            assert!(
+                message.contains("damaged.glb") && message.contains(expected),
+                "'{expected}' not in: {message}"
+            );
+        }
+    }
+}
+
+fn position_accessor(json: &Value) -> usize {
+    json["meshes"][0]["primitives"][0]["attributes"]["POSITION"]
+        .as_u64()
+        .unwrap() as usize
+}
+
+#[test]
+fn the_unchanged_fixture_loads_through_the_same_path() {
+    let (json, bin) = parts();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("same.glb");
+    std::fs::write(&path, glb(&json, &bin)).unwrap();
+    let (character, _) = rig_proxy::load_character(&path, &Default::default()).unwrap();
+    assert_eq!(character.skeleton.len(), 22);
+}
+
+#[test]
+fn an_attribute_pointing_past_the_accessors_is_named() {
+    refused_with(
+        |j| j["meshes"][0]["primitives"][0]["attributes"]["POSITION"] = json!(99),
+        "attribute POSITION refers to 99",
+    );
+}
+
+#[test]
+fn a_stride_smaller_than_the_element_is_named() {
+    refused_with(
+        |j| {
+            let view = j["accessors"][position_accessor(j)]["bufferView"]
+                .as_u64()
+                .unwrap() as usize;
+            j["bufferViews"][view]["byteStride"] = json!(4);
+        },
+        "byteStride is 4",
+    );
+}
+
+#[test]
+fn an_accessor_past_its_view_is_named() {
+    refused_with(
+        |j| {
+            let a = position_accessor(j);
+            let count = j["accessors"][a]["count"].as_u64().unwrap();
+            j["accessors"][a]["count"] = json!(count * 2);
+        },
+        "bytes of its bufferView",
+    );
+}
+
+#[test]
+fn a_cycle_in_the_node_tree_is_named_not_followed() {
+    refused_with(
+        |j| {
+            // A root node that has children becomes a child of its own first child.
+            let nodes = j["nodes"].as_array().unwrap().clone();
+            let is_child = |n: usize| {
+                nodes.iter().any(|node| {
+                    node["children"]
+                        .as_array()
+                        .is_some_and(|c| c.iter().any(|x| x.as_u64() == Some(n as u64)))
+                })
+            };
+            let (parent, child) = nodes
+                .iter()
+                .enumerate()
+                .filter(|(n, _)| !is_child(*n))
+                .find_map(|(n, node)| {
+                    node["children"]
+                        .as_array()
+                        .and_then(|c| c.first())
+                        .map(|c| (n, c.as_u64().unwrap() as usize))
+                })
+                .unwrap();
+            let children = j["nodes"][child]["children"]
+                .as_array()
+                .cloned()
+                .unwrap_or_default();
+            let mut children = children;
+            children.push(json!(parent));
+            j["nodes"][child]["children"] = Value::Array(children);
+        },
+        "the node hierarchy has a cycle",
+    );
+}
+
+#[test]
+fn two_joints_of_one_name_are_named() {
+    refused_with(
+        |j| {
+            let joints = j["skins"][0]["joints"].as_array().unwrap().clone();
+            let first = j["nodes"][joints[1].as_u64().unwrap() as usize]["name"].clone();
+            j["nodes"][joints[2].as_u64().unwrap() as usize]["name"] = first;
+        },
+        "are named",
+    );
+}
+
+#[test]
+fn a_skin_without_joints_is_named() {
+    refused_with(
+        |j| {
+            j["skins"][0]["joints"] = json!([]);
+            j["skins"][0]
+                .as_object_mut()
+                .unwrap()
+                .remove("inverseBindMatrices");
+        },
+        "no joints",
+    );
+}
+
+#[test]
+fn a_buffer_outside_the_folder_is_refused_and_a_glb_without_magic_is_named() {
+    let (mut json, bin) = parts();
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("body.bin"), &bin).unwrap();
+    json["buffers"][0]["uri"] = json!("body.bin");
+    // A .gltf beside its .bin loads ...
+    let gltf_path = dir.path().join("body.gltf");
+    std::fs::write(&gltf_path, serde_json::to_vec(&json).unwrap()).unwrap();
+    assert!(rig_proxy::load_character(&gltf_path, &Default::default()).is_ok());
+    // ... one that reaches for a device or a parent folder does not.
+    for uri in ["/dev/zero", "../body.bin", "file:///etc/passwd"] {
+        json["buffers"][0]["uri"] = json!(uri);
+        std::fs::write(&gltf_path, serde_json::to_vec(&json).unwrap()).unwrap();
+        let message = rig_proxy::load_character(&gltf_path, &Default::default())
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            message.contains("does not name a file beside"),
+            "{uri}: {message}"
+        );
+    }
+    let fake = dir.path().join("fake.glb");
+    std::fs::write(&fake, b"{\"asset\":{\"version\":\"2.0\"}}").unwrap();
+    let message = rig_proxy::load_character(&fake, &Default::default())
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        message.contains("fake.glb") && message.contains("magic"),
+        "{message}"
+    );
+}
