@@ -42,6 +42,57 @@ fn uint(value: &Value, key: &str) -> Option<u64> {
     value.get(key).and_then(Value::as_u64)
 }
 
+/// The accessor types and component types a use allows (what the gltf crate's readers assume).
+fn allowed(use_: &str) -> Option<(&'static [&'static str], &'static [u64])> {
+    const FLOAT: u64 = 5126;
+    const UBYTE: u64 = 5121;
+    const USHORT: u64 = 5123;
+    const UINT: u64 = 5125;
+    const BYTE: u64 = 5120;
+    const SHORT: u64 = 5122;
+    let prefix = use_.split('_').next().unwrap_or(use_);
+    Some(match (use_, prefix) {
+        ("POSITION" | "NORMAL", _) => (&["VEC3"], &[FLOAT]),
+        ("TANGENT", _) => (&["VEC4"], &[FLOAT]),
+        (_, "JOINTS") => (&["VEC4"], &[UBYTE, USHORT]),
+        (_, "WEIGHTS") => (&["VEC4"], &[FLOAT, UBYTE, USHORT]),
+        (_, "TEXCOORD") => (&["VEC2"], &[FLOAT, UBYTE, USHORT]),
+        (_, "COLOR") => (&["VEC3", "VEC4"], &[FLOAT, UBYTE, USHORT]),
+        ("indices", _) => (&["SCALAR"], &[UBYTE, USHORT, UINT]),
+        ("inverseBindMatrices", _) => (&["MAT4"], &[FLOAT]),
+        ("input", _) => (&["SCALAR"], &[FLOAT]),
+        ("rotation", _) => (&["VEC4"], &[FLOAT, BYTE, UBYTE, SHORT, USHORT]),
+        ("translation" | "scale", _) => (&["VEC3"], &[FLOAT]),
+        ("weights", _) => (&["SCALAR"], &[FLOAT, BYTE, UBYTE, SHORT, USHORT]),
+        _ => return None,
+    })
+}
+
+/// Whether accessor `index` suits `use_` (out-of-range indices are reported elsewhere).
+fn check_use(
+    accessors: &[Value],
+    index: Option<&Value>,
+    use_: &str,
+    what: &str,
+    out: &mut Vec<String>,
+) {
+    let (Some(accessor), Some((types, components))) = (
+        index
+            .and_then(Value::as_u64)
+            .and_then(|i| accessors.get(i as usize)),
+        allowed(use_),
+    ) else {
+        return;
+    };
+    let kind = accessor.get("type").and_then(Value::as_str).unwrap_or("");
+    let component = uint(accessor, "componentType").unwrap_or(0);
+    if !types.contains(&kind) || !components.contains(&component) {
+        out.push(format!(
+            "{what} uses an accessor of type {kind} / componentType {component}, which {use_} cannot be"
+        ));
+    }
+}
+
 /// The problems of a document, worded for the user (empty when it is sound). `blob_len` is the
 /// binary chunk's length of a `.glb`.
 pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
@@ -72,6 +123,11 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
         }
     }
     for (v, view) in views.iter().enumerate() {
+        if let Some(target) = view.get("target") {
+            if !target.as_u64().is_some_and(|t| t == 34962 || t == 34963) {
+                out.push(format!("bufferView {v} has the unknown target {target}"));
+            }
+        }
         index(
             view.get("buffer"),
             buffers.len(),
@@ -147,6 +203,11 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
     for (m, mesh) in array(json, "meshes").iter().enumerate() {
         for (p, primitive) in array(mesh, "primitives").iter().enumerate() {
             let what = format!("mesh {m} primitive {p}");
+            if let Some(mode) = primitive.get("mode") {
+                if mode.as_u64().is_none_or(|m| m > 6) {
+                    out.push(format!("{what} has the unknown mode {mode}"));
+                }
+            }
             if let Some(attributes) = primitive.get("attributes").and_then(Value::as_object) {
                 for (name, value) in attributes {
                     index(
@@ -155,12 +216,22 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
                         &format!("{what} attribute {name}"),
                         &mut out,
                     );
+                    let label = format!("{what} attribute {name}");
+                    check_use(accessors, Some(value), name, &label, &mut out);
                 }
             }
             index(
                 primitive.get("indices"),
                 accessors.len(),
                 &format!("{what} indices"),
+                &mut out,
+            );
+            let label = format!("{what} indices");
+            check_use(
+                accessors,
+                primitive.get("indices"),
+                "indices",
+                &label,
                 &mut out,
             );
             for (t, target) in array(primitive, "targets").iter().enumerate() {
@@ -184,6 +255,9 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
             &format!("skin {s} inverseBindMatrices"),
             &mut out,
         );
+        let ibm = skin.get("inverseBindMatrices");
+        let label = format!("skin {s}");
+        check_use(accessors, ibm, "inverseBindMatrices", &label, &mut out);
         for joint in array(skin, "joints") {
             index(
                 Some(joint),
@@ -194,7 +268,59 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
         }
     }
     for (n, animation) in array(json, "animations").iter().enumerate() {
+        let samplers = array(animation, "samplers").len();
+        for (k, channel) in array(animation, "channels").iter().enumerate() {
+            let what = format!("animation {n} channel {k}");
+            index(
+                channel.get("sampler"),
+                samplers,
+                &format!("{what} sampler"),
+                &mut out,
+            );
+            match channel.get("target").and_then(|t| t.get("node")) {
+                Some(node) => index(
+                    Some(node),
+                    nodes.len(),
+                    &format!("{what} target node"),
+                    &mut out,
+                ),
+                None => out.push(format!("{what} has no target node")),
+            }
+            let path = channel
+                .get("target")
+                .and_then(|t| t.get("path"))
+                .and_then(Value::as_str)
+                .unwrap_or("");
+            if !["translation", "rotation", "scale", "weights"].contains(&path) {
+                out.push(format!("{what} targets the unknown path '{path}'"));
+            }
+            let sampler = channel
+                .get("sampler")
+                .and_then(Value::as_u64)
+                .and_then(|i| array(animation, "samplers").get(i as usize));
+            if let Some(sampler) = sampler {
+                let (input, output) = (sampler.get("input"), sampler.get("output"));
+                check_use(
+                    accessors,
+                    input,
+                    "input",
+                    &format!("{what} input"),
+                    &mut out,
+                );
+                check_use(accessors, output, path, &format!("{what} output"), &mut out);
+            }
+        }
         for (k, sampler) in array(animation, "samplers").iter().enumerate() {
+            if let Some(interpolation) = sampler.get("interpolation") {
+                let known = interpolation
+                    .as_str()
+                    .is_some_and(|i| ["LINEAR", "STEP", "CUBICSPLINE"].contains(&i));
+                if !known {
+                    out.push(format!(
+                        "animation {n} sampler {k} has the unknown interpolation {interpolation}"
+                    ));
+                }
+            }
             index(
                 sampler.get("input"),
                 accessors.len(),

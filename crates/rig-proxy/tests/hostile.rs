@@ -206,3 +206,19 @@ fn a_buffer_outside_the_folder_is_refused_and_a_glb_without_magic_is_named() {
         "{message}"
     );
 }
+
+#[test]
+fn an_accessor_of_the_wrong_kind_for_its_use_is_named() {
+    // The indices read from the positions' accessor (VEC3 floats): the gltf crate would panic.
+    refused_with(
+        |j| {
+            let positions = position_accessor(j);
+            j["meshes"][0]["primitives"][0]["indices"] = json!(positions);
+        },
+        "which indices cannot be",
+    );
+    refused_with(
+        |j| j["meshes"][0]["primitives"][0]["mode"] = json!(9),
+        "unknown mode 9",
+    );
+}
