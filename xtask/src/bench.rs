@@ -7,7 +7,7 @@ use anyhow::Result;
 use candle_core::Device;
 use model::{BatchTensors, CheckpointConfig, Config, Model, TrainConfig, Trainer};
 use serde::Serialize;
-use tokens::{Normalisation, Sample, TokenConfig, TokenDesign, WINDOW};
+use tokens::{Normalisation, Sample, TokenConfig, TokenDesign};
 
 /// Options of `cargo xtask bench`.
 #[derive(clap::Args)]
@@ -45,43 +45,18 @@ pub struct BenchRow {
     pub train_step_ms: f64,
 }
 
-/// Synthetic owned windows for timing.
-pub struct Synthetic {
-    euler: Vec<Vec<f32>>,
-    root: Vec<f32>,
-    lengths: Vec<f32>,
-    radii: Vec<f32>,
-}
+/// Synthetic owned windows for timing (`tokens::synthetic`, values irrelevant).
+pub struct Synthetic(Vec<tokens::synthetic::OwnedWindow>);
 
 impl Synthetic {
     /// `n` windows of `n_joints` joints.
     pub fn new(n: usize, n_joints: usize) -> Synthetic {
-        let mut rng = model::Rng::new(1);
-        Synthetic {
-            euler: (0..n)
-                .map(|_| {
-                    (0..WINDOW * n_joints * 3)
-                        .map(|_| rng.uniform(-1.0, 1.0))
-                        .collect()
-                })
-                .collect(),
-            root: (0..WINDOW * 3).map(|i| i as f32 * 0.01).collect(),
-            lengths: (0..n_joints).map(|j| 0.1 + 0.01 * j as f32).collect(),
-            radii: (0..n_joints).map(|j| 0.04 + 0.002 * j as f32).collect(),
-        }
+        Synthetic(tokens::synthetic::random_windows(n, n_joints, 1))
     }
 
     /// The windows as samples.
     pub fn samples(&self) -> Vec<Sample<'_>> {
-        self.euler
-            .iter()
-            .map(|euler| Sample {
-                euler,
-                root: &self.root,
-                bone_lengths_m: &self.lengths,
-                radii_m: &self.radii,
-            })
-            .collect()
+        tokens::synthetic::samples(&self.0)
     }
 }
 

@@ -5,46 +5,14 @@ use super::*;
 
 const J: usize = 4;
 
-/// A tiny smooth "motion" per sample: sines whose phase and amplitude depend on the sample.
-struct Owned {
-    euler: Vec<f32>,
-    root: Vec<f32>,
-    lengths: Vec<f32>,
-    radii: Vec<f32>,
-}
+use tokens::synthetic::OwnedWindow as Owned;
 
 fn owned(n: usize) -> Vec<Owned> {
-    (0..n)
-        .map(|s| {
-            let phase = s as f32 * 0.7;
-            let amplitude = 0.3 + 0.1 * (s % 3) as f32;
-            Owned {
-                euler: (0..WINDOW * J * 3)
-                    .map(|i| {
-                        let (f, c) = (i / (J * 3), i % (J * 3));
-                        amplitude * (f as f32 * 0.15 + phase + c as f32).sin()
-                    })
-                    .collect(),
-                root: (0..WINDOW * 3)
-                    .map(|i| (i / 3) as f32 * 0.02 * (1 + i % 3) as f32)
-                    .collect(),
-                lengths: (0..J).map(|j| 0.2 + 0.01 * (j + s % 2) as f32).collect(),
-                radii: (0..J).map(|j| 0.05 + 0.01 * (j * (s % 3)) as f32).collect(),
-            }
-        })
-        .collect()
+    tokens::synthetic::smooth_windows(n, J)
 }
 
 fn samples(owned: &[Owned]) -> Vec<Sample<'_>> {
-    owned
-        .iter()
-        .map(|o| Sample {
-            euler: &o.euler,
-            root: &o.root,
-            bone_lengths_m: &o.lengths,
-            radii_m: &o.radii,
-        })
-        .collect()
+    tokens::synthetic::samples(owned)
 }
 
 fn checkpoint_config(tokens: TokenConfig, samples: &[Sample]) -> CheckpointConfig {

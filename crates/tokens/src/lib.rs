@@ -557,5 +557,7 @@ pub fn make_batch(
     })
 }
 
+pub mod synthetic;
+
 #[cfg(test)]
 mod tests;

@@ -2,40 +2,7 @@ use super::*;
 
 const J: usize = 4;
 
-struct Owned {
-    euler: Vec<f32>,
-    root: Vec<f32>,
-    lengths: Vec<f32>,
-    radii: Vec<f32>,
-}
-
-impl Owned {
-    fn new(seed: f32) -> Owned {
-        Owned {
-            euler: (0..WINDOW * J * 3)
-                .map(|i| (i as f32 * 0.37 + seed).sin())
-                .collect(),
-            root: (0..WINDOW * 3)
-                .map(|i| i as f32 * 0.01 + seed * (i % 3) as f32)
-                .collect(),
-            lengths: (0..J)
-                .map(|j| 0.1 + 0.05 * j as f32 + seed * 0.01)
-                .collect(),
-            radii: (0..J)
-                .map(|j| 0.03 + 0.01 * j as f32 + seed * 0.02)
-                .collect(),
-        }
-    }
-
-    fn sample(&self) -> Sample<'_> {
-        Sample {
-            euler: &self.euler,
-            root: &self.root,
-            bone_lengths_m: &self.lengths,
-            radii_m: &self.radii,
-        }
-    }
-}
+use crate::synthetic::OwnedWindow as Owned;
 
 fn stats(owned: &[Owned]) -> Normalisation {
     let samples: Vec<Sample> = owned.iter().map(Owned::sample).collect();
@@ -43,7 +10,11 @@ fn stats(owned: &[Owned]) -> Normalisation {
 }
 
 fn check_shape(design: TokenDesign, radius: bool, expected: (usize, usize, usize, usize)) {
-    let owned = [Owned::new(0.0), Owned::new(1.0), Owned::new(2.0)];
+    let owned = [
+        Owned::smooth(0, J),
+        Owned::smooth(1, J),
+        Owned::smooth(2, J),
+    ];
     let norm = stats(&owned);
     let config = TokenConfig { design, radius };
     let samples: Vec<Sample> = owned.iter().map(Owned::sample).collect();
@@ -74,7 +45,7 @@ fn shapes_of_every_design() {
 
 #[test]
 fn no_radius_removes_radii_rather_than_zeroing() {
-    let owned = [Owned::new(0.0), Owned::new(1.0)];
+    let owned = [Owned::smooth(0, J), Owned::smooth(1, J)];
     let norm = stats(&owned);
     let samples: Vec<Sample> = owned.iter().map(Owned::sample).collect();
     for design in TokenDesign::ALL {
@@ -113,9 +84,9 @@ fn no_radius_removes_radii_rather_than_zeroing() {
 
 #[test]
 fn masked_frame_values_never_leave_the_crate() {
-    let owned = [Owned::new(0.5)];
-    let norm = stats(&[Owned::new(0.0), Owned::new(1.0)]);
-    let mut changed = Owned::new(0.5);
+    let owned = [Owned::smooth(5, J)];
+    let norm = stats(&[Owned::smooth(0, J), Owned::smooth(1, J)]);
+    let mut changed = Owned::smooth(5, J);
     for frame in FIRST_MASKED..END_MASKED {
         for v in &mut changed.euler[frame * J * 3..(frame + 1) * J * 3] {
             *v += 3.0;
@@ -138,7 +109,7 @@ fn masked_frame_values_never_leave_the_crate() {
 
 #[test]
 fn root_is_relative_to_frame_nine_and_round_trips() {
-    let owned = Owned::new(0.3);
+    let owned = Owned::smooth(3, J);
     let values = owned.sample().frame_values();
     let d = 3 * J + 3;
     assert_eq!(
@@ -154,7 +125,11 @@ fn root_is_relative_to_frame_nine_and_round_trips() {
 
 #[test]
 fn normalisation_centres_training_data() {
-    let owned = [Owned::new(0.0), Owned::new(1.0), Owned::new(2.0)];
+    let owned = [
+        Owned::smooth(0, J),
+        Owned::smooth(1, J),
+        Owned::smooth(2, J),
+    ];
     let norm = stats(&owned);
     let samples: Vec<Sample> = owned.iter().map(Owned::sample).collect();
     let config = TokenConfig {
@@ -178,8 +153,8 @@ fn normalisation_centres_training_data() {
 
 #[test]
 fn mismatched_samples_are_errors() {
-    let norm = stats(&[Owned::new(0.0)]);
-    let mut short = Owned::new(0.0);
+    let norm = stats(&[Owned::smooth(0, J)]);
+    let mut short = Owned::smooth(0, J);
     short.lengths.pop();
     let config = TokenConfig {
         design: TokenDesign::Bone,

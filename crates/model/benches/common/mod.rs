@@ -1,48 +1,23 @@
 //! Synthetic paper-sized inputs shared by the criterion benches and `examples/profile.rs`.
 
 use model::{CheckpointConfig, Config};
-use tokens::{Normalisation, Sample, TokenConfig, WINDOW};
+use tokens::{Normalisation, Sample, TokenConfig};
 
 /// Joints per frame (the CMU body model).
 pub const J: usize = 22;
 
-/// Random windows of `J` joints (owned; [`Windows::samples`] borrows them).
-pub struct Windows {
-    euler: Vec<Vec<f32>>,
-    root: Vec<f32>,
-    lengths: Vec<f32>,
-    radii: Vec<f32>,
-}
+/// Random windows of `J` joints (`tokens::synthetic`; [`Windows::samples`] borrows them).
+pub struct Windows(Vec<tokens::synthetic::OwnedWindow>);
 
 impl Windows {
     /// `n` windows with angles uniform in [-1, 1), a drifting root and fixed bones.
     pub fn new(n: usize) -> Windows {
-        let mut rng = model::Rng::new(3);
-        Windows {
-            euler: (0..n)
-                .map(|_| {
-                    (0..WINDOW * J * 3)
-                        .map(|_| rng.uniform(-1.0, 1.0))
-                        .collect()
-                })
-                .collect(),
-            root: (0..WINDOW * 3).map(|i| i as f32 * 0.01).collect(),
-            lengths: vec![0.2; J],
-            radii: vec![0.05; J],
-        }
+        Windows(tokens::synthetic::random_windows(n, J, 3))
     }
 
     /// The windows as samples.
     pub fn samples(&self) -> Vec<Sample<'_>> {
-        self.euler
-            .iter()
-            .map(|euler| Sample {
-                euler,
-                root: &self.root,
-                bone_lengths_m: &self.lengths,
-                radii_m: &self.radii,
-            })
-            .collect()
+        tokens::synthetic::samples(&self.0)
     }
 }
 
