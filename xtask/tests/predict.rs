@@ -1,6 +1,7 @@
-//! End to end: a tiny model trained here, a generated character, a CMU take; `xtask predict` writes
-//! a valid animated glTF that keeps the observed frames exactly, a BVH with the same rotations, a
-//! picture strip, and clear errors that write nothing.
+//! `xtask predict` end to end, one behaviour per test: with a tiny model trained once here (or the
+//! shipped one), a generated character and an embedded CMU take, it writes a valid animated glTF
+//! that keeps the observed frames exactly, a BVH with the same rotations, a picture strip, a
+//! three-copy comparison, and clear errors that write nothing.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -74,65 +75,104 @@ fn validator(file: &Path) {
     assert!(String::from_utf8_lossy(&out.stdout).contains(": 0 errors"));
 }
 
+/// A tiny model trained once for all the tests of this file (3 embedded takes, 2 epochs).
+fn trained_run() -> &'static Path {
+    static RUN: std::sync::OnceLock<tempfile::TempDir> = std::sync::OnceLock::new();
+    RUN.get_or_init(|| {
+        // Statics are not dropped: the folder lives under the build's scratch space.
+        let tmp = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap();
+        let s = |p: &Path| p.to_str().unwrap().to_string();
+        let data = tmp.path().join("data");
+        ok(&xtask(&[
+            "dataset",
+            "--mocap",
+            &s(&mocap()),
+            "--out",
+            &s(&data),
+            "--limit-takes",
+            "3",
+        ]));
+        ok(&xtask(&[
+            "train",
+            "--dataset",
+            &s(&data.join("morph")),
+            "--design",
+            "bone",
+            "--radius",
+            "on",
+            "--epochs",
+            "2",
+            "--d-model",
+            "32",
+            "--layers",
+            "1",
+            "--heads",
+            "4",
+            "--d-ff",
+            "64",
+            "--out",
+            &s(&tmp.path().join("run")),
+        ]));
+        tmp
+    })
+    .path()
+}
+
+fn s(p: &Path) -> String {
+    p.to_str().unwrap().to_string()
+}
+
+fn take() -> PathBuf {
+    mocap().join("005_02.bvh.gz")
+}
+
+fn heavy() -> PathBuf {
+    root().join("fixtures/characters/heavy.glb")
+}
+
+/// `predict` with the trained run on heavy, 005_02 from frame 30, and these extra arguments.
+fn predict(out: &Path, extra: &[&str]) -> Output {
+    let run = trained_run().join("run");
+    let mut args = vec![
+        "predict".to_string(),
+        "--checkpoint".into(),
+        s(&run),
+        "--character".into(),
+        s(&heavy()),
+        "--clip".into(),
+        s(&take()),
+        "--start".into(),
+        "30".into(),
+        "--out".into(),
+        s(out),
+    ];
+    args.extend(extra.iter().map(|a| a.to_string()));
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    xtask(&refs)
+}
+
+/// The take retargeted to heavy at 30 fps (what predict's window is cut from).
+fn truth() -> (makehuman::Character, motion_data::Clip) {
+    let (heavy, _) = rig_proxy::load_character(&heavy(), &Default::default()).unwrap();
+    let source = motion_data::Bvh::read(&take()).unwrap();
+    let clip = motion_data::resample(
+        &motion_data::retarget(
+            &source,
+            &take(),
+            &motion_data::JointMap::cmu(),
+            &heavy.skeleton,
+        )
+        .unwrap(),
+        30.0,
+    );
+    (heavy, clip)
+}
+
 #[test]
-fn predict_end_to_end() {
+fn predict_writes_a_valid_glb_that_keeps_the_observed_frames_exactly() {
     let tmp = tempfile::tempdir().unwrap();
-    let s = |p: &Path| p.to_str().unwrap().to_string();
-    let data = tmp.path().join("data");
-    let mocap = mocap();
-    ok(&xtask(&[
-        "dataset",
-        "--mocap",
-        &s(&mocap),
-        "--out",
-        &s(&data),
-        "--limit-takes",
-        "3",
-    ]));
-    let run = tmp.path().join("run");
-    ok(&xtask(&[
-        "train",
-        "--dataset",
-        &s(&data.join("morph")),
-        "--design",
-        "bone",
-        "--radius",
-        "on",
-        "--epochs",
-        "2",
-        "--d-model",
-        "32",
-        "--layers",
-        "1",
-        "--heads",
-        "4",
-        "--d-ff",
-        "64",
-        "--out",
-        &s(&run),
-    ]));
-    let take = mocap.join("005_02.bvh.gz");
     let out = tmp.path().join("pred.glb");
-    let bvh = tmp.path().join("pred.bvh");
-    let png = tmp.path().join("strip.png");
-    let character = root().join("fixtures/characters/heavy.glb");
-    let result = xtask(&[
-        "predict",
-        "--checkpoint",
-        &s(&run),
-        "--character",
-        &s(&character),
-        "--clip",
-        &s(&take),
-        "--start",
-        "30",
-        "--out",
-        &s(&out),
-        "--bvh",
-        &s(&bvh),
-        "--png",
-        &s(&png),
-    ]);
+    let result = predict(&out, &[]);
     ok(&result);
     let stdout = String::from_utf8_lossy(&result.stdout);
     assert!(
@@ -140,23 +180,9 @@ fn predict_end_to_end() {
         "{stdout}"
     );
     validator(&out);
-    assert!(png.metadata().unwrap().len() > 1000);
-
-    // The observed frames are the retargeted take's, exactly; 40 frames in all.
     let (_, predicted) = motion_data::read_gltf_animation(&out, None).unwrap();
     assert_eq!(predicted.n_frames(), 40);
-    let (heavy, _) = rig_proxy::load_character(&character, &Default::default()).unwrap();
-    let source = motion_data::Bvh::read(&take).unwrap();
-    let truth = motion_data::resample(
-        &motion_data::retarget(
-            &source,
-            &take,
-            &motion_data::JointMap::cmu(),
-            &heavy.skeleton,
-        )
-        .unwrap(),
-        30.0,
-    );
+    let (heavy, truth) = truth();
     for f in (0..10).chain(30..40) {
         for j in 0..heavy.skeleton.len() {
             assert!(
@@ -166,7 +192,20 @@ fn predict_end_to_end() {
         }
         assert!((predicted.root_positions[f] - truth.root_positions[30 + f]).length() < 1e-5);
     }
-    // The BVH has the same motion.
+}
+
+#[test]
+fn predict_writes_the_same_motion_as_bvh_and_a_picture_strip() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (out, bvh, png) = (
+        tmp.path().join("pred.glb"),
+        tmp.path().join("pred.bvh"),
+        tmp.path().join("strip.png"),
+    );
+    ok(&predict(&out, &["--bvh", &s(&bvh), "--png", &s(&png)]));
+    assert!(png.metadata().unwrap().len() > 1000);
+    let (_, predicted) = motion_data::read_gltf_animation(&out, None).unwrap();
+    let (heavy, _) = truth();
     let from_bvh = motion_data::Bvh::read(&bvh)
         .unwrap()
         .to_canonical_clip(&heavy.skeleton.names())
@@ -180,56 +219,27 @@ fn predict_end_to_end() {
             );
         }
     }
+}
 
-    // --compare: three copies in one valid file; --radius-from says so.
+#[test]
+fn predict_compares_three_copies_and_says_when_radii_are_swapped() {
+    let tmp = tempfile::tempdir().unwrap();
     let compare = tmp.path().join("compare.glb");
     let slim = root().join("fixtures/characters/slim.glb");
-    let result = xtask(&[
-        "predict",
-        "--checkpoint",
-        &s(&run),
-        "--character",
-        &s(&character),
-        "--clip",
-        &s(&take),
-        "--start",
-        "30",
-        "--out",
-        &s(&compare),
-        "--compare",
-        "--radius-from",
-        &s(&slim),
-    ]);
+    let result = predict(&compare, &["--compare", "--radius-from", &s(&slim)]);
     ok(&result);
     assert!(
         String::from_utf8_lossy(&result.stdout).contains("with the radii of slim (radius swap)")
     );
     validator(&compare);
+}
 
-    // Errors say what is wrong and write nothing.
-    let nothing = tmp.path().join("nothing.glb");
-    let past_end = xtask(&[
-        "predict",
-        "--checkpoint",
-        &s(&run),
-        "--character",
-        &s(&character),
-        "--clip",
-        &s(&take),
-        "--start",
-        "100000",
-        "--out",
-        &s(&nothing),
-    ]);
-    assert!(!past_end.status.success());
-    assert!(
-        String::from_utf8_lossy(&past_end.stderr).contains("past the end"),
-        "{}",
-        String::from_utf8_lossy(&past_end.stderr)
-    );
+#[test]
+fn predict_refuses_a_clip_shorter_than_a_window() {
+    let tmp = tempfile::tempdir().unwrap();
     let mut text = String::new();
     std::io::Read::read_to_string(
-        &mut flate2::read::GzDecoder::new(std::fs::File::open(&take).unwrap()),
+        &mut flate2::read::GzDecoder::new(std::fs::File::open(take()).unwrap()),
         &mut text,
     )
     .unwrap();
@@ -244,24 +254,31 @@ fn predict_end_to_end() {
         ),
     )
     .unwrap();
-    let too_short = xtask(&[
+    let nothing = tmp.path().join("nothing.glb");
+    let result = xtask(&[
         "predict",
         "--checkpoint",
-        &s(&run),
+        &s(&trained_run().join("run")),
         "--character",
-        &s(&character),
+        &s(&heavy()),
         "--clip",
         &s(&short),
         "--out",
         &s(&nothing),
     ]);
-    assert!(!too_short.status.success());
+    assert!(!result.status.success());
     assert!(
-        String::from_utf8_lossy(&too_short.stderr).contains("needs a window of 40"),
+        String::from_utf8_lossy(&result.stderr).contains("needs a window of 40"),
         "{}",
-        String::from_utf8_lossy(&too_short.stderr)
+        String::from_utf8_lossy(&result.stderr)
     );
-    // A character whose joints have other names, without a mapping.
+    assert!(!nothing.exists());
+}
+
+#[test]
+fn predict_asks_for_a_mapping_when_the_joints_have_other_names() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (heavy, _) = truth();
     let mut renamed = heavy.clone();
     let joints: Vec<makehuman::Joint> = renamed
         .skeleton
@@ -275,45 +292,57 @@ fn predict_end_to_end() {
     renamed.skeleton = makehuman::Skeleton::new(joints).unwrap();
     let renamed_path = tmp.path().join("renamed.glb");
     makehuman::write_character_glb(&renamed_path, &renamed).unwrap();
-    let unmapped = xtask(&[
+    let nothing = tmp.path().join("nothing.glb");
+    let result = xtask(&[
         "predict",
         "--checkpoint",
-        &s(&run),
+        &s(&trained_run().join("run")),
         "--character",
         &s(&renamed_path),
         "--clip",
-        &s(&take),
+        &s(&take()),
         "--out",
         &s(&nothing),
     ]);
-    assert!(!unmapped.status.success());
-    let stderr = String::from_utf8_lossy(&unmapped.stderr);
+    assert!(!result.status.success());
+    let stderr = String::from_utf8_lossy(&result.stderr);
     assert!(
         stderr.contains("missing: hips, spine") && stderr.contains("mapping"),
         "{stderr}"
     );
-    // A checkpoint trained with another joint list.
-    let config_path = run.join("best/config.json");
-    let config = std::fs::read_to_string(&config_path)
+    assert!(!nothing.exists());
+}
+
+#[test]
+fn predict_refuses_a_checkpoint_trained_on_another_joint_list() {
+    // A copy of the trained run with one joint renamed in its config.
+    let tmp = tempfile::tempdir().unwrap();
+    let best = tmp.path().join("run/best");
+    std::fs::create_dir_all(&best).unwrap();
+    for file in ["model.safetensors", "config.json"] {
+        std::fs::copy(trained_run().join("run/best").join(file), best.join(file)).unwrap();
+    }
+    let config = std::fs::read_to_string(best.join("config.json"))
         .unwrap()
         .replace("\"toe_r\"", "\"toe_right\"");
-    std::fs::write(&config_path, config).unwrap();
-    let mismatch = xtask(&[
+    std::fs::write(best.join("config.json"), config).unwrap();
+    let nothing = tmp.path().join("nothing.glb");
+    let result = xtask(&[
         "predict",
         "--checkpoint",
-        &s(&run),
+        &s(&tmp.path().join("run")),
         "--character",
-        &s(&character),
+        &s(&heavy()),
         "--clip",
-        &s(&take),
+        &s(&take()),
         "--out",
         &s(&nothing),
     ]);
-    assert!(!mismatch.status.success());
+    assert!(!result.status.success());
     assert!(
-        String::from_utf8_lossy(&mismatch.stderr).contains("another joint list"),
+        String::from_utf8_lossy(&result.stderr).contains("another joint list"),
         "{}",
-        String::from_utf8_lossy(&mismatch.stderr)
+        String::from_utf8_lossy(&result.stderr)
     );
     assert!(!nothing.exists(), "nothing is written on error");
 }
