@@ -109,6 +109,25 @@ impl JointMap {
             problem: err.message().to_string(),
         })?;
         map.origin = Some((origin.to_path_buf(), text.to_string()));
+        if !(map.units_per_metre.is_finite() && (1e-3..=1e6).contains(&map.units_per_metre)) {
+            return Err(map.error(
+                "units_per_metre",
+                format!(
+                    "units_per_metre {} is not a unit scale (1 for metres, 100 for centimetres; 0.001 to 1e6)",
+                    map.units_per_metre
+                ),
+            ));
+        }
+        // Two canonical joints driven by one source joint would move as one.
+        let mut seen: std::collections::BTreeMap<&str, &str> = Default::default();
+        for (canonical, source) in &map.joints {
+            if let Some(first) = seen.insert(source.as_str(), canonical.as_str()) {
+                return Err(map.error(
+                    canonical,
+                    format!("'{first}' and '{canonical}' both map to the source joint '{source}'"),
+                ));
+            }
+        }
         Ok(map)
     }
 

@@ -141,3 +141,39 @@ fn a_hierarchy_past_the_joint_limit_is_refused() {
     text.push('\n');
     refused(&text, &["more than 4096 joints"]);
 }
+
+#[test]
+fn a_mapping_without_a_unit_scale_or_with_one_source_for_two_joints_is_refused() {
+    let good =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("mappings/cmu.toml"))
+            .unwrap();
+    assert!(motion_data::JointMap::parse(&good, Path::new("cmu.toml")).is_ok());
+    for units in ["0.0", "nan", "-100.0", "1e300"] {
+        let text = good.replace(
+            "units_per_metre = 100.0",
+            &format!("units_per_metre = {units}"),
+        );
+        assert_ne!(text, good);
+        let err = motion_data::JointMap::parse(&text, Path::new("m.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("m.toml") && err.contains("units_per_metre"),
+            "{err}"
+        );
+    }
+    // Every joint sent to the hips: refused at the second one, naming both.
+    let map = motion_data::JointMap::cmu();
+    let hips = map.joints["hips"].clone();
+    let mut text = String::from("name = \"one\"\nunits_per_metre = 100.0\n[joints]\n");
+    for canonical in map.joints.keys() {
+        text.push_str(&format!("{canonical} = \"{hips}\"\n"));
+    }
+    let err = motion_data::JointMap::parse(&text, Path::new("one.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("one.toml") && err.contains("both map to the source joint"),
+        "{err}"
+    );
+}
