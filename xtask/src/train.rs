@@ -197,6 +197,12 @@ impl Progress for Bars {
 
 /// Runs `cargo xtask train`.
 pub fn run(args: Args) -> Result<()> {
+    if args.protocol == Protocol::Scale && args.arch.steps == 0 {
+        bail!("--steps must be at least 1");
+    }
+    if args.protocol != Protocol::Scale && args.epochs == 0 {
+        bail!("--epochs must be at least 1");
+    }
     let dataset = load_dataset(&args.dataset)?;
     let splits = make_splits(&dataset, args.protocol, args.holdout_character.as_deref())?;
     let splits = if args.protocol == Protocol::Scale {
