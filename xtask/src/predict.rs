@@ -11,7 +11,7 @@ use glam::Vec3;
 #[derive(clap::Args)]
 pub struct Args {
     /// A checkpoint folder (`model.safetensors` + `config.json`), or a training run folder
-    /// (its `best/` checkpoint is used). Default: the model shipped in `models/time-bone-radius`.
+    /// (its `best/` checkpoint is used). Default: the model shipped in `models/one-radius`.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
     /// The character: any skinned glTF the proxies command accepts.
@@ -49,7 +49,7 @@ pub struct Args {
 }
 
 /// The model shipped with the project (see its README for data, license and metrics).
-pub const SHIPPED_MODEL: &str = "models/time-bone-radius";
+pub const SHIPPED_MODEL: &str = "models/one-radius";
 
 /// Runs `cargo xtask predict`.
 pub fn run(args: Args) -> Result<()> {

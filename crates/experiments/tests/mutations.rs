@@ -322,14 +322,12 @@ fn mutated_mappings_specs_and_checkpoint_configs_never_panic() {
         });
     }
     let config: Value = serde_json::from_str(
-        &std::fs::read_to_string(root().join("models/time-bone-radius/config.json")).unwrap(),
+        &std::fs::read_to_string(root().join("models/one-radius/config.json")).unwrap(),
     )
     .unwrap();
     let dir = tempfile::tempdir().unwrap();
     std::fs::copy(
-        root()
-            .join("models/time-bone-radius")
-            .join(model::WEIGHTS_FILE),
+        root().join("models/one-radius").join(model::WEIGHTS_FILE),
         dir.path().join(model::WEIGHTS_FILE),
     )
     .unwrap();

@@ -4,7 +4,7 @@
 use std::path::Path;
 
 fn shipped() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/time-bone-radius")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/one-radius")
 }
 
 /// A copy of the shipped checkpoint with its config.json edited by `edit`.
