@@ -57,11 +57,19 @@ impl CharacterFile {
             path: path.to_path_buf(),
             problem: err.to_string(),
         })?;
+        let mut names = std::collections::BTreeSet::new();
         for spec in &file.character {
             spec.validate().map_err(|problem| Error::Spec {
                 path: path.to_path_buf(),
                 problem,
             })?;
+            // Two characters of one name would be written to one file, the second over the first.
+            if !names.insert(spec.name.as_str()) {
+                return Err(Error::Spec {
+                    path: path.to_path_buf(),
+                    problem: format!("two characters are named '{}'", spec.name),
+                });
+            }
         }
         Ok(file)
     }
@@ -82,6 +90,14 @@ impl CharacterSpec {
             if !(0.0..=1.0).contains(&value) {
                 return Err(format!(
                     "character '{}': {name} = {value} is outside 0..1",
+                    self.name
+                ));
+            }
+        }
+        for (target, weight) in &self.targets {
+            if !(weight.is_finite() && (-1.0..=1.0).contains(weight)) {
+                return Err(format!(
+                    "character '{}': target '{target}' has weight {weight}, outside -1..1",
                     self.name
                 ));
             }

@@ -167,3 +167,41 @@ fn an_animated_scene_keys_every_frame_of_every_joint() {
     assert_eq!(rotation_channels, 2);
     assert!(hips_checked, "no rotation channel targets the node 'hips'");
 }
+
+#[test]
+fn a_spec_with_an_absurd_target_weight_or_two_characters_of_one_name_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, text: &str| {
+        let path = dir.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    };
+    let body = |name: &str, weight: &str| {
+        format!(
+            "[[character]]\nname = \"{name}\"\ngender = 0.5\nage = 0.5\nweight = 0.5\nmuscle = 0.5\nheight = 0.5\n[character.targets]\n\"arms/l-upperarm-fat-decr\" = {weight}\n"
+        )
+    };
+    let good = write("good.toml", &body("a", "1.0"));
+    assert!(makehuman::CharacterFile::read(&good).is_ok());
+    for weight in ["nan", "1e30", "-2.0"] {
+        let path = write("weight.toml", &body("a", weight));
+        let err = makehuman::CharacterFile::read(&path)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("weight.toml") && err.contains("arms/l-upperarm-fat-decr"),
+            "{weight}: {err}"
+        );
+    }
+    let twice = write(
+        "twice.toml",
+        &format!("{}{}", body("a", "0.5"), body("a", "0.2")),
+    );
+    let err = makehuman::CharacterFile::read(&twice)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("twice.toml") && err.contains("two characters are named 'a'"),
+        "{err}"
+    );
+}
