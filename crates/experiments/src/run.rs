@@ -456,9 +456,10 @@ fn plot_scale_curves(spec: &RunSpec, history: &[EpochLog]) -> Result<()> {
             points: vec![(0.0, base), (last_step.max(1.0), base)],
         });
     }
-    pictures::plot_loss_curves(
+    pictures::plot_curves(
         &spec.out.join("curves.png"),
         &format!("{} BY STEP", spec.label.to_uppercase()),
+        "STEP",
         &series,
     )?;
     Ok(())

@@ -29,6 +29,16 @@ const COLORS: [[u8; 3]; 8] = [
 
 /// Draws the curves (log-scaled loss axis) with a legend and writes a PNG atomically.
 pub fn plot_loss_curves(path: &Path, title: &str, series: &[CurveSeries]) -> Result<(), Error> {
+    plot_curves(path, title, "EPOCH", series)
+}
+
+/// [`plot_loss_curves`] with another name for the horizontal axis (`STEP` for the scale protocol).
+pub fn plot_curves(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    series: &[CurveSeries],
+) -> Result<(), Error> {
     let (width, height) = (900usize, 560usize);
     let (left, right, top, bottom) = (80.0f32, 240.0f32, 40.0f32, 50.0f32);
     let mut canvas = Canvas::new(width, height, [255, 255, 255]);
@@ -84,7 +94,7 @@ pub fn plot_loss_curves(path: &Path, title: &str, series: &[CurveSeries]) -> Res
     }
     canvas.text(
         Vec2::new(left + plot_w - 60.0, top + plot_h + 20.0),
-        &format!("EPOCH {x_max:.0}"),
+        &format!("{x_label} {x_max:.0}"),
         1,
         axis,
     );

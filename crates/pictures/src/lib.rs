@@ -11,7 +11,7 @@ use std::path::PathBuf;
 mod curves;
 mod draw;
 
-pub use curves::{plot_loss_curves, CurveSeries};
+pub use curves::{plot_curves, plot_loss_curves, CurveSeries};
 pub use draw::{
     bone_color, draw_cylinders, figure2, picture_strip, posed_segments, Canvas, StripRow, View,
 };
