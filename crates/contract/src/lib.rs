@@ -42,6 +42,34 @@ pub fn quat_to_euler(q: Quat) -> [f32; 3] {
     [a, b, c]
 }
 
+/// Forward kinematics, the one implementation every crate uses: world rotations and positions of
+/// one frame of a skeleton given as `parents` (parents before children, one root), each joint's
+/// rest offset from its parent in the parent's frame (`offset(j)`; identity rest orientations),
+/// its local rotation (`local(j)`) and the root's position.
+pub fn forward_kinematics(
+    parents: &[Option<usize>],
+    offset: impl Fn(usize) -> glam::Vec3,
+    local: impl Fn(usize) -> Quat,
+    root_position: glam::Vec3,
+) -> (Vec<Quat>, Vec<glam::Vec3>) {
+    let n = parents.len();
+    let mut rotations = vec![Quat::IDENTITY; n];
+    let mut positions = vec![glam::Vec3::ZERO; n];
+    for (j, parent) in parents.iter().enumerate() {
+        match *parent {
+            Some(p) => {
+                rotations[j] = rotations[p] * local(j);
+                positions[j] = positions[p] + rotations[p] * offset(j);
+            }
+            None => {
+                rotations[j] = local(j);
+                positions[j] = root_position;
+            }
+        }
+    }
+    (rotations, positions)
+}
+
 /// A file that could not be written.
 #[derive(Debug, thiserror::Error)]
 #[error("cannot write {path}: {source}")]
@@ -129,6 +157,27 @@ mod tests {
         assert!(!is_masked(LAST_OBSERVED) && is_masked(FIRST_MASKED));
         assert!(is_masked(END_MASKED - 1) && !is_masked(END_MASKED));
         assert_eq!(WINDOW - END_MASKED, LAST_OBSERVED + 1);
+    }
+
+    #[test]
+    fn forward_kinematics_chains_rotations_and_offsets() {
+        // A root at (0, 1, 0) turned a quarter about Y, a child 1 m along X: the child lands at
+        // (0, 1, -1), its rotation the root's times its own.
+        let quarter = Quat::from_rotation_y(std::f32::consts::FRAC_PI_2);
+        let (rotations, positions) = forward_kinematics(
+            &[None, Some(0)],
+            |_| glam::Vec3::X,
+            |j| {
+                if j == 0 {
+                    quarter
+                } else {
+                    Quat::from_rotation_x(0.3)
+                }
+            },
+            glam::Vec3::Y,
+        );
+        assert!((positions[1] - glam::Vec3::new(0.0, 1.0, -1.0)).length() < 1e-6);
+        assert!(rotations[1].dot(quarter * Quat::from_rotation_x(0.3)).abs() > 1.0 - 1e-6);
     }
 
     #[test]

@@ -67,23 +67,12 @@ pub fn forward_kinematics(
     frame: usize,
 ) -> (Vec<Quat>, Vec<Vec3>) {
     let n = skeleton.parents.len();
-    let mut rotations = vec![Quat::IDENTITY; n];
-    let mut positions = vec![Vec3::ZERO; n];
-    for joint in 0..n {
-        let local = motion.local(frame, joint, n);
-        match skeleton.parents[joint] {
-            None => {
-                rotations[joint] = local;
-                positions[joint] = motion.root_at(frame);
-            }
-            Some(parent) => {
-                rotations[joint] = rotations[parent] * local;
-                positions[joint] =
-                    positions[parent] + rotations[parent] * Vec3::from(rest_offsets_m[joint]);
-            }
-        }
-    }
-    (rotations, positions)
+    contract::forward_kinematics(
+        &skeleton.parents,
+        |j| Vec3::from(rest_offsets_m[j]),
+        |j| motion.local(frame, j, n),
+        motion.root_at(frame),
+    )
 }
 
 /// Hook for the self-penetration metric: how deep the body penetrates itself in one frame.

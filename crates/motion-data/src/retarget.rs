@@ -453,23 +453,13 @@ pub fn forward_kinematics(
     rotations: &[Quat],
     root_position: Vec3,
 ) -> (Vec<Quat>, Vec<Vec3>) {
-    let n = skeleton.len();
-    let mut world_rotations = vec![Quat::IDENTITY; n];
-    let mut world_positions = vec![Vec3::ZERO; n];
-    for (j, joint) in skeleton.joints().iter().enumerate() {
-        match joint.parent {
-            Some(p) => {
-                world_rotations[j] = world_rotations[p] * rotations[j];
-                world_positions[j] =
-                    world_positions[p] + world_rotations[p] * skeleton.rest_offset(j);
-            }
-            None => {
-                world_rotations[j] = rotations[j];
-                world_positions[j] = root_position;
-            }
-        }
-    }
-    (world_rotations, world_positions)
+    let parents: Vec<Option<usize>> = skeleton.joints().iter().map(|j| j.parent).collect();
+    contract::forward_kinematics(
+        &parents,
+        |j| skeleton.rest_offset(j),
+        |j| rotations[j],
+        root_position,
+    )
 }
 
 /// Resamples a clip to `fps` with spherical interpolation of rotations and linear root motion.
