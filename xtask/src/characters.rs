@@ -80,6 +80,9 @@ pub fn run(args: Args) -> Result<()> {
         "{:<10} {:>8} {:>9} {:>9} {:>11}  file",
         "character", "height_m", "vertices", "triangles", "chest_r_m"
     );
+    // Every character is generated before any is written: a spec that fails on its second body
+    // leaves the folder as it was.
+    let mut characters = Vec::new();
     for character_spec in &spec.character {
         if !args.only.is_empty() && !args.only.contains(&character_spec.name) {
             continue;
@@ -91,15 +94,18 @@ pub fn run(args: Args) -> Result<()> {
                 args.spec.display()
             )
         })?;
+        characters.push(character);
+    }
+    for character in &characters {
         let out = args.out.join(format!("{}.glb", character.name));
-        makehuman::write_character_glb(&out, &character)?;
+        makehuman::write_character_glb(&out, character)?;
         let height = character
             .mesh
             .positions
             .iter()
             .map(|p| p.y)
             .fold(f32::MIN, f32::max);
-        let morphology = rig_proxy::fit_proxies(&character);
+        let morphology = rig_proxy::fit_proxies(character);
         let chest = morphology.get("chest").map(|p| p.radius_m).unwrap_or(0.0);
         println!(
             "{:<10} {:>8.3} {:>9} {:>9} {:>11.3}  {}",

@@ -182,28 +182,50 @@ pub fn default_mocap_root() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("../shared/mocap"))
 }
 
-/// Writes a dataset folder whole or not at all: into `DIR.partial`, then swapped in.
-pub fn write_dataset_dir(dataset: &motion_data::Dataset, dir: &Path) -> Result<()> {
-    let name = dir
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "dataset".into());
-    let partial = dir.with_file_name(format!("{name}.partial"));
-    let old = dir.with_file_name(format!("{name}.old"));
-    for stale in [&partial, &old] {
-        if stale.exists() {
-            std::fs::remove_dir_all(stale)
-                .with_context(|| format!("removing {}", stale.display()))?;
+/// Writes dataset folders together, each whole or not at all: every one into `DIR.partial` first,
+/// then each swapped in, so a failure while writing any of them leaves all the old folders as
+/// they were.
+pub fn write_dataset_dirs(datasets: &[(&motion_data::Dataset, PathBuf)]) -> Result<()> {
+    let aside = |dir: &Path, suffix: &str| {
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "dataset".into());
+        dir.with_file_name(format!("{name}.{suffix}"))
+    };
+    let mut written = Vec::new();
+    let result = (|| -> Result<()> {
+        for (dataset, dir) in datasets {
+            let partial = aside(dir, "partial");
+            for stale in [&partial, &aside(dir, "old")] {
+                if stale.exists() {
+                    std::fs::remove_dir_all(stale)
+                        .with_context(|| format!("removing {}", stale.display()))?;
+                }
+            }
+            std::fs::create_dir_all(&partial)
+                .with_context(|| format!("creating {}", partial.display()))?;
+            written.push(partial.clone());
+            dataset.write(&partial)?;
         }
+        Ok(())
+    })();
+    if let Err(err) = result {
+        for partial in &written {
+            let _ = std::fs::remove_dir_all(partial);
+        }
+        return Err(err);
     }
-    std::fs::create_dir_all(&partial).with_context(|| format!("creating {}", partial.display()))?;
-    dataset.write(&partial)?;
-    if dir.exists() {
-        std::fs::rename(dir, &old).with_context(|| format!("moving {} aside", dir.display()))?;
-    }
-    std::fs::rename(&partial, dir).with_context(|| format!("writing {}", dir.display()))?;
-    if old.exists() {
-        std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+    for (_, dir) in datasets {
+        let (partial, old) = (aside(dir, "partial"), aside(dir, "old"));
+        if dir.exists() {
+            std::fs::rename(dir, &old)
+                .with_context(|| format!("moving {} aside", dir.display()))?;
+        }
+        std::fs::rename(&partial, dir).with_context(|| format!("writing {}", dir.display()))?;
+        if old.exists() {
+            std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+        }
     }
     Ok(())
 }
@@ -279,9 +301,10 @@ pub fn run(args: Args) -> Result<()> {
     bar.set_prefix("retarget + adapt");
     let built = motion_data::build(&takes, &characters, &map, &config, &|| bar.inc(1))?;
     bar.finish_and_clear();
-    for (variant, dataset) in [("plain", &built.plain), ("morph", &built.morph)] {
-        dataset.write(&args.out.join(variant))?;
-    }
+    write_dataset_dirs(&[
+        (&built.plain, args.out.join("plain")),
+        (&built.morph, args.out.join("morph")),
+    ])?;
     let elapsed = started.elapsed().as_secs_f32();
     let summary = summary(&built, &mocap, &args, elapsed);
     println!("{summary}");
@@ -351,9 +374,10 @@ fn run_spec(args: &Args, spec_path: &Path) -> Result<()> {
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    for (variant, dataset) in [("plain", &built.plain), ("morph", &built.morph)] {
-        write_dataset_dir(dataset, &args.out.join(variant))?;
-    }
+    write_dataset_dirs(&[
+        (&built.plain, args.out.join("plain")),
+        (&built.morph, args.out.join("morph")),
+    ])?;
     let elapsed = started.elapsed().as_secs_f32();
     let command = format!(
         "cargo xtask dataset --spec {} --characters {} --out {}{}",
@@ -656,4 +680,32 @@ pub fn export_clip(args: ExportArgs) -> Result<()> {
         }
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod write_tests {
+    use super::*;
+
+    #[test]
+    fn dataset_folders_are_replaced_together_or_not_at_all() {
+        let dir = tempfile::tempdir().unwrap();
+        let (plain, morph) = (dir.path().join("plain"), dir.path().join("morph"));
+        let first = eval::synthetic_dataset(2, 1);
+        let second = eval::synthetic_dataset(3, 1);
+        write_dataset_dirs(&[(&first, plain.clone()), (&first, morph.clone())]).unwrap();
+        let before = std::fs::read(plain.join("manifest.json")).unwrap();
+        // Something in the way of the second folder: nothing is replaced, no partial is left.
+        std::fs::write(dir.path().join("morph.partial"), b"in the way").unwrap();
+        assert!(write_dataset_dirs(&[(&second, plain.clone()), (&second, morph.clone())]).is_err());
+        assert_eq!(std::fs::read(plain.join("manifest.json")).unwrap(), before);
+        assert!(!dir.path().join("plain.partial").exists());
+        // Out of the way: both are replaced.
+        std::fs::remove_file(dir.path().join("morph.partial")).unwrap();
+        write_dataset_dirs(&[(&second, plain.clone()), (&second, morph.clone())]).unwrap();
+        assert_ne!(std::fs::read(plain.join("manifest.json")).unwrap(), before);
+        assert_eq!(
+            std::fs::read(plain.join("manifest.json")).unwrap(),
+            std::fs::read(morph.join("manifest.json")).unwrap()
+        );
+    }
 }

@@ -64,7 +64,8 @@ fn unknown_extra_target_is_named() {
     let spec = dir.path().join("odd.toml");
     std::fs::write(
         &spec,
-        "[[character]]\nname = \"odd\"\ngender = 0.5\nage = 0.5\nweight = 0.5\nmuscle = 0.5\nheight = 0.5\n[character.targets]\n\"stomach/no-such-target\" = 1.0\n",
+        "[[character]]\nname = \"fine\"\ngender = 0.5\nage = 0.5\nweight = 0.5\nmuscle = 0.5\nheight = 0.5\n\
+         [[character]]\nname = \"odd\"\ngender = 0.5\nage = 0.5\nweight = 0.5\nmuscle = 0.5\nheight = 0.5\n[character.targets]\n\"stomach/no-such-target\" = 1.0\n",
     )
     .unwrap();
     let output = Command::new(env!("CARGO_BIN_EXE_xtask"))
@@ -79,6 +80,8 @@ fn unknown_extra_target_is_named() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("stomach/no-such-target"), "{stderr}");
     assert!(!dir.path().join("odd.glb").exists());
+    // The first, sound character is not written either: the command writes all or nothing.
+    assert!(!dir.path().join("fine.glb").exists());
 }
 
 #[test]
