@@ -178,6 +178,21 @@ impl Model {
     pub fn load(dir: &Path, device: &Device) -> Result<Model, Error> {
         let config = read_config(dir)?;
         let tensors = read_tensors(&dir.join(WEIGHTS_FILE), device)?;
+        // A damaged weight file predicts NaN everywhere: refuse it where it is read.
+        for (name, tensor) in &tensors {
+            let finite = tensor
+                .flatten_all()
+                .and_then(|t| t.to_dtype(candle_core::DType::F32))
+                .and_then(|t| t.to_vec1::<f32>())
+                .map(|v| v.iter().all(|x| x.is_finite()))
+                .unwrap_or(false);
+            if !finite {
+                return Err(Error::Checkpoint {
+                    path: dir.join(WEIGHTS_FILE),
+                    problem: format!("weight '{name}' holds values that are not finite numbers"),
+                });
+            }
+        }
         let vb = VarBuilder::from_tensors(
             tensors.into_iter().collect(),
             candle_core::DType::F32,

@@ -65,3 +65,28 @@ fn absurd_sizes_are_refused_before_allocating() {
     let dir = edited(|c| c["model"]["n_heads"] = serde_json::json!(7));
     refused(dir.path(), "n_heads 7");
 }
+
+#[test]
+fn a_weight_file_with_nan_values_is_refused() {
+    let dir = edited(|_| {});
+    let path = dir.path().join(model::WEIGHTS_FILE);
+    let tensors = candle_core::safetensors::load(&path, &candle_core::Device::Cpu).unwrap();
+    let mut tensors: Vec<(String, candle_core::Tensor)> = tensors.into_iter().collect();
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    let (name, first) = tensors[0].clone();
+    let mut values = first.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    values[0] = f32::NAN;
+    tensors[0].1 =
+        candle_core::Tensor::from_vec(values, first.shape(), &candle_core::Device::Cpu).unwrap();
+    candle_core::safetensors::save(&tensors.into_iter().collect(), &path).unwrap();
+    match model::Model::load(dir.path(), &candle_core::Device::Cpu) {
+        Ok(_) => panic!("loaded NaN weights"),
+        Err(err) => {
+            let message = err.to_string();
+            assert!(
+                message.contains("model.safetensors") && message.contains(&name),
+                "{message}"
+            );
+        }
+    }
+}
