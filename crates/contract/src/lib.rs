@@ -28,6 +28,19 @@ pub fn masked_frames() -> std::ops::Range<usize> {
     FIRST_MASKED..END_MASKED
 }
 
+/// The cubic Hermite basis `[h00, h10, h01, h11]` at `t`: the curve through `p0` (t = 0) and `p1`
+/// (t = 1) with tangents `m0`, `m1` is `h00 p0 + h10 m0 + h01 p1 + h11 m1`. The cubic base of the
+/// model and eval's cubic baseline both use it.
+pub fn hermite_basis(t: f32) -> [f32; 4] {
+    let (t2, t3) = (t * t, t * t * t);
+    [
+        2.0 * t3 - 3.0 * t2 + 1.0,
+        t3 - 2.0 * t2 + t,
+        -2.0 * t3 + 3.0 * t2,
+        t3 - t2,
+    ]
+}
+
 /// The Euler convention of every stored angle triple `e`: `q = Ry(e[0]) * Rx(e[1]) * Rz(e[2])`.
 pub const EULER: EulerRot = EulerRot::YXZ;
 
@@ -157,6 +170,16 @@ mod tests {
         assert!(!is_masked(LAST_OBSERVED) && is_masked(FIRST_MASKED));
         assert!(is_masked(END_MASKED - 1) && !is_masked(END_MASKED));
         assert_eq!(WINDOW - END_MASKED, LAST_OBSERVED + 1);
+    }
+
+    #[test]
+    fn the_hermite_basis_interpolates_its_ends_and_tangents() {
+        assert_eq!(hermite_basis(0.0), [1.0, 0.0, 0.0, 0.0]);
+        assert_eq!(hermite_basis(1.0), [0.0, 0.0, 1.0, 0.0]);
+        // A straight line p(t) = 2 + 3t: p0 = 2, p1 = 5, tangents 3.
+        let h = hermite_basis(0.25);
+        let p = h[0] * 2.0 + h[1] * 3.0 + h[2] * 5.0 + h[3] * 3.0;
+        assert!((p - 2.75).abs() < 1e-6, "{p}");
     }
 
     #[test]

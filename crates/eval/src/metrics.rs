@@ -410,11 +410,8 @@ pub fn cubic_baseline(
         // Velocities per frame, scaled to the unit interval of the gap.
         let m0 = (p0 - values[(BEFORE - 1) * width + i]) * span;
         let m1 = (values[(AFTER + 1) * width + i] - p1) * span;
-        let (t2, t3) = (t * t, t * t * t);
-        let cubic = (2.0 * t3 - 3.0 * t2 + 1.0) * p0
-            + (t3 - 2.0 * t2 + t) * m0
-            + (-2.0 * t3 + 3.0 * t2) * p1
-            + (t3 - t2) * m1;
+        let [h00, h10, h01, h11] = contract::hermite_basis(t);
+        let cubic = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1;
         (cubic, p0 + (p1 - p0) * t)
     };
     let width = n_joints * 3;

@@ -100,13 +100,7 @@ impl Base {
                 0.0
             };
             // Hermite basis with velocities m0 = span (p9 - p8), m1 = span (p31 - p30).
-            let (t2, t3) = (t * t, t * t * t);
-            let (h00, h10, h01, h11) = (
-                2.0 * t3 - 3.0 * t2 + 1.0,
-                t3 - 2.0 * t2 + t,
-                -2.0 * t3 + 3.0 * t2,
-                t3 - t2,
-            );
+            let [h00, h10, h01, h11] = contract::hermite_basis(t);
             let cubic = [-span * h10, h00 + span * h10, h01 - span * h11, span * h11];
             let linear = [0.0, 1.0 - t, t, 0.0];
             for value in 0..n_values {
