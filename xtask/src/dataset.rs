@@ -591,7 +591,7 @@ pub struct ExportArgs {
 
 pub fn export_clip(args: ExportArgs) -> Result<()> {
     let character_file = args.characters.join(format!("{}.glb", args.character));
-    crate::results::refuse_overwriting_inputs(
+    crate::outputs::refuse_overwriting_inputs(
         &[("--out", &args.out)],
         &[
             &character_file,

@@ -7,6 +7,7 @@ mod dataset;
 mod fetch;
 mod figures;
 mod gap;
+mod outputs;
 mod predict;
 mod proxies;
 mod results;

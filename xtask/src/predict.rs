@@ -69,7 +69,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut outputs = vec![("--out", args.out.as_path())];
     outputs.extend(args.bvh.as_deref().map(|p| ("--bvh", p)));
     outputs.extend(args.png.as_deref().map(|p| ("--png", p)));
-    crate::results::refuse_overwriting_inputs(&outputs, &inputs)?;
+    crate::outputs::refuse_overwriting_inputs(&outputs, &inputs)?;
     let checkpoint = predict::checkpoint_dir(&given);
     let model = model::Model::load(&checkpoint, &candle_core::Device::Cpu).with_context(|| {
         format!(

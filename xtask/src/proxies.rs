@@ -40,7 +40,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut outputs: Vec<(&str, &std::path::Path)> = Vec::new();
     outputs.extend(args.png.as_deref().map(|p| ("--png", p)));
     outputs.extend(args.results.as_deref().map(|p| ("--results", p)));
-    crate::results::refuse_overwriting_inputs(&outputs, &inputs)?;
+    crate::outputs::refuse_overwriting_inputs(&outputs, &inputs)?;
     let config = rig_proxy::LoadConfig { skin: args.skin };
     let mut all = Vec::new();
     for file in &args.files {
@@ -62,7 +62,7 @@ pub fn run(args: Args) -> Result<()> {
                 .map(|dir| dir.join(format!("{}_figure2.png", character.name)))
         });
         if let Some(png) = png {
-            crate::results::refuse_overwriting_inputs(&[("--png-dir", &png)], &inputs)?;
+            crate::outputs::refuse_overwriting_inputs(&[("--png-dir", &png)], &inputs)?;
             pictures::figure2(&character, &morphology, 700)
                 .write_png(&png)
                 .with_context(|| format!("drawing {}", png.display()))?;

@@ -34,25 +34,6 @@ pub fn update_section(path: &Path, name: &str, body: &str) -> Result<bool> {
     Ok(true)
 }
 
-/// Refuses to run when an output (flag, path) would replace one of the command's inputs (the same
-/// file, through any path).
-pub fn refuse_overwriting_inputs(outputs: &[(&str, &Path)], inputs: &[&Path]) -> Result<()> {
-    let resolved = |p: &Path| std::fs::canonicalize(p).ok();
-    for (flag, output) in outputs {
-        let Some(out) = resolved(output) else {
-            continue; // does not exist yet: replaces nothing
-        };
-        if let Some(input) = inputs.iter().find(|i| resolved(i).as_ref() == Some(&out)) {
-            anyhow::bail!(
-                "{flag} {} is one of this command's inputs ({}); choose another output path",
-                output.display(),
-                input.display()
-            );
-        }
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -79,17 +60,6 @@ mod tests {
             .to_string();
         assert!(err.contains("figure.png"), "{err}");
         assert_eq!(std::fs::read(&binary).unwrap().len(), 6);
-        // An output that is an input is refused, through any path.
-        let input = dir.path().join("in.glb");
-        std::fs::write(&input, b"glb").unwrap();
-        let same = dir.path().join(".").join("in.glb");
-        let err = refuse_overwriting_inputs(&[("--out", &same)], &[&input])
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("--out") && err.contains("in.glb"), "{err}");
-        assert!(
-            refuse_overwriting_inputs(&[("--out", &dir.path().join("new.glb"))], &[&input]).is_ok()
-        );
         // `--results none`: no file of that name appears.
         let cwd = std::env::current_dir().unwrap();
         assert!(!update_section(Path::new("none"), "table", "x").unwrap());

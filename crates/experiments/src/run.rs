@@ -217,13 +217,7 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
         ((spec.epochs.saturating_sub(start_epoch)) * steps_per_epoch) as u64,
     );
     let started = Instant::now();
-    let mut best_val = trainer
-        .state()
-        .history
-        .iter()
-        .map(|h| h.val_loss)
-        .filter(|v| v.is_finite())
-        .fold(f32::INFINITY, f32::min);
+    let mut best_val = best_val_loss(&trainer.state().history);
     for epoch in start_epoch..spec.epochs {
         if stopped_early(&trainer.state().history, spec.options.patience) {
             break;
@@ -322,13 +316,7 @@ fn train_scale(
         });
         trainer.save(&best_dir)?;
     }
-    let mut best_val = trainer
-        .state()
-        .history
-        .iter()
-        .map(|h| h.val_loss)
-        .filter(|v| v.is_finite())
-        .fold(f32::INFINITY, f32::min);
+    let mut best_val = best_val_loss(&trainer.state().history);
     let first_step = trainer.state().step;
     progress.start(&spec.label, total.saturating_sub(first_step) as u64);
     let train = &spec.splits.train;
@@ -467,6 +455,15 @@ fn plot_scale_curves(spec: &RunSpec, history: &[EpochLog]) -> Result<()> {
 
 fn write_step_log(path: &Path, history: &[EpochLog]) -> Result<()> {
     write_log_as(path, history, "step")
+}
+
+/// The lowest finite validation loss of a log (infinity when there is none).
+fn best_val_loss(history: &[EpochLog]) -> f32 {
+    history
+        .iter()
+        .map(|h| h.val_loss)
+        .filter(|v| v.is_finite())
+        .fold(f32::INFINITY, f32::min)
 }
 
 /// Whether a run with this log has stopped: `patience` epochs since its best validation loss.

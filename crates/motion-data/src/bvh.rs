@@ -139,6 +139,23 @@ impl<'a> Lines<'a> {
     }
 }
 
+/// A number of a BVH file: finite and of magnitude at most `contract::limits::MAX_ABS_VALUE`;
+/// `what` names it in the error ("offset value", "value").
+fn parse_number(lines: &Lines<'_>, line: usize, text: &str, what: &str) -> Result<f64, Error> {
+    text.parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite() && v.abs() <= contract::limits::MAX_ABS_VALUE)
+        .ok_or_else(|| {
+            lines.err(
+                line,
+                format!(
+                    "{what} '{text}' is not a finite number of magnitude at most {:e}",
+                    contract::limits::MAX_ABS_VALUE
+                ),
+            )
+        })
+}
+
 fn parse_vec3(lines: &Lines<'_>, line: usize, fields: &[&str]) -> Result<DVec3, Error> {
     if fields.len() != 4 {
         return Err(lines.err(
@@ -148,19 +165,7 @@ fn parse_vec3(lines: &Lines<'_>, line: usize, fields: &[&str]) -> Result<DVec3, 
     }
     let mut values = [0.0; 3];
     for (slot, text) in fields[1..].iter().enumerate() {
-        values[slot] = text
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite() && v.abs() <= contract::limits::MAX_ABS_VALUE)
-            .ok_or_else(|| {
-                lines.err(
-                    line,
-                    format!(
-                        "offset value '{text}' is not a finite number of magnitude at most {:e}",
-                        contract::limits::MAX_ABS_VALUE
-                    ),
-                )
-            })?;
+        values[slot] = parse_number(lines, line, text, "offset value")?;
     }
     Ok(DVec3::from_array(values))
 }
@@ -394,20 +399,7 @@ impl Bvh {
             }
             let values = fields
                 .iter()
-                .map(|t| {
-                    t.parse::<f64>()
-                        .ok()
-                        .filter(|v| v.is_finite() && v.abs() <= contract::limits::MAX_ABS_VALUE)
-                        .ok_or_else(|| {
-                            lines.err(
-                                line,
-                                format!(
-                                    "value '{t}' is not a finite number of magnitude at most {:e}",
-                                    contract::limits::MAX_ABS_VALUE
-                                ),
-                            )
-                        })
-                })
+                .map(|t| parse_number(&lines, line, t, "value"))
                 .collect::<Result<Vec<_>, _>>()?;
             frames.push(values);
         }

@@ -371,7 +371,7 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
     // Walking up from every node reaches a root in at most `nodes.len()` steps unless there is a
     // cycle; each node is visited once overall (the state of a finished walk is remembered).
     let mut state = vec![0u8; nodes.len()]; // 0 unseen, 1 on the current walk, 2 reaches a root
-    for start in 0..nodes.len() {
+    'walks: for start in 0..nodes.len() {
         let mut walk = Vec::new();
         let mut current = Some(start);
         while let Some(n) = current {
@@ -379,7 +379,7 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
                 2 => break,
                 1 => {
                     out.push(format!("the node hierarchy has a cycle through node {n}"));
-                    break;
+                    break 'walks;
                 }
                 _ => {
                     state[n] = 1;
@@ -390,9 +390,6 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
         }
         for n in walk {
             state[n] = 2;
-        }
-        if out.iter().any(|p| p.contains("cycle")) {
-            break;
         }
     }
     out
