@@ -12,6 +12,7 @@ mod predict;
 mod proxies;
 mod results;
 mod train;
+mod view;
 
 use clap::{Parser, Subcommand};
 
@@ -49,6 +50,8 @@ enum Command {
     CorrectionGap(gap::Args),
     /// Fill in the middle of a 40-frame window of a clip on any character with a trained model.
     Predict(predict::Args),
+    /// Play a predict or export-clip GLB in the browser, with the predicted frames and penetration marked.
+    View(view::Args),
 }
 
 fn main() {
@@ -73,6 +76,7 @@ fn main() {
         Command::Bench(args) => bench::run(args),
         Command::CorrectionGap(args) => gap::run(args),
         Command::Predict(args) => predict::run(args),
+        Command::View(args) => view::run(args),
     };
     if let Err(err) = result {
         eprintln!("error: {err:#}");

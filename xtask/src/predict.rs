@@ -66,7 +66,11 @@ pub fn run(args: Args) -> Result<()> {
         predict::checkpoint_dir(&given).join(model::CONFIG_FILE),
     ];
     inputs.extend(checkpoint_files.iter().map(PathBuf::as_path));
-    let mut outputs = vec![("--out", args.out.as_path())];
+    let sidecar = experiments::view::sidecar_path(&args.out);
+    let mut outputs = vec![
+        ("--out", args.out.as_path()),
+        ("the viewer's sidecar", sidecar.as_path()),
+    ];
     outputs.extend(args.bvh.as_deref().map(|p| ("--bvh", p)));
     outputs.extend(args.png.as_deref().map(|p| ("--png", p)));
     crate::outputs::refuse_overwriting_inputs(&outputs, &inputs)?;
@@ -132,13 +136,58 @@ pub fn run(args: Args) -> Result<()> {
             args.radius_from.is_some(),
         )
     });
+    let mut copies = vec![experiments::view::CopyInput {
+        label: "prediction",
+        role: "model",
+        offset: Vec3::ZERO,
+        clip: &result.predicted,
+        metrics: Some(&result.metrics),
+    }];
+    if args.compare {
+        copies.push(experiments::view::CopyInput {
+            label: "ground-truth",
+            role: "truth",
+            offset: Vec3::new(-1.2, 0.0, 0.0),
+            clip: &result.truth,
+            metrics: None,
+        });
+        copies.push(experiments::view::CopyInput {
+            label: "baseline",
+            role: "baseline",
+            offset: Vec3::new(1.2, 0.0, 0.0),
+            clip: &result.baseline,
+            metrics: Some(&result.baseline_metrics),
+        });
+    }
+    let view = experiments::view::view_data(
+        &body,
+        &result.truth,
+        &copies,
+        &format!(
+            "{}{}",
+            model.config.model.tokens.design.paper_name(),
+            if model.config.model.tokens.radius {
+                " + radius"
+            } else {
+                ""
+            }
+        ),
+        &format!(
+            "{}, frames {}..{}",
+            args.clip.file_name().unwrap_or_default().to_string_lossy(),
+            args.start,
+            args.start + WINDOW
+        ),
+    )?;
     // Encode everything before writing anything, so that a failure leaves no partial set.
+    let view_bytes = serde_json::to_vec_pretty(&view).context("encoding the viewer's sidecar")?;
     let png_bytes = png
         .as_ref()
         .map(|canvas| canvas.png_bytes())
         .transpose()
         .context("encoding the picture strip")?;
     makehuman::write_scene_glb(&args.out, &instances, "in-betweening")?;
+    makehuman::write_atomically(&sidecar, &view_bytes)?;
     if let (Some(path), Some(bvh)) = (&args.bvh, &bvh_out) {
         bvh.write(path)?;
     }
@@ -179,7 +228,10 @@ pub fn run(args: Args) -> Result<()> {
     println!(
         "upper-arm elevation over the gap (mean of both arms, 0 = hanging down): truth {truth:.1} deg, prediction {predicted:.1} deg, baseline {baseline:.1} deg"
     );
-    let mut wrote = vec![args.out.display().to_string()];
+    let mut wrote = vec![
+        args.out.display().to_string(),
+        format!("{} (for `cargo xtask view`)", sidecar.display()),
+    ];
     wrote.extend(args.bvh.iter().map(|p| p.display().to_string()));
     wrote.extend(args.png.iter().map(|p| p.display().to_string()));
     println!("wrote {}", wrote.join(", "));

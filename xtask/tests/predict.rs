@@ -235,6 +235,86 @@ fn predict_compares_three_copies_and_says_when_radii_are_swapped() {
 }
 
 #[test]
+fn predict_writes_the_viewers_sidecar_matching_the_glb_and_the_printed_measures() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("cmp.glb");
+    let result = predict(&out, &["--compare"]);
+    ok(&result);
+    let sidecar = tmp.path().join("cmp.view.json");
+    let view: experiments::view::ViewData =
+        serde_json::from_slice(&std::fs::read(&sidecar).unwrap()).unwrap();
+    assert_eq!(
+        (view.format, view.frames, view.first_masked, view.end_masked),
+        (1, 40, 10, 30)
+    );
+    assert_eq!(view.character, "heavy");
+    let roles: Vec<&str> = view.copies.iter().map(|c| c.role.as_str()).collect();
+    assert_eq!(roles, ["model", "truth", "baseline"]);
+    // The GLB holds a node per copy label (the page finds the copies by these names).
+    let glb = std::fs::read(&out).unwrap();
+    let json_len = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+    let json: serde_json::Value = serde_json::from_slice(&glb[20..20 + json_len]).unwrap();
+    for copy in &view.copies {
+        assert!(
+            json["nodes"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|n| n["name"] == copy.label.as_str()),
+            "no node {}",
+            copy.label
+        );
+    }
+    // The summaries are the measures predict printed.
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    let model = &view.copies[0];
+    let printed = format!(
+        "paper loss {:.4}",
+        model.summary.as_ref().unwrap().paper_loss
+    );
+    assert!(stdout.contains(&printed), "{printed} not in {stdout}");
+    // Per-frame errors: zero outside the gap, for the truth everywhere, positive inside it for the
+    // model and the baseline; their mean over the gap is the summary's position error.
+    for copy in &view.copies {
+        for (f, e) in copy.position_error_cm.iter().enumerate() {
+            let inside = (10..30).contains(&f) && copy.role != "truth";
+            assert!(
+                if inside { *e > 0.0 } else { *e == 0.0 },
+                "{} frame {f}: {e}",
+                copy.label
+            );
+        }
+        if let Some(summary) = &copy.summary {
+            let mean: f32 = copy.position_error_cm[10..30].iter().sum::<f32>() / 20.0;
+            assert!(
+                (mean as f64 - summary.position_error_cm).abs() < 0.01,
+                "{}: {mean} vs {}",
+                copy.label,
+                summary.position_error_cm
+            );
+        }
+        // The observed frames are the truth's, so their penetration is the truth's.
+        for f in (0..10).chain(30..40) {
+            assert!((copy.penetration_cm[f] - view.copies[1].penetration_cm[f]).abs() < 1e-4);
+            assert_eq!(copy.penetrating[f], view.copies[1].penetrating[f]);
+        }
+        for (f, limbs) in copy.penetrating.iter().enumerate() {
+            assert_eq!(
+                !limbs.is_empty(),
+                copy.penetration_cm[f] > view.penetration_threshold_cm,
+                "{} frame {f}",
+                copy.label
+            );
+        }
+    }
+    assert_eq!(view.proxies.len(), 22);
+    assert!(view
+        .proxies
+        .iter()
+        .all(|p| p.radius_m > 0.0 && p.radius_m < 0.5));
+}
+
+#[test]
 fn predict_refuses_a_clip_shorter_than_a_window() {
     let tmp = tempfile::tempdir().unwrap();
     let mut text = String::new();

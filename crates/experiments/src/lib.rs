@@ -1,7 +1,7 @@
 //! The experiments as a library: protocols and splits, augmentation, one training run (the
 //! paper's epoch loop with early stopping, the scale protocol's step loop; checkpoints, logs,
-//! curves, resume), the ablation runner returning its tables, the correction-gap measure and the
-//! self-penetration meter. The `xtask` binary parses arguments, shows progress and prints.
+//! curves, resume), the ablation runner returning its tables, the correction-gap measure, the
+//! self-penetration meter and what the browser viewer shows beside a prediction. The `xtask` binary parses arguments, shows progress and prints.
 //!
 //! **Invariant:** no command-line parsing (the optional `clap` feature only derives `ValueEnum`
 //! for the option enums), no printing to the terminal (progress and notes go through
@@ -14,6 +14,7 @@ mod meter;
 mod options;
 pub mod predict;
 mod run;
+pub mod view;
 
 pub use data::{load_dataset, make_splits, samples, thin_out, Splits};
 pub use meter::HullMeter;
