@@ -30,6 +30,9 @@ pub struct Args {
     /// Rounds over the configurations (the repetitions are spread over them).
     #[arg(long, default_value_t = 5)]
     rounds: usize,
+    /// Precision of the matrix products (bf16: on AMX, where the CPU has it).
+    #[arg(long, value_enum, default_value_t = crate::train::PrecisionArg::Fp32)]
+    precision: crate::train::PrecisionArg,
 }
 
 /// Timings of one configuration.
@@ -220,6 +223,7 @@ pub struct RadiusCost {
 
 /// Runs `cargo xtask bench`.
 pub fn run(args: Args) -> Result<()> {
+    let precision = args.precision.apply();
     let designs = if args.designs.is_empty() {
         TokenDesign::ALL.to_vec()
     } else {
@@ -231,9 +235,10 @@ pub fn run(args: Args) -> Result<()> {
         .collect();
     let (rows, costs) = bench_configs(&configs, args.joints, args.repeats, args.rounds)?;
     let mut table = format!(
-        "threads: {} (RAYON_NUM_THREADS), avx512: {}, {} rounds over the configurations\n\n| configuration | batch 1 (ms/seq) | batch 64 (ms/seq) | train step b32 (ms) |\n|---|---:|---:|---:|\n",
+        "threads: {} (RAYON_NUM_THREADS), avx512: {}, precision: {}, {} rounds over the configurations\n\n| configuration | batch 1 (ms/seq) | batch 64 (ms/seq) | train step b32 (ms) |\n|---|---:|---:|---:|\n",
         candle_core::utils::get_num_threads(),
         has_avx512(),
+        precision.name(),
         args.rounds.max(1)
     );
     for row in &rows {
@@ -253,7 +258,7 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     if args.json {
-        let json = serde_json::json!({ "rows": rows, "radius_cost": costs });
+        let json = serde_json::json!({ "precision": precision.name(), "rows": rows, "radius_cost": costs });
         println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         print!("{table}");

@@ -46,6 +46,10 @@ pub struct Args {
     /// Predict with another character's radii (the paper's swap test).
     #[arg(long)]
     pub radius_from: Option<PathBuf>,
+    /// Precision of the matrix products (bf16 on AMX; one window of batch 1 mostly runs on the
+    /// packed fp32 kernel either way).
+    #[arg(long, value_enum, default_value_t = crate::train::PrecisionArg::Fp32)]
+    pub precision: crate::train::PrecisionArg,
 }
 
 /// The model shipped with the project (see its README for data, license and metrics).
@@ -53,6 +57,7 @@ pub const SHIPPED_MODEL: &str = "models/one-radius";
 
 /// Runs `cargo xtask predict`.
 pub fn run(args: Args) -> Result<()> {
+    args.precision.apply();
     let given = args
         .checkpoint
         .clone()

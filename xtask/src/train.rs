@@ -105,6 +105,42 @@ pub struct ArchArgs {
     /// training takes).
     #[arg(long, default_value_t = TrainOptions::default().val_windows)]
     pub val_windows: usize,
+    /// Precision of the matrix products: fp32 (the reference), or bf16 with fp32 accumulation on
+    /// the CPU's matrix units (AMX; fp32 where the CPU has none). Weights and Adam stay fp32.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::Fp32)]
+    pub precision: PrecisionArg,
+}
+
+/// `--precision` of train, ablation, predict and bench.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PrecisionArg {
+    /// fp32 products (gemm).
+    Fp32,
+    /// bf16 products with fp32 accumulation on AMX.
+    Bf16,
+}
+
+impl PrecisionArg {
+    /// The model's precision.
+    pub fn precision(self) -> model::Precision {
+        match self {
+            PrecisionArg::Fp32 => model::Precision::Fp32,
+            PrecisionArg::Bf16 => model::Precision::Bf16,
+        }
+    }
+
+    /// Sets it for this process, saying so when bf16 is not available here.
+    pub fn apply(self) -> model::Precision {
+        let effective = model::set_precision(self.precision());
+        if effective != self.precision() {
+            eprintln!(
+                "note: --precision {} needs AMX bf16, which this CPU or OS does not offer; the products run in {}",
+                self.precision().name(),
+                effective.name()
+            );
+        }
+        effective
+    }
 }
 
 impl ArchArgs {
@@ -128,6 +164,7 @@ impl ArchArgs {
             final_lr_ratio: self.final_lr_ratio,
             stop_at: self.stop_at,
             val_windows: self.val_windows,
+            precision: self.precision.precision(),
         }
     }
 }

@@ -240,7 +240,15 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
                     seed,
                     epochs,
                     options: args.options.clone(),
-                    out: runs.join(format!("{}-seed{seed}", tokens.name())),
+                    // bf16 runs live beside the fp32 ones, so `--reuse` never mixes them.
+                    out: runs.join(format!(
+                        "{}-seed{seed}{}",
+                        tokens.name(),
+                        match args.options.precision {
+                            model::Precision::Fp32 => "",
+                            model::Precision::Bf16 => "-bf16",
+                        }
+                    )),
                     resume: false,
                     label: format!("{} s{seed}", tokens.name()),
                     protocol: args.protocol,

@@ -79,6 +79,8 @@ pub struct TrainOptions {
     /// Scale protocol: at most this many validation windows (evenly spaced over the held-out
     /// training takes).
     pub val_windows: usize,
+    /// Precision of the matrix products (bf16 on AMX where the CPU has it; fp32 otherwise).
+    pub precision: model::Precision,
 }
 
 impl Default for TrainOptions {
@@ -110,6 +112,7 @@ impl Default for TrainOptions {
             final_lr_ratio: 0.05,
             stop_at: None,
             val_windows: 1024,
+            precision: model::Precision::Fp32,
         }
     }
 }

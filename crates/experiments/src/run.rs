@@ -68,6 +68,15 @@ pub struct RunResult {
 /// Trains one configuration.
 pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
     let device = Device::Cpu;
+    // The products' precision is the process's; a run asks for its own.
+    let precision = model::set_precision(spec.options.precision);
+    if precision != spec.options.precision {
+        progress.note(&format!(
+            "{} products need AMX bf16, which this machine does not offer: training in {}",
+            spec.options.precision.name(),
+            precision.name()
+        ));
+    }
     let dataset = spec.dataset;
     let joint_names: Vec<String> = dataset
         .manifest

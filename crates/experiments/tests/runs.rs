@@ -31,6 +31,7 @@ fn tiny_arch() -> TrainOptions {
         final_lr_ratio: 0.05,
         stop_at: None,
         val_windows: 1024,
+        precision: model::Precision::Fp32,
     }
 }
 

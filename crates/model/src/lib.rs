@@ -29,6 +29,7 @@ mod checkpoint;
 mod encoder;
 mod ops;
 mod packed;
+mod precision;
 mod rng;
 mod simd;
 mod train;
@@ -39,6 +40,7 @@ pub use checkpoint::{
     CheckpointConfig, Model, MorphologyRange, Prediction, CONFIG_FILE, WEIGHTS_FILE,
 };
 pub use encoder::{loss_weight_tensor, masked_l1, Base, BatchTensors, Config, Encoder, Mode};
+pub use precision::{bf16_available, precision, set_precision, Precision};
 pub use rng::Rng;
 pub use train::{
     EpochLog, Schedule, TrainConfig, Trainer, TrainerState, OPTIMIZER_FILE, TRAINER_FILE,

@@ -190,7 +190,15 @@ pub(super) fn dense_forward(
     y
 }
 
-/// `dst = (accumulate ? dst : 0) + beta · lhs · rhs` on raw strided matrices.
+/// With bf16 precision, products with every side at least this long and at least
+/// [`BF16_MIN_WORK`] multiply-adds run on AMX; smaller ones stay in fp32 (packing would cost more
+/// than it saves).
+pub(super) const BF16_MIN_SIDE: usize = 16;
+/// See [`BF16_MIN_SIDE`].
+pub(super) const BF16_MIN_WORK: usize = 1 << 16;
+
+/// `dst = (accumulate ? dst : 0) + beta · lhs · rhs` on raw strided matrices (in bf16 on AMX when
+/// the process's precision is bf16 and the product is large enough).
 ///
 /// # Safety
 ///
@@ -206,6 +214,21 @@ pub(super) unsafe fn gemm_raw(
     (rhs, rhs_rs, rhs_cs): (*const f32, usize, usize),
     beta: f32,
 ) {
+    if m.min(n) >= BF16_MIN_SIDE
+        && k >= BF16_MIN_SIDE
+        && m * n * k >= BF16_MIN_WORK
+        && crate::precision() == crate::Precision::Bf16
+    {
+        return super::amx::gemm_bf16(
+            (m, n, k),
+            dst,
+            (dst_rs, dst_cs),
+            accumulate,
+            (lhs, lhs_rs, lhs_cs),
+            (rhs, rhs_rs, rhs_cs),
+            beta,
+        );
+    }
     gemm::gemm(
         m,
         n,

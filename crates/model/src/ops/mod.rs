@@ -15,6 +15,7 @@ use candle_core::{
 };
 use rayon::prelude::*;
 
+pub(crate) mod amx;
 mod attention;
 mod bias;
 mod dense;
