@@ -119,6 +119,27 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
     })
 }
 
+/// A binary glTF (GLB) container of a JSON chunk and a binary chunk: the JSON padded with spaces
+/// and the binary with zeros to 4-byte boundaries, as the glTF 2.0 specification requires.
+pub fn glb_container(json: &[u8], bin: &[u8]) -> Vec<u8> {
+    let json_len = json.len().next_multiple_of(4);
+    let bin_len = bin.len().next_multiple_of(4);
+    let total = 12 + 8 + json_len + 8 + bin_len;
+    let mut out = Vec::with_capacity(total);
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&(total as u32).to_le_bytes());
+    out.extend_from_slice(&(json_len as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(json);
+    out.resize(20 + json_len, b' ');
+    out.extend_from_slice(&(bin_len as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(bin);
+    out.resize(total, 0);
+    out
+}
+
 /// Limits on what the readers accept, checked before anything is allocated for it: a file past one
 /// is refused with its name and the limit, never read into memory it cannot hold.
 pub mod limits {
@@ -162,6 +183,20 @@ pub fn splitmix64(state: &mut u64) -> u64 {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_glb_container_pads_both_chunks_and_states_the_lengths() {
+        let out = super::glb_container(b"{}", &[1, 2, 3, 4, 5]);
+        assert_eq!(&out[0..4], b"glTF");
+        assert_eq!(
+            u32::from_le_bytes(out[8..12].try_into().unwrap()) as usize,
+            out.len()
+        );
+        assert_eq!(out.len(), 12 + 8 + 4 + 8 + 8);
+        assert_eq!(&out[12..24], b"\x04\0\0\0JSON{}  ");
+        assert_eq!(&out[24..32], b"\x08\0\0\0BIN\0");
+        assert_eq!(&out[32..], &[1, 2, 3, 4, 5, 0, 0, 0]);
+    }
+
     use super::*;
 
     #[test]

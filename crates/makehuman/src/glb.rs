@@ -294,22 +294,9 @@ pub fn glb_bytes(instances: &[Instance<'_>], animation_name: &str) -> Result<Vec
         root["animations"] =
             json!([{"name": animation_name, "channels": channels, "samplers": samplers}]);
     }
-    let mut json_bytes =
+    let json_bytes =
         serde_json::to_vec(&root).map_err(|err| Error::InvalidMesh(err.to_string()))?;
-    while !json_bytes.len().is_multiple_of(4) {
-        json_bytes.push(b' ');
-    }
-    let total = 12 + 8 + json_bytes.len() + 8 + builder.bin.len();
-    let mut out = Vec::with_capacity(total);
-    out.extend_from_slice(b"glTF");
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&(total as u32).to_le_bytes());
-    out.extend_from_slice(&(json_bytes.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(&json_bytes);
-    out.extend_from_slice(&(builder.bin.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"BIN\0");
-    out.extend_from_slice(&builder.bin);
+    let out = contract::glb_container(&json_bytes, &builder.bin);
     Ok(out)
 }
 

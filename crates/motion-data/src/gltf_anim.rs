@@ -28,10 +28,11 @@ pub fn read_gltf_animation(
     path: &Path,
     animation: Option<usize>,
 ) -> Result<(makehuman::Character, Clip), Error> {
-    let (character, _) = rig_proxy::load_character(path, &Default::default())
-        .map_err(|e| err(path, e.to_string()))?;
+    // One read and one check of the file, for the character and its animation.
     let bytes = std::fs::read(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
     let document = rig_proxy::read_document(path, &bytes).map_err(|e| err(path, e.to_string()))?;
+    let (character, _) = rig_proxy::load_character_from(path, &document, &Default::default())
+        .map_err(|e| err(path, e.to_string()))?;
     let blob = document.blob.clone().unwrap_or_default();
     let buffer_data = |buffer: gltf::Buffer<'_>| -> Option<&[u8]> {
         match buffer.source() {

@@ -27,7 +27,7 @@ mod proxy;
 
 use std::path::PathBuf;
 
-pub use load::{load_character, read_document, LoadConfig, LoadReport};
+pub use load::{load_character, load_character_from, read_document, LoadConfig, LoadReport};
 pub use proxy::{
     bone_segments, distance_to_segment, fit_proxies, primary_children, Morphology, Proxy,
 };

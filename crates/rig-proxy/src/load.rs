@@ -81,6 +81,16 @@ pub fn read_document(path: &Path, bytes: &[u8]) -> Result<gltf::Gltf, Error> {
 pub fn load_character(path: &Path, config: &LoadConfig) -> Result<(Character, LoadReport), Error> {
     let bytes = std::fs::read(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
     let document = read_document(path, &bytes)?;
+    load_character_from(path, &document, config)
+}
+
+/// [`load_character`] from a document already read and checked by [`read_document`] (`path`
+/// names it in errors and locates its external buffers).
+pub fn load_character_from(
+    path: &Path,
+    document: &gltf::Gltf,
+    config: &LoadConfig,
+) -> Result<(Character, LoadReport), Error> {
     let mut buffers = Vec::new();
     for buffer in document.buffers() {
         let data = match buffer.source() {

@@ -137,8 +137,10 @@ unsafe fn pack_left(
     (m, k): (usize, usize),
     (lhs, rs, cs): (*const f32, usize, usize),
     (mp, kp): (usize, usize),
-) -> Vec<u16> {
-    let mut out = vec![0u16; mp * kp];
+    out: &mut Vec<u16>,
+) {
+    out.clear();
+    out.resize(mp * kp, 0);
     if cs == 1 {
         for (r, row) in out.chunks_exact_mut(kp).take(m).enumerate() {
             let src = lhs.add(r * rs);
@@ -187,7 +189,6 @@ unsafe fn pack_left(
             }
         }
     }
-    out
 }
 
 /// The right matrix `[k, n]` (strided) in the VNNI layout: for each 16-column strip, `kp / 2` rows
@@ -197,9 +198,11 @@ unsafe fn pack_right(
     (k, n): (usize, usize),
     (rhs, rs, cs): (*const f32, usize, usize),
     (kp, np): (usize, usize),
-) -> Vec<u16> {
+    out: &mut Vec<u16>,
+) {
     let strip = kp * 16;
-    let mut out = vec![0u16; np / 16 * strip];
+    out.clear();
+    out.resize(np / 16 * strip, 0);
     let full = n / 16 * 16;
     if cs == 1 {
         // Row-major: two rows (depths 2p, 2p + 1) of 16 columns interleave into one tile row.
@@ -251,7 +254,6 @@ unsafe fn pack_right(
             out[(j / 16) * strip + pair + (j % 16) * 2] = bf16(*rhs.add(d * rs + j * cs));
         }
     }
-    out
 }
 
 /// Stores the 32 x 32 result block (`tmm0..tmm3`) at `dst`, rows `stride` bytes apart.
@@ -296,8 +298,41 @@ pub(crate) unsafe fn gemm_bf16(
         n.next_multiple_of(BLOCK),
         k.max(1).next_multiple_of(BLOCK),
     );
-    let a = pack_left((m, k), (lhs, lhs_rs, lhs_cs), (mp, kp));
-    let b = pack_right((k, n), (rhs, rhs_rs, rhs_cs), (kp, np));
+    thread_local! {
+        // The packed operands, reused from call to call (fresh pages for every product cost
+        // page faults and the kernel's zeroing).
+        static PACKED: std::cell::RefCell<(Vec<u16>, Vec<u16>)> = const {
+            std::cell::RefCell::new((Vec::new(), Vec::new()))
+        };
+    }
+    PACKED.with_borrow_mut(|(a, b)| {
+        pack_left((m, k), (lhs, lhs_rs, lhs_cs), (mp, kp), a);
+        pack_right((k, n), (rhs, rhs_rs, rhs_cs), (kp, np), b);
+        tile_product(
+            (m, n),
+            (mp, np, kp),
+            a,
+            b,
+            dst,
+            (dst_rs, dst_cs),
+            accumulate,
+            beta,
+        );
+    });
+}
+
+/// The tile loop of [`gemm_bf16`] over packed operands.
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile_product(
+    (m, n): (usize, usize),
+    (mp, np, kp): (usize, usize, usize),
+    a: &[u16],
+    b: &[u16],
+    dst: *mut f32,
+    (dst_rs, dst_cs): (usize, usize),
+    accumulate: bool,
+    beta: f32,
+) {
     let strip = kp * 16;
     let a_stride = kp * 2;
     let mut block = [0f32; BLOCK * BLOCK];
