@@ -139,8 +139,17 @@ unsafe fn pack_left(
     (mp, kp): (usize, usize),
     out: &mut Vec<u16>,
 ) {
-    out.clear();
-    out.resize(mp * kp, 0);
+    // Only the padding is zeroed; everything else is written below (a reused buffer keeps the
+    // last product's values until then).
+    if out.len() < mp * kp {
+        out.resize(mp * kp, 0);
+    }
+    if kp > k {
+        for row in out.chunks_exact_mut(kp).take(m) {
+            row[k..].fill(0);
+        }
+    }
+    out[m * kp..mp * kp].fill(0);
     if cs == 1 {
         for (r, row) in out.chunks_exact_mut(kp).take(m).enumerate() {
             let src = lhs.add(r * rs);
@@ -201,8 +210,19 @@ unsafe fn pack_right(
     out: &mut Vec<u16>,
 ) {
     let strip = kp * 16;
-    out.clear();
-    out.resize(np / 16 * strip, 0);
+    if out.len() < np / 16 * strip {
+        out.resize(np / 16 * strip, 0);
+    }
+    // Zero the padding before the values go in: the depths from the last (possibly half-filled)
+    // pair on, in every strip, and every strip with columns past `n`.
+    for s in 0..np / 16 {
+        let strip_out = &mut out[s * strip..(s + 1) * strip];
+        if (s + 1) * 16 > n {
+            strip_out.fill(0);
+        } else {
+            strip_out[(k / 2) * 32..].fill(0);
+        }
+    }
     let full = n / 16 * 16;
     if cs == 1 {
         // Row-major: two rows (depths 2p, 2p + 1) of 16 columns interleave into one tile row.

@@ -52,6 +52,7 @@ unsafe impl Sync for SharedConst {}
 
 /// `dst[m, n] (+)= lhs[m, k] · rhs[k, n]` with explicit row and column strides.
 #[allow(clippy::too_many_arguments)]
+#[cfg(test)]
 pub(super) fn gemm_f32(
     (m, n, k): (usize, usize, usize),
     dst: &mut [f32],
@@ -79,6 +80,31 @@ pub(super) fn gemm_f32(
             |_, _| {},
         )
     }
+}
+
+/// `lhs[m, k] · rhs[k, n]` (strided inputs) as a fresh row-major `[m, n]`, written into
+/// uninitialised memory (no accumulation: the product does not read its destination).
+pub(super) fn product(
+    (m, n, k): (usize, usize, usize),
+    (lhs, lhs_rs, lhs_cs): (&[f32], usize, usize),
+    (rhs, rhs_rs, rhs_cs): (&[f32], usize, usize),
+) -> Vec<f32> {
+    let mut out: Vec<f32> = Vec::with_capacity(m * n);
+    // Safety: `out` has room for `[m, n]` row-major, which the product writes in full without
+    // reading it; it aliases nothing.
+    unsafe {
+        gemm_blocks(
+            (m, n, k),
+            out.as_mut_ptr(),
+            (n, 1),
+            false,
+            (lhs, lhs_rs, lhs_cs),
+            (rhs, rhs_rs, rhs_cs),
+            |_, _| {},
+        );
+        out.set_len(m * n);
+    }
+    out
 }
 
 /// Elements from the first to the last of a strided `[rows, cols]` matrix.
@@ -340,29 +366,9 @@ impl CustomOp3 for LinearOp {
                 with_values(grad, self.name(), |g| {
                     let rows = x.len() / k;
                     // dx[rows, k] = g[rows, out] · w[out, k]
-                    let mut dx = vec![0.0f32; rows * k];
-                    gemm_f32(
-                        (rows, k, out),
-                        &mut dx,
-                        (k, 1),
-                        false,
-                        g,
-                        (out, 1),
-                        w,
-                        (k, 1),
-                    );
+                    let dx = product((rows, k, out), (g, out, 1), (w, k, 1));
                     // dw[out, k] = gᵀ[out, rows] · x[rows, k]
-                    let mut dw = vec![0.0f32; out * k];
-                    gemm_f32(
-                        (out, k, rows),
-                        &mut dw,
-                        (k, 1),
-                        false,
-                        g,
-                        (1, out),
-                        x,
-                        (k, 1),
-                    );
+                    let dw = product((out, k, rows), (g, 1, out), (x, k, 1));
                     (dx, dw, column_sums(g, out))
                 })
             })
