@@ -1,6 +1,7 @@
 //! A loop to profile under `perf`: `cargo run --release -p model --example profile -- MODE DESIGN
 //! SECONDS [BATCH]`, with MODE `b1`, `b64` or `train` and DESIGN `one`, `bone` or `time-bone` (radius on).
-//! Prints the mean time per call; for timings to report use `cargo xtask bench`.
+//! Prints the mean time per call; for timings to report use `cargo xtask bench`. `PRECISION=bf16`
+//! runs the products in bf16 (on AMX, where the CPU has it).
 
 #[path = "../benches/common/mod.rs"]
 mod common;
@@ -15,6 +16,12 @@ use common::J;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     model::configure_process();
+    if std::env::var("PRECISION").as_deref() == Ok("bf16") {
+        eprintln!(
+            "precision: {}",
+            model::set_precision(model::Precision::Bf16).name()
+        );
+    }
     let args: Vec<String> = std::env::args().collect();
     let mode = args.get(1).map(String::as_str).unwrap_or("b64");
     let design: TokenDesign = args.get(2).map(String::as_str).unwrap_or("one").parse()?;
