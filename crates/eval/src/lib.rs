@@ -26,10 +26,10 @@ mod synthetic;
 mod table;
 
 pub use metrics::{
-    cubic_baseline, evaluate, forward_kinematics, linear_baseline, slerp_baseline, Metrics, Motion,
-    PenetrationMeter, PositionStats, Skeleton,
+    cubic_baseline, evaluate, evaluate_windows, forward_kinematics, linear_baseline,
+    slerp_baseline, Metrics, Motion, PenetrationMeter, PositionStats, Skeleton, Window,
 };
-pub use swap::{arm_elevation_deg, SwapMeasure, SwapPairs, SwapReport, SwapRow};
+pub use swap::{arm_elevation_deg, arm_elevation_of, SwapMeasure, SwapPairs, SwapReport, SwapRow};
 pub use synthetic::synthetic_dataset;
 pub use table::{write_tables, MeanStd, Summary, SummaryRow};
 

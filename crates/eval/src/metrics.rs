@@ -40,6 +40,29 @@ impl Motion {
     }
 }
 
+/// One window to measure: its true motion and the body it is on.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Window<'a> {
+    /// The captured motion of the window.
+    pub truth: Motion,
+    /// The body's index (what a [`PenetrationMeter`] is asked about).
+    pub character: usize,
+    /// The body's rest offsets of every joint from its parent (metres).
+    pub rest_offsets_m: &'a [[f32; 3]],
+}
+
+impl<'a> Window<'a> {
+    /// Window `window_idx` of a dataset.
+    pub fn of_dataset(dataset: &'a Dataset, window_idx: usize) -> Window<'a> {
+        let character = dataset.character[window_idx] as usize;
+        Window {
+            truth: Motion::from_dataset(dataset, window_idx),
+            character,
+            rest_offsets_m: &dataset.manifest.characters[character].rest_offsets_m,
+        }
+    }
+}
+
 /// The skeleton topology shared by all characters.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Skeleton {
@@ -50,6 +73,21 @@ pub struct Skeleton {
 }
 
 impl Skeleton {
+    /// The skeleton of a parents list (depths counted from the root; a parent comes before its
+    /// children, as in every skeleton of the project).
+    pub fn from_parents(parents: &[Option<usize>]) -> Skeleton {
+        let mut depths = vec![0usize; parents.len()];
+        for (j, parent) in parents.iter().enumerate() {
+            if let Some(p) = parent.filter(|&p| p < j) {
+                depths[j] = depths[p] + 1;
+            }
+        }
+        Skeleton {
+            parents: parents.to_vec(),
+            depths,
+        }
+    }
+
     /// The dataset's skeleton.
     pub fn from_dataset(dataset: &Dataset) -> Skeleton {
         Skeleton {
@@ -96,18 +134,25 @@ pub struct PositionStats {
 impl PositionStats {
     /// Statistics over every frame of the given (training) windows.
     pub fn from_windows(dataset: &Dataset, window_idx: &[usize]) -> PositionStats {
-        let skeleton = Skeleton::from_dataset(dataset);
-        let n = dataset.n_joints();
+        let windows: Vec<Window> = window_idx
+            .iter()
+            .map(|&w| Window::of_dataset(dataset, w))
+            .collect();
+        PositionStats::of_windows(&Skeleton::from_dataset(dataset), &windows)
+    }
+
+    /// The statistics of these windows' global joint positions.
+    pub fn of_windows(skeleton: &Skeleton, windows: &[Window]) -> PositionStats {
+        let n = skeleton.parents.len();
         let mut sum = vec![0.0f64; n * 3];
         let mut sum_sq = vec![0.0f64; n * 3];
         let mut count = 0.0f64;
-        for &w in window_idx {
-            let motion = Motion::from_dataset(dataset, w);
-            let offsets =
-                &dataset.manifest.characters[dataset.character[w] as usize].rest_offsets_m;
-            let anchor = horizontal_anchor(&motion);
+        for window in windows {
+            let motion = &window.truth;
+            let anchor = horizontal_anchor(motion);
             for frame in 0..WINDOW {
-                let (_, positions) = forward_kinematics(&skeleton, offsets, &motion, frame);
+                let (_, positions) =
+                    forward_kinematics(skeleton, window.rest_offsets_m, motion, frame);
                 for (j, p) in positions.iter().enumerate() {
                     for (axis, v) in (*p - anchor).to_array().into_iter().enumerate() {
                         sum[j * 3 + axis] += v as f64;
@@ -168,15 +213,41 @@ pub fn evaluate(
     position_stats: &PositionStats,
     meter: Option<&dyn PenetrationMeter>,
 ) -> Result<Metrics, Error> {
-    if window_idx.len() != predictions.len() {
+    let windows: Vec<Window> = window_idx
+        .iter()
+        .map(|&w| Window::of_dataset(dataset, w))
+        .collect();
+    evaluate_windows(
+        &Skeleton::from_dataset(dataset),
+        &windows,
+        predictions,
+        position_stats,
+        meter,
+    )
+}
+
+/// Evaluates `predictions[i]` against `windows[i]` on the masked frames, on `skeleton`.
+pub fn evaluate_windows(
+    skeleton: &Skeleton,
+    windows: &[Window],
+    predictions: &[Motion],
+    position_stats: &PositionStats,
+    meter: Option<&dyn PenetrationMeter>,
+) -> Result<Metrics, Error> {
+    if windows.len() != predictions.len() {
         return Err(Error::Mismatch(format!(
             "{} windows but {} predictions",
-            window_idx.len(),
+            windows.len(),
             predictions.len()
         )));
     }
-    let skeleton = Skeleton::from_dataset(dataset);
-    let n = dataset.n_joints();
+    let n = skeleton.parents.len();
+    if position_stats.std.len() != n * 3 {
+        return Err(Error::Mismatch(format!(
+            "position statistics for {} joints, skeleton of {n}",
+            position_stats.std.len() / 3
+        )));
+    }
     let masked = masked_frames();
     let n_masked = masked.len();
     let mut total = Metrics::default();
@@ -184,7 +255,7 @@ pub fn evaluate(
     let mut npss_weight = 0.0f64;
     let mut pen_mm = 0.0f64;
     let mut pen_frames = 0usize;
-    for (&w, predicted) in window_idx.iter().zip(predictions) {
+    for (w, (window, predicted)) in windows.iter().zip(predictions).enumerate() {
         if predicted.euler.len() != WINDOW * n * 3 || predicted.root.len() != WINDOW * 3 {
             return Err(Error::Mismatch(format!(
                 "prediction for window {w} has {} Euler and {} root values, expected {} and {}",
@@ -194,10 +265,18 @@ pub fn evaluate(
                 WINDOW * 3
             )));
         }
-        let truth = Motion::from_dataset(dataset, w);
-        let character = dataset.character[w] as usize;
-        let offsets = &dataset.manifest.characters[character].rest_offsets_m;
-        let anchor = horizontal_anchor(&truth);
+        if window.truth.euler.len() != WINDOW * n * 3
+            || window.truth.root.len() != WINDOW * 3
+            || window.rest_offsets_m.len() != n
+        {
+            return Err(Error::Mismatch(format!(
+                "window {w} does not fit a skeleton of {n} joints"
+            )));
+        }
+        let truth = &window.truth;
+        let character = window.character;
+        let offsets = window.rest_offsets_m;
+        let anchor = horizontal_anchor(truth);
         let mut loss = 0.0f64;
         let mut rot = 0.0f64;
         let mut pos = 0.0f64;
@@ -218,8 +297,8 @@ pub fn evaluate(
                 rot += geodesic_deg(a, b);
             }
             root += (predicted.root_at(frame) - truth.root_at(frame)).length() as f64 * 100.0;
-            let (true_rot, true_pos) = forward_kinematics(&skeleton, offsets, &truth, frame);
-            let (pred_rot, pred_pos) = forward_kinematics(&skeleton, offsets, predicted, frame);
+            let (true_rot, true_pos) = forward_kinematics(skeleton, offsets, truth, frame);
+            let (pred_rot, pred_pos) = forward_kinematics(skeleton, offsets, predicted, frame);
             let mut q_sq = 0.0f64;
             let mut p_sq = 0.0f64;
             let mut tq = Vec::with_capacity(n * 4);

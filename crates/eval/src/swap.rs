@@ -68,22 +68,37 @@ impl SwapPairs {
 /// Mean upper-arm elevation over the masked frames of `motion`, posed on the skeleton of window
 /// `window`'s character: degrees from hanging straight down, both arms.
 pub fn arm_elevation_deg(dataset: &Dataset, window: usize, motion: &Motion) -> Result<f64, Error> {
-    let joint = |name: &str| dataset.manifest.joints.iter().position(|j| j.name == name);
+    let names: Vec<&str> = dataset
+        .manifest
+        .joints
+        .iter()
+        .map(|j| j.name.as_str())
+        .collect();
+    let offsets = &dataset.manifest.characters[dataset.character[window] as usize].rest_offsets_m;
+    arm_elevation_of(&Skeleton::from_dataset(dataset), &names, offsets, motion)
+}
+
+/// [`arm_elevation_deg`] on a skeleton with these joint names and rest offsets.
+pub fn arm_elevation_of(
+    skeleton: &Skeleton,
+    names: &[&str],
+    rest_offsets_m: &[[f32; 3]],
+    motion: &Motion,
+) -> Result<f64, Error> {
+    let joint = |name: &str| names.iter().position(|j| *j == name);
     let arms: Vec<(usize, usize)> = [("upperarm_l", "forearm_l"), ("upperarm_r", "forearm_r")]
         .iter()
         .filter_map(|(a, b)| Some((joint(a)?, joint(b)?)))
         .collect();
     if arms.is_empty() {
         return Err(Error::Mismatch(
-            "the dataset has no upperarm_l/forearm_l or upperarm_r/forearm_r joints".into(),
+            "the skeleton has no upperarm_l/forearm_l or upperarm_r/forearm_r joints".into(),
         ));
     }
-    let skeleton = Skeleton::from_dataset(dataset);
-    let offsets = &dataset.manifest.characters[dataset.character[window] as usize].rest_offsets_m;
     let mut total = 0.0f64;
     let mut count = 0usize;
     for frame in masked_frames() {
-        let (_, positions) = forward_kinematics(&skeleton, offsets, motion, frame);
+        let (_, positions) = forward_kinematics(skeleton, rest_offsets_m, motion, frame);
         for &(shoulder, elbow) in &arms {
             let direction = (positions[elbow] - positions[shoulder]).normalize_or_zero();
             total += direction.dot(-Vec3::Y).clamp(-1.0, 1.0).acos().to_degrees() as f64;

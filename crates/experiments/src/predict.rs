@@ -185,8 +185,17 @@ pub fn in_between(
     };
     let baseline_motion = eval::slerp_baseline(&truth_motion, n_joints);
     let baseline = merge(&truth, &baseline_motion.euler, &baseline_motion.root);
-    let dataset = one_window_dataset(body, &truth_euler, &truth_root);
-    let stats = eval::PositionStats::from_windows(&dataset, &[0]);
+    // The measures of one window on this body (eval's, as for a test set).
+    let skeleton = &body.character.skeleton;
+    let parents: Vec<Option<usize>> = skeleton.joints().iter().map(|j| j.parent).collect();
+    let eval_skeleton = eval::Skeleton::from_parents(&parents);
+    let rest_offsets_m = motion_data::character_info(&body.character).rest_offsets_m;
+    let window = eval::Window {
+        truth: truth_motion.clone(),
+        character: 0,
+        rest_offsets_m: &rest_offsets_m,
+    };
+    let stats = eval::PositionStats::of_windows(&eval_skeleton, std::slice::from_ref(&window));
     let meter = crate::HullMeter::of(motion_data::BodyHulls::new(
         &body.character,
         &Default::default(),
@@ -195,21 +204,21 @@ pub fn in_between(
         euler: prediction.euler.clone(),
         root: prediction.root.clone(),
     };
-    let metrics = eval::evaluate(
-        &dataset,
-        &[0],
-        std::slice::from_ref(&predicted_motion),
-        &stats,
-        Some(&meter),
-    )?;
-    let baseline_metrics = eval::evaluate(
-        &dataset,
-        &[0],
-        std::slice::from_ref(&baseline_motion),
-        &stats,
-        Some(&meter),
-    )?;
-    let elevation = |m: &eval::Motion| eval::arm_elevation_deg(&dataset, 0, m);
+    let measure = |motion: &eval::Motion| {
+        eval::evaluate_windows(
+            &eval_skeleton,
+            std::slice::from_ref(&window),
+            std::slice::from_ref(motion),
+            &stats,
+            Some(&meter),
+        )
+    };
+    let metrics = measure(&predicted_motion)?;
+    let baseline_metrics = measure(&baseline_motion)?;
+    let names = skeleton.names();
+    let names: Vec<&str> = names.iter().map(String::as_str).collect();
+    let elevation =
+        |m: &eval::Motion| eval::arm_elevation_of(&eval_skeleton, &names, &rest_offsets_m, m);
     let arm_elevation_deg = [
         elevation(&truth_motion)?,
         elevation(&predicted_motion)?,
@@ -237,42 +246,6 @@ pub fn bvh_of(body: &Body, clip: &Clip) -> Bvh {
         .map(|p| Vec3::from(p.end))
         .collect();
     Bvh::from_clip(&body.character.skeleton, clip, &ends)
-}
-
-/// A one-window dataset of the body, for the evaluation's measures.
-fn one_window_dataset(body: &Body, euler: &[f32], root: &[f32]) -> motion_data::Dataset {
-    let skeleton = &body.character.skeleton;
-    motion_data::Dataset {
-        manifest: motion_data::Manifest {
-            variant: "predict".into(),
-            joints: motion_data::joint_infos(skeleton),
-            characters: vec![motion_data::character_info(&body.character)],
-            takes: vec![motion_data::TakeInfo {
-                file: String::new(),
-                id: "clip".into(),
-                description: String::new(),
-                split: motion_data::Split::Test,
-                frames: WINDOW,
-                source: String::new(),
-                content: String::new(),
-                style: String::new(),
-            }],
-            fps: 30.0,
-            window: WINDOW,
-            train_stride: WINDOW,
-            test_stride: WINDOW,
-            euler_order: motion_data::EULER_ORDER.into(),
-            seed: 0,
-            correction: Vec::new(),
-            layout: motion_data::Layout::Windows,
-        },
-        euler: euler.to_vec(),
-        root: root.to_vec(),
-        character: vec![0],
-        take: vec![0],
-        start: vec![0],
-        frame: Vec::new(),
-    }
 }
 
 /// Notes when the character's morphology lies outside the training characters' range.
