@@ -185,17 +185,29 @@ pub fn load_character_from(
         .enumerate()
         .map(|(i, n)| (*n, i))
         .collect();
+    // The nearest joint above each node, found once per node (a chain of non-joint nodes above
+    // many joints is walked once, not once per joint; `check` has refused cycles).
+    let mut nearest_joint: BTreeMap<usize, Option<usize>> = BTreeMap::new();
     let parent_of: Vec<Option<usize>> = joint_nodes
         .iter()
         .map(|node| {
+            let mut path_up = Vec::new();
             let mut current = node_parent.get(node).copied();
-            while let Some(ancestor) = current {
+            let found = loop {
+                let Some(ancestor) = current else { break None };
                 if let Some(&skin_idx) = skin_index_of_node.get(&ancestor) {
-                    return Some(skin_idx);
+                    break Some(skin_idx);
                 }
+                if let Some(&known) = nearest_joint.get(&ancestor) {
+                    break known;
+                }
+                path_up.push(ancestor);
                 current = node_parent.get(&ancestor).copied();
+            };
+            for n in path_up {
+                nearest_joint.insert(n, found);
             }
-            None
+            found
         })
         .collect();
     if joint_nodes.is_empty() {

@@ -203,3 +203,39 @@ fn an_accessor_of_the_wrong_kind_for_its_use_is_named() {
         "unknown mode 9",
     );
 }
+
+#[test]
+fn joints_under_a_long_chain_of_plain_nodes_keep_their_joint_parent() {
+    // 10,000 nodes without transforms between the root joint and its children: the skeleton,
+    // and so the proxies, are the fixture's.
+    let (mut json, bin) = parts();
+    let root_joint = json["skins"][0]["joints"][0].as_u64().unwrap() as usize;
+    let children = json["nodes"][root_joint]["children"].clone();
+    let nodes = json["nodes"].as_array_mut().unwrap();
+    let first = nodes.len();
+    const CHAIN: usize = 10_000;
+    for i in 0..CHAIN {
+        let next = if i + 1 < CHAIN {
+            json!([first + i + 1])
+        } else {
+            children.clone()
+        };
+        nodes.push(json!({"name": format!("plain{i}"), "children": next}));
+    }
+    json["nodes"][root_joint]["children"] = json!([first]);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("chain.glb");
+    std::fs::write(&path, glb(&json, &bin)).unwrap();
+    let (chained, _) = rig_proxy::load_character(&path, &Default::default()).unwrap();
+    let (original, _) = rig_proxy::load_character(&fixture(), &Default::default()).unwrap();
+    let parents = |c: &makehuman::Character| -> Vec<Option<usize>> {
+        c.skeleton.joints().iter().map(|j| j.parent).collect()
+    };
+    assert_eq!(parents(&chained), parents(&original));
+    let (a, b) = (
+        rig_proxy::fit_proxies(&chained),
+        rig_proxy::fit_proxies(&original),
+    );
+    assert_eq!(a.radii(), b.radii());
+    assert_eq!(a.bone_lengths(), b.bone_lengths());
+}
