@@ -55,6 +55,44 @@ pub fn quat_to_euler(q: Quat) -> [f32; 3] {
     [a, b, c]
 }
 
+/// The topology of a skeleton, the one skeleton type of the measures: each joint's parent (parents
+/// before children, one root) and its depth (edges from the root). Characters
+/// (`makehuman::Skeleton::topology`) and datasets (`eval::topology_of`) both give one.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Topology {
+    /// Parent of each joint (`None` for the root).
+    pub parents: Vec<Option<usize>>,
+    /// Edges from the root.
+    pub depths: Vec<usize>,
+}
+
+impl Topology {
+    /// The topology of a parents list; a parent that does not come before its child counts as
+    /// none (depth 0).
+    pub fn from_parents(parents: &[Option<usize>]) -> Topology {
+        let mut depths = vec![0usize; parents.len()];
+        for (j, parent) in parents.iter().enumerate() {
+            if let Some(p) = parent.filter(|&p| p < j) {
+                depths[j] = depths[p] + 1;
+            }
+        }
+        Topology {
+            parents: parents.to_vec(),
+            depths,
+        }
+    }
+
+    /// Number of joints.
+    pub fn len(&self) -> usize {
+        self.parents.len()
+    }
+
+    /// Whether there are no joints.
+    pub fn is_empty(&self) -> bool {
+        self.parents.is_empty()
+    }
+}
+
 /// Forward kinematics, the one implementation every crate uses: world rotations and positions of
 /// one frame of a skeleton given as `parents` (parents before children, one root), each joint's
 /// rest offset from its parent in the parent's frame (`offset(j)`; identity rest orientations),
@@ -183,6 +221,13 @@ pub fn splitmix64(state: &mut u64) -> u64 {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_topology_counts_depths_from_the_root() {
+        let t = super::Topology::from_parents(&[None, Some(0), Some(1), Some(0), Some(3)]);
+        assert_eq!(t.depths, vec![0, 1, 2, 1, 2]);
+        assert_eq!(t.len(), 5);
+    }
+
     #[test]
     fn a_glb_container_pads_both_chunks_and_states_the_lengths() {
         let out = super::glb_container(b"{}", &[1, 2, 3, 4, 5]);

@@ -25,9 +25,10 @@ mod swap;
 mod synthetic;
 mod table;
 
+pub use contract::Topology;
 pub use metrics::{
     cubic_baseline, evaluate, evaluate_windows, forward_kinematics, linear_baseline,
-    slerp_baseline, Metrics, Motion, PenetrationMeter, PositionStats, Skeleton, Window,
+    slerp_baseline, topology_of, Metrics, Motion, PenetrationMeter, PositionStats, Window,
 };
 pub use swap::{arm_elevation_deg, arm_elevation_of, SwapMeasure, SwapPairs, SwapReport, SwapRow};
 pub use synthetic::synthetic_dataset;

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Error;
 
-use contract::{masked_frames, WINDOW};
+use contract::{masked_frames, Topology, WINDOW};
 /// Last observed frame before the gap.
 const BEFORE: usize = contract::LAST_OBSERVED;
 /// First observed frame after the gap.
@@ -63,43 +63,17 @@ impl<'a> Window<'a> {
     }
 }
 
-/// The skeleton topology shared by all characters.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Skeleton {
-    /// Parent of each joint (parents come first).
-    pub parents: Vec<Option<usize>>,
-    /// Edges from the root.
-    pub depths: Vec<usize>,
-}
-
-impl Skeleton {
-    /// The skeleton of a parents list (depths counted from the root; a parent comes before its
-    /// children, as in every skeleton of the project).
-    pub fn from_parents(parents: &[Option<usize>]) -> Skeleton {
-        let mut depths = vec![0usize; parents.len()];
-        for (j, parent) in parents.iter().enumerate() {
-            if let Some(p) = parent.filter(|&p| p < j) {
-                depths[j] = depths[p] + 1;
-            }
-        }
-        Skeleton {
-            parents: parents.to_vec(),
-            depths,
-        }
-    }
-
-    /// The dataset's skeleton.
-    pub fn from_dataset(dataset: &Dataset) -> Skeleton {
-        Skeleton {
-            parents: dataset.manifest.joints.iter().map(|j| j.parent).collect(),
-            depths: dataset.manifest.joints.iter().map(|j| j.depth).collect(),
-        }
+/// The skeleton of a dataset (its manifest's joints).
+pub fn topology_of(dataset: &Dataset) -> Topology {
+    Topology {
+        parents: dataset.manifest.joints.iter().map(|j| j.parent).collect(),
+        depths: dataset.manifest.joints.iter().map(|j| j.depth).collect(),
     }
 }
 
 /// Global rotations and positions of one frame.
 pub fn forward_kinematics(
-    skeleton: &Skeleton,
+    skeleton: &Topology,
     rest_offsets_m: &[[f32; 3]],
     motion: &Motion,
     frame: usize,
@@ -138,11 +112,11 @@ impl PositionStats {
             .iter()
             .map(|&w| Window::of_dataset(dataset, w))
             .collect();
-        PositionStats::of_windows(&Skeleton::from_dataset(dataset), &windows)
+        PositionStats::of_windows(&topology_of(dataset), &windows)
     }
 
     /// The statistics of these windows' global joint positions.
-    pub fn of_windows(skeleton: &Skeleton, windows: &[Window]) -> PositionStats {
+    pub fn of_windows(skeleton: &Topology, windows: &[Window]) -> PositionStats {
         let n = skeleton.parents.len();
         let mut sum = vec![0.0f64; n * 3];
         let mut sum_sq = vec![0.0f64; n * 3];
@@ -218,7 +192,7 @@ pub fn evaluate(
         .map(|&w| Window::of_dataset(dataset, w))
         .collect();
     evaluate_windows(
-        &Skeleton::from_dataset(dataset),
+        &topology_of(dataset),
         &windows,
         predictions,
         position_stats,
@@ -228,7 +202,7 @@ pub fn evaluate(
 
 /// Evaluates `predictions[i]` against `windows[i]` on the masked frames, on `skeleton`.
 pub fn evaluate_windows(
-    skeleton: &Skeleton,
+    skeleton: &Topology,
     windows: &[Window],
     predictions: &[Motion],
     position_stats: &PositionStats,

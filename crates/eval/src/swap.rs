@@ -7,10 +7,11 @@ use glam::Vec3;
 use motion_data::Dataset;
 use serde::{Deserialize, Serialize};
 
-use crate::metrics::{forward_kinematics, Motion, Skeleton};
+use crate::metrics::{forward_kinematics, Motion};
 use crate::table::MeanStd;
 use crate::Error;
 use contract::masked_frames;
+use contract::Topology;
 
 /// Test windows of two characters, paired by take and first frame.
 #[derive(Clone, Debug, PartialEq)]
@@ -75,12 +76,12 @@ pub fn arm_elevation_deg(dataset: &Dataset, window: usize, motion: &Motion) -> R
         .map(|j| j.name.as_str())
         .collect();
     let offsets = &dataset.manifest.characters[dataset.character[window] as usize].rest_offsets_m;
-    arm_elevation_of(&Skeleton::from_dataset(dataset), &names, offsets, motion)
+    arm_elevation_of(&crate::topology_of(dataset), &names, offsets, motion)
 }
 
 /// [`arm_elevation_deg`] on a skeleton with these joint names and rest offsets.
 pub fn arm_elevation_of(
-    skeleton: &Skeleton,
+    skeleton: &Topology,
     names: &[&str],
     rest_offsets_m: &[[f32; 3]],
     motion: &Motion,

@@ -187,8 +187,7 @@ pub fn in_between(
     let baseline = merge(&truth, &baseline_motion.euler, &baseline_motion.root);
     // The measures of one window on this body (eval's, as for a test set).
     let skeleton = &body.character.skeleton;
-    let parents: Vec<Option<usize>> = skeleton.joints().iter().map(|j| j.parent).collect();
-    let eval_skeleton = eval::Skeleton::from_parents(&parents);
+    let eval_skeleton = skeleton.topology();
     let rest_offsets_m = motion_data::character_info(&body.character).rest_offsets_m;
     let window = eval::Window {
         truth: truth_motion.clone(),

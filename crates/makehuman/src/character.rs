@@ -92,6 +92,12 @@ impl Skeleton {
         self.joints.iter().position(|joint| joint.name == name)
     }
 
+    /// The skeleton's topology (parents and depths), the type the measures take.
+    pub fn topology(&self) -> contract::Topology {
+        let parents: Vec<Option<usize>> = self.joints.iter().map(|j| j.parent).collect();
+        contract::Topology::from_parents(&parents)
+    }
+
     /// Number of edges from the root (the root has depth 0).
     pub fn depth(&self, joint_idx: usize) -> usize {
         let mut depth = 0;
