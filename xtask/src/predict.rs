@@ -104,43 +104,7 @@ pub fn run(args: Args) -> Result<()> {
     )?;
 
     // Everything is computed: now write.
-    let mut instances = vec![makehuman::Instance {
-        character: &body.character,
-        label: "prediction".into(),
-        offset: Vec3::ZERO,
-        animation: Some(&result.predicted),
-    }];
-    if args.compare {
-        instances.push(makehuman::Instance {
-            character: &body.character,
-            label: "ground-truth".into(),
-            offset: Vec3::new(-1.2, 0.0, 0.0),
-            animation: Some(&result.truth),
-        });
-        instances.push(makehuman::Instance {
-            character: &body.character,
-            label: "baseline".into(),
-            offset: Vec3::new(1.2, 0.0, 0.0),
-            animation: Some(&result.baseline),
-        });
-    }
-    let bvh_out = args
-        .bvh
-        .as_ref()
-        .map(|_| predict::bvh_of(&body, &result.predicted));
-    let png = args.png.as_ref().map(|_| {
-        predict::picture_strip(
-            &body,
-            &result.radii,
-            &[
-                ("GROUND TRUTH", &result.truth),
-                ("PREDICTION", &result.predicted),
-                ("BASELINE", &result.baseline),
-            ],
-            &model,
-            args.radius_from.is_some(),
-        )
-    });
+    // The copies of the scene, once: the GLB's instances and the viewer's sidecar both come from it.
     let mut copies = vec![experiments::view::CopyInput {
         label: "prediction",
         role: "model",
@@ -164,6 +128,32 @@ pub fn run(args: Args) -> Result<()> {
             metrics: Some(&result.baseline_metrics),
         });
     }
+    let instances: Vec<makehuman::Instance> = copies
+        .iter()
+        .map(|c| makehuman::Instance {
+            character: &body.character,
+            label: c.label.into(),
+            offset: c.offset,
+            animation: Some(c.clip),
+        })
+        .collect();
+    let bvh_out = args
+        .bvh
+        .as_ref()
+        .map(|_| predict::bvh_of(&body, &result.predicted));
+    let png = args.png.as_ref().map(|_| {
+        predict::picture_strip(
+            &body,
+            &result.radii,
+            &[
+                ("GROUND TRUTH", &result.truth),
+                ("PREDICTION", &result.predicted),
+                ("BASELINE", &result.baseline),
+            ],
+            &model,
+            args.radius_from.is_some(),
+        )
+    });
     let view = experiments::view::view_data(
         &body,
         &result.truth,

@@ -133,9 +133,17 @@ pub fn view_data(
         )
         .1
     };
+    if truth.n_frames() != WINDOW {
+        bail!(
+            "the viewer describes {WINDOW}-frame windows; the truth has {} frames",
+            truth.n_frames()
+        );
+    }
+    // The truth's joint positions, once for every copy's errors.
+    let truth_positions: Vec<Vec<Vec3>> = (0..WINDOW).map(|f| world(truth, f)).collect();
     let mut described = Vec::with_capacity(copies.len());
     for copy in copies {
-        if copy.clip.n_frames() != WINDOW || truth.n_frames() != WINDOW {
+        if copy.clip.n_frames() != WINDOW {
             bail!(
                 "the viewer describes {WINDOW}-frame windows; the copy '{}' has {} frames",
                 copy.label,
@@ -145,10 +153,10 @@ pub fn view_data(
         let mut position_error_cm = Vec::with_capacity(WINDOW);
         let mut penetration_cm = Vec::with_capacity(WINDOW);
         let mut penetrating = Vec::with_capacity(WINDOW);
-        for frame in 0..WINDOW {
+        for (frame, b) in truth_positions.iter().enumerate() {
             let error = if (FIRST_MASKED..END_MASKED).contains(&frame) {
-                let (a, b) = (world(copy.clip, frame), world(truth, frame));
-                let sum: f32 = a.iter().zip(&b).map(|(p, q)| (*p - *q).length()).sum();
+                let a = world(copy.clip, frame);
+                let sum: f32 = a.iter().zip(b).map(|(p, q)| (*p - *q).length()).sum();
                 100.0 * sum / a.len().max(1) as f32
             } else {
                 0.0
