@@ -36,6 +36,10 @@ pub struct Args {
     /// Designs (default all three).
     #[arg(long, value_delimiter = ',')]
     designs: Vec<TokenDesign>,
+    /// Only the models with radius (`on`) or without (`off`); default both. A single-run
+    /// departure row needs one model, not the pair.
+    #[arg(long, value_parser = crate::train::parse_on_off, action = clap::ArgAction::Set)]
+    radius: Option<bool>,
     /// Train on the other characters and test on this one.
     #[arg(long)]
     holdout_character: Option<String>,
@@ -107,6 +111,7 @@ pub fn run(args: Args) -> Result<()> {
         seeds: args.seeds.unwrap_or(if args.quick { 1 } else { 3 }),
         seeds_of: args.design_seeds.clone(),
         designs: args.designs.clone(),
+        radius: args.radius,
         holdout_character: args.holdout_character.clone(),
         test_source: args.test_source.clone(),
         test_windows: args.test_windows.clone(),

@@ -77,86 +77,8 @@ pub struct Args {
     max_takes_per_source: Option<usize>,
 }
 
-/// A dataset spec file (`--spec`).
-#[derive(serde::Deserialize, Debug)]
-#[serde(deny_unknown_fields)]
-pub struct Spec {
-    /// Seed of the per-source take split.
-    #[serde(default = "default_seed")]
-    pub seed: u64,
-    /// Share of each source's takes in the test split.
-    #[serde(default = "default_test_fraction")]
-    pub test_fraction: f32,
-    /// Output frame rate.
-    #[serde(default = "default_fps")]
-    pub fps: f32,
-    /// Stride of training windows (frames).
-    #[serde(default = "default_stride")]
-    pub train_stride: usize,
-    /// Storage of the motion (`sequences` or `windows`).
-    #[serde(default = "default_layout")]
-    pub layout: motion_data::Layout,
-    /// The sources, in order.
-    pub source: Vec<SpecSource>,
-}
-
-/// One source of a spec.
-#[derive(serde::Deserialize, Debug)]
-#[serde(deny_unknown_fields)]
-pub struct SpecSource {
-    /// Name recorded per take in the manifest.
-    pub name: String,
-    /// Folder of takes, relative to the mocap root (or absolute).
-    pub folder: PathBuf,
-    /// A shipped mapping (`cmu`, `bandai`, `mixamo`, `lafan1`) or a TOML file relative to the spec.
-    pub mapping: String,
-}
-
-fn default_seed() -> u64 {
-    BuildConfig::default().seed
-}
-fn default_test_fraction() -> f32 {
-    BuildConfig::default().test_fraction
-}
-fn default_fps() -> f32 {
-    BuildConfig::default().fps
-}
-fn default_stride() -> usize {
-    BuildConfig::default().train_stride
-}
-fn default_layout() -> motion_data::Layout {
-    motion_data::Layout::Sequences
-}
-
-impl Spec {
-    /// Reads a spec file, with errors naming it.
-    pub fn read(path: &Path) -> Result<Spec> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read the dataset spec {}", path.display()))?;
-        let spec: Spec = toml::from_str(&text)
-            .with_context(|| format!("dataset spec {} is malformed", path.display()))?;
-        if spec.source.is_empty() {
-            bail!("dataset spec {} lists no [[source]]", path.display());
-        }
-        let mut names: Vec<&str> = spec.source.iter().map(|s| s.name.as_str()).collect();
-        names.sort();
-        names.dedup();
-        if names.len() != spec.source.len() {
-            bail!("dataset spec {}: two sources share a name", path.display());
-        }
-        if spec.train_stride == 0
-            || spec.fps.is_nan()
-            || spec.fps <= 0.0
-            || !(0.0..1.0).contains(&spec.test_fraction)
-        {
-            bail!(
-                "dataset spec {}: train_stride must be positive, fps positive and test_fraction in [0, 1)",
-                path.display()
-            );
-        }
-        Ok(spec)
-    }
-}
+/// A dataset spec file (`--spec`): motion-data's, so that the fuzz targets reach the same parser.
+pub use motion_data::DatasetSpec as Spec;
 
 /// A shipped mapping by name, or a mapping file relative to `base`.
 pub fn mapping_by_name(name: &str, base: &Path) -> Result<JointMap> {

@@ -109,6 +109,18 @@ pub struct ArchArgs {
     /// the CPU's matrix units (AMX; fp32 where the CPU has none). Weights and Adam stay fp32.
     #[arg(long, value_enum, default_value_t = PrecisionArg::Fp32)]
     pub precision: PrecisionArg,
+    /// Scale protocol, a departure from the paper: add W times the mean distance (metres)
+    /// between predicted and true global joint positions over the masked frames (forward
+    /// kinematics through each window's rest offsets) to the loss; 0 (default): the paper's loss.
+    #[arg(long, default_value_t = TrainOptions::default().position_loss, value_parser = parse_weight)]
+    pub position_loss: f32,
+}
+
+fn parse_weight(text: &str) -> Result<f32, String> {
+    match text.parse::<f32>() {
+        Ok(w) if w.is_finite() && w >= 0.0 => Ok(w),
+        _ => Err(format!("'{text}' is not a finite weight of 0 or more")),
+    }
 }
 
 /// `--precision` of train, ablation, predict and bench.
@@ -165,6 +177,7 @@ impl ArchArgs {
             stop_at: self.stop_at,
             val_windows: self.val_windows,
             precision: self.precision.precision(),
+            position_loss: self.position_loss,
         }
     }
 }
@@ -177,7 +190,7 @@ fn on_off(value: bool) -> &'static str {
     }
 }
 
-fn parse_on_off(text: &str) -> Result<bool, String> {
+pub(crate) fn parse_on_off(text: &str) -> Result<bool, String> {
     match text {
         "on" | "true" | "yes" => Ok(true),
         "off" | "false" | "no" => Ok(false),

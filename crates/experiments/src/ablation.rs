@@ -29,6 +29,8 @@ pub struct Plan {
     pub seeds_of: Vec<(TokenDesign, usize)>,
     /// Designs (empty: all three).
     pub designs: Vec<TokenDesign>,
+    /// Only the models with (`Some(true)`) or without (`Some(false)`) radius; `None`: both.
+    pub radius: Option<bool>,
     /// Train on the other characters and test on this one.
     pub holdout_character: Option<String>,
     /// Report on the test windows of this source only.
@@ -225,7 +227,10 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         None => None,
     };
     for &design in &designs {
-        for radius in [false, true] {
+        for radius in [false, true]
+            .into_iter()
+            .filter(|&r| args.radius.is_none_or(|only| only == r))
+        {
             let tokens = TokenConfig { design, radius };
             let mut metrics = Vec::new();
             let mut curves = Vec::new();
@@ -410,7 +415,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         splits.test.len(),
         if args.protocol == Protocol::Scale {
             format!(
-                "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, the best validation checkpoint evaluated",
+                "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, base {}{}, the best validation checkpoint evaluated",
                 args.options.steps,
                 args.options.batch_size,
                 args.options.warmup,
@@ -418,7 +423,20 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
                 args.options.final_lr_ratio,
                 args.options.eval_every,
                 if args.options.mirror { "on" } else { "off" },
-                args.options.dropout
+                args.options.dropout,
+                match args.options.base {
+                    crate::BaseChoice::None => "none",
+                    crate::BaseChoice::Linear => "linear",
+                    crate::BaseChoice::Cubic => "cubic",
+                },
+                if args.options.position_loss > 0.0 {
+                    format!(
+                        ", position loss {} x mean joint distance (m)",
+                        args.options.position_loss
+                    )
+                } else {
+                    String::new()
+                }
             )
         } else if args.options.patience > 0 {
             format!(

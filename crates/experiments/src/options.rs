@@ -81,6 +81,10 @@ pub struct TrainOptions {
     pub val_windows: usize,
     /// Precision of the matrix products (bf16 on AMX where the CPU has it; fp32 otherwise).
     pub precision: model::Precision,
+    /// Scale protocol: weight of the position term of the loss (the mean distance in metres
+    /// between predicted and true global joint positions over the masked frames, by forward
+    /// kinematics through each window's rest offsets); 0, the paper's loss alone.
+    pub position_loss: f32,
 }
 
 impl Default for TrainOptions {
@@ -113,6 +117,7 @@ impl Default for TrainOptions {
             stop_at: None,
             val_windows: 1024,
             precision: model::Precision::Fp32,
+            position_loss: 0.0,
         }
     }
 }

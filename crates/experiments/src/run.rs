@@ -207,11 +207,19 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
                 model::MorphologyRange::of(&characters)
             },
         };
+        let position_loss = spec.options.position_loss;
+        if position_loss != 0.0 && !scale {
+            bail!("the position loss (--position-loss) is a departure of the scale protocol only");
+        }
         let train_config = TrainConfig {
             seed: spec.seed,
             batch_size: spec.options.batch_size,
             learning_rate: spec.options.learning_rate,
             zero_head: true,
+            position_loss: (position_loss != 0.0).then(|| model::fk::PositionLoss {
+                weight: position_loss,
+                parents: dataset.manifest.joints.iter().map(|j| j.parent).collect(),
+            }),
         };
         Trainer::new(config, train_config, &device)?
     };
@@ -377,7 +385,27 @@ fn train_scale(
             &trainer.config().normalisation,
             &batch_samples,
         )?;
-        let loss = trainer.train_step(&batch)?;
+        let done = step + 1;
+        let evaluate = done % eval_every == 0 || done == total || done == end;
+        if evaluate {
+            // The gradient of the step before each validation, per layer: gradient_norms.csv.
+            trainer.measure_gradients();
+        }
+        let loss = if trainer.has_position_loss() {
+            let offsets: Vec<f32> = picks
+                .iter()
+                .flat_map(|&(w, _)| {
+                    dataset.manifest.characters[dataset.character[w] as usize]
+                        .rest_offsets_m
+                        .iter()
+                        .flatten()
+                        .copied()
+                })
+                .collect();
+            trainer.train_step_with_offsets(&batch, &offsets)?
+        } else {
+            trainer.train_step(&batch)?
+        };
         if !loss.is_finite() {
             bail!(
                 "step {}: the training loss is {loss} (the learning rate {:.2e}, or a non-finite value in the data); the last good checkpoint is in {}",
@@ -389,8 +417,7 @@ fn train_scale(
         loss_sum += loss as f64;
         loss_count += 1;
         progress.step(&format!("loss {loss:.4} lr {:.2e}", schedule.at(step)));
-        let done = step + 1;
-        if done % eval_every == 0 || done == total || done == end {
+        if evaluate {
             let val_loss = if val.is_empty() {
                 f32::NAN
             } else {
@@ -410,6 +437,10 @@ fn train_scale(
             }
             trainer.save(&last_dir)?;
             write_step_log(&spec.out.join("log.csv"), &trainer.state().history)?;
+            write_gradient_norms(
+                &spec.out.join("gradient_norms.csv"),
+                &trainer.state().gradient_norms,
+            )?;
             plot_scale_curves(spec, &trainer.state().history)?;
         }
     }
@@ -459,6 +490,35 @@ fn plot_scale_curves(spec: &RunSpec, history: &[EpochLog]) -> Result<()> {
         "STEP",
         &series,
     )?;
+    Ok(())
+}
+
+/// The measured gradient norms as CSV: a `step` column, then one per layer (empty where a
+/// step lacks a layer).
+fn write_gradient_norms(path: &Path, norms: &[model::GradientNorms]) -> Result<()> {
+    let mut layers: Vec<&str> = Vec::new();
+    for record in norms {
+        for (layer, _) in &record.layers {
+            if !layers.contains(&layer.as_str()) {
+                layers.push(layer);
+            }
+        }
+    }
+    let mut text = format!("step,{}\n", layers.join(","));
+    for record in norms {
+        let cells: Vec<String> = layers
+            .iter()
+            .map(|&layer| {
+                record
+                    .layers
+                    .iter()
+                    .find(|(l, _)| l == layer)
+                    .map_or(String::new(), |(_, norm)| format!("{norm:.6e}"))
+            })
+            .collect();
+        text.push_str(&format!("{},{}\n", record.step, cells.join(",")));
+    }
+    makehuman::write_atomically(path, text.as_bytes())?;
     Ok(())
 }
 

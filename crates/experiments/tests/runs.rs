@@ -32,6 +32,7 @@ fn tiny_arch() -> TrainOptions {
         stop_at: None,
         val_windows: 1024,
         precision: model::Precision::Fp32,
+        position_loss: 0.0,
     }
 }
 
@@ -112,6 +113,16 @@ fn the_trainer_overfits_32_real_windows() {
 
 #[test]
 fn a_scale_run_interrupted_and_resumed_ends_where_an_uninterrupted_one_does() {
+    scale_run_resumes(0.0);
+}
+
+/// The same with the position term in the loss: its configuration survives the resume.
+#[test]
+fn a_scale_run_with_the_position_loss_resumes_where_it_stopped() {
+    scale_run_resumes(0.5);
+}
+
+fn scale_run_resumes(position_loss: f32) {
     let dataset = eval::synthetic_dataset(8, 3);
     let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -121,6 +132,7 @@ fn a_scale_run_interrupted_and_resumed_ends_where_an_uninterrupted_one_does() {
     };
     let arch = TrainOptions {
         reverse: false,
+        position_loss,
         ..tiny_arch()
     };
     let spec = |out: &str, stop_at: Option<usize>, resume: bool| RunSpec {
@@ -151,6 +163,33 @@ fn a_scale_run_interrupted_and_resumed_ends_where_an_uninterrupted_one_does() {
     assert!(log.starts_with("step,"), "{log}");
     assert_eq!(log.lines().count(), 1 + 4, "{log}");
     assert!(dir.path().join("whole/curves.png").exists());
+    // Gradient norms per layer on the step before each validation (10, 20, 30).
+    let norms = std::fs::read_to_string(dir.path().join("whole/gradient_norms.csv")).unwrap();
+    let lines: Vec<&str> = norms.lines().collect();
+    assert!(
+        lines[0].starts_with("step,") && lines[0].contains("layers.0"),
+        "{norms}"
+    );
+    let steps: Vec<&str> = lines[1..]
+        .iter()
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(steps, ["10", "20", "30"], "{norms}");
+    for line in &lines[1..] {
+        for cell in line.split(',').skip(1) {
+            let norm: f32 = cell.parse().unwrap();
+            assert!(norm.is_finite() && norm >= 0.0, "{line}");
+        }
+    }
+    // The resumed run kept its loss.
+    let state: model::TrainerState = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("split/last").join(model::TRAINER_FILE)).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        state.train.position_loss.map(|p| p.weight),
+        (position_loss > 0.0).then_some(position_loss)
+    );
 }
 
 #[test]
@@ -167,6 +206,7 @@ fn a_tiny_ablation_writes_its_tables() {
         // Time-Bone-token with one seed: per-design seed counts.
         seeds_of: vec![(TokenDesign::TimeBone, 1)],
         designs: vec![TokenDesign::One, TokenDesign::TimeBone],
+        radius: None,
         holdout_character: None,
         test_source: None,
         test_windows: None,

@@ -53,7 +53,12 @@ impl CharacterFile {
             path: path.to_path_buf(),
             problem: format!("cannot read: {err}"),
         })?;
-        let file: CharacterFile = toml::from_str(&text).map_err(|err| Error::Spec {
+        Self::parse(&text, path)
+    }
+
+    /// Parses and validates a character TOML file's text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, Error> {
+        let file: CharacterFile = toml::from_str(text).map_err(|err| Error::Spec {
             path: path.to_path_buf(),
             problem: err.to_string(),
         })?;

@@ -177,7 +177,19 @@ impl Model {
     /// Loads a checkpoint folder (`model.safetensors` + `config.json`) onto `device`.
     pub fn load(dir: &Path, device: &Device) -> Result<Model, Error> {
         let config = read_config(dir)?;
-        let tensors = read_tensors(&dir.join(WEIGHTS_FILE), device)?;
+        let weights = dir.join(WEIGHTS_FILE);
+        let tensors = read_tensors(&weights, device)?;
+        Model::from_tensors(config, tensors, device, &weights)
+    }
+
+    /// A model of a checked config and its weights already read (`weights` names their file in
+    /// errors): refuses non-finite weights and weights that do not fit the config.
+    pub fn from_tensors(
+        config: CheckpointConfig,
+        tensors: BTreeMap<String, Tensor>,
+        device: &Device,
+        weights: &Path,
+    ) -> Result<Model, Error> {
         // A damaged weight file predicts NaN everywhere: refuse it where it is read.
         for (name, tensor) in &tensors {
             let finite = tensor
@@ -188,7 +200,7 @@ impl Model {
                 .unwrap_or(false);
             if !finite {
                 return Err(Error::Checkpoint {
-                    path: dir.join(WEIGHTS_FILE),
+                    path: weights.to_path_buf(),
                     problem: format!("weight '{name}' holds values that are not finite numbers"),
                 });
             }
@@ -199,7 +211,7 @@ impl Model {
             device,
         );
         let encoder = Encoder::new(&config.model, vb).map_err(|err| Error::Checkpoint {
-            path: dir.join(WEIGHTS_FILE),
+            path: weights.to_path_buf(),
             problem: format!("weights do not fit config.json: {err}"),
         })?;
         Model::from_parts(config, encoder, device.clone())
@@ -313,21 +325,27 @@ pub(crate) fn read_config(dir: &Path) -> Result<CheckpointConfig, Error> {
         path: path.clone(),
         source,
     })?;
-    let config: CheckpointConfig =
-        serde_json::from_str(&text).map_err(|err| Error::Checkpoint {
-            path: path.clone(),
-            problem: format!("not a model config: {err}"),
-        })?;
-    config
-        .validate()
-        .map_err(|problem| Error::Checkpoint { path, problem })?;
-    Ok(config)
+    CheckpointConfig::parse(&text, &path)
 }
 
-pub(crate) fn read_tensors(
-    path: &Path,
-    device: &Device,
-) -> Result<BTreeMap<String, Tensor>, Error> {
+impl CheckpointConfig {
+    /// Parses and validates a checkpoint's `config.json` text; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, Error> {
+        let config: CheckpointConfig =
+            serde_json::from_str(text).map_err(|err| Error::Checkpoint {
+                path: path.to_path_buf(),
+                problem: format!("not a model config: {err}"),
+            })?;
+        config.validate().map_err(|problem| Error::Checkpoint {
+            path: path.to_path_buf(),
+            problem,
+        })?;
+        Ok(config)
+    }
+}
+
+/// Reads a safetensors weight file onto `device`.
+pub fn read_tensors(path: &Path, device: &Device) -> Result<BTreeMap<String, Tensor>, Error> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io {
         path: path.to_path_buf(),
         source,

@@ -27,6 +27,7 @@
 
 mod checkpoint;
 mod encoder;
+pub mod fk;
 mod ops;
 mod packed;
 mod precision;
@@ -37,13 +38,14 @@ mod train;
 use std::path::PathBuf;
 
 pub use checkpoint::{
-    CheckpointConfig, Model, MorphologyRange, Prediction, CONFIG_FILE, WEIGHTS_FILE,
+    read_tensors, CheckpointConfig, Model, MorphologyRange, Prediction, CONFIG_FILE, WEIGHTS_FILE,
 };
 pub use encoder::{loss_weight_tensor, masked_l1, Base, BatchTensors, Config, Encoder, Mode};
 pub use precision::{bf16_available, precision, set_precision, Precision};
 pub use rng::Rng;
 pub use train::{
-    EpochLog, Schedule, TrainConfig, Trainer, TrainerState, OPTIMIZER_FILE, TRAINER_FILE,
+    EpochLog, GradientNorms, Schedule, TrainConfig, Trainer, TrainerState, OPTIMIZER_FILE,
+    TRAINER_FILE,
 };
 
 /// Errors of this crate.

@@ -245,6 +245,11 @@ fn a_training_step_in_shards_equals_the_step_on_the_whole_batch() {
     let batch = tokens::make_batch(tokens, &make().config().normalisation, &samples).unwrap();
     let (mut whole, mut sharded) = (make(), make());
     for step in 0..3 {
+        if step == 1 {
+            // The gradient norms of step 2, summed over the shards, are the whole batch's.
+            whole.measure_gradients();
+            sharded.measure_gradients();
+        }
         let a = whole.train_step_in_shards(&batch, &[(0, 5)]).unwrap();
         let b = sharded
             .train_step_in_shards(&batch, &[(0, 2), (2, 3)])
@@ -254,6 +259,30 @@ fn a_training_step_in_shards_equals_the_step_on_the_whole_batch() {
             "step {step}: {a} vs {b}"
         );
         assert_eq!(whole.state().rng, sharded.state().rng);
+    }
+    let (na, nb) = (
+        &whole.state().gradient_norms,
+        &sharded.state().gradient_norms,
+    );
+    assert_eq!(na.len(), 1, "only the measured step is recorded");
+    assert_eq!((na[0].step, nb[0].step), (2, 2));
+    let names: Vec<&str> = na[0].layers.iter().map(|(l, _)| l.as_str()).collect();
+    assert!(
+        names.contains(&"layers.0") && names.contains(&"head") && names.contains(&"frame_in"),
+        "{names:?}"
+    );
+    assert_eq!(
+        names.len(),
+        names
+            .iter()
+            .collect::<std::collections::BTreeSet<_>>()
+            .len(),
+        "one entry per layer: {names:?}"
+    );
+    for ((layer, a), (other, b)) in na[0].layers.iter().zip(&nb[0].layers) {
+        assert_eq!(layer, other);
+        assert!(a.is_finite() && *a > 0.0, "{layer}: {a}");
+        assert!((a - b).abs() <= 1e-4 * a.max(1e-6), "{layer}: {a} vs {b}");
     }
     // The weights moved, and moved alike.
     let (pa, pb) = (
@@ -452,4 +481,97 @@ fn mismatches_are_clear_errors() {
         .unwrap()
         .to_string();
     assert!(err.contains("config.json"), "{err}");
+}
+
+/// Rest offsets of the synthetic skeleton (parents of depths 0, 1, 2, 1: a chain and a branch).
+const OFFSETS: [[f32; 3]; J] = [
+    [0.0, 0.0, 0.0],
+    [0.0, 0.3, 0.02],
+    [0.1, 0.25, 0.0],
+    [-0.2, 0.1, 0.05],
+];
+const PARENTS: [Option<usize>; J] = [None, Some(0), Some(1), Some(0)];
+
+#[test]
+fn the_position_term_is_the_mean_joint_distance_and_shards_agree() {
+    let data = owned(4);
+    let samples = samples(&data);
+    let tokens = TokenConfig {
+        design: TokenDesign::One,
+        radius: true,
+    };
+    let make = |weight: Option<f32>| {
+        let mut config = checkpoint_config(tokens, &samples);
+        // No dropout: the training step's predictions are the predict path's.
+        config.model.dropout = 0.0;
+        let train = TrainConfig {
+            seed: 3,
+            batch_size: 4,
+            zero_head: false,
+            position_loss: weight.map(|weight| crate::fk::PositionLoss {
+                weight,
+                parents: PARENTS.to_vec(),
+            }),
+            ..TrainConfig::default()
+        };
+        Trainer::new(config, train, &Device::Cpu).unwrap()
+    };
+    let batch = tokens::make_batch(tokens, &make(None).config().normalisation, &samples).unwrap();
+    let offsets: Vec<f32> = (0..samples.len())
+        .flat_map(|_| OFFSETS.iter().flatten().copied())
+        .collect();
+    // Without offsets the position term cannot be computed: a clear error, not a silent skip.
+    assert!(make(Some(1.0))
+        .train_step_in_shards(&batch, &[(0, 4)])
+        .is_err());
+    // The mean distance of the untrained model's masked frames from the truth, by the
+    // quaternion forward kinematics the evaluation uses.
+    let predictions = make(None).predict(&samples).unwrap();
+    let mut total = 0.0f64;
+    let mut count = 0usize;
+    for (prediction, sample) in predictions.iter().zip(&samples) {
+        for frame in tokens::FIRST_MASKED..tokens::END_MASKED {
+            let pose = |euler: &[f32], root: &[f32]| {
+                contract::forward_kinematics(
+                    &PARENTS,
+                    |k| glam::Vec3::from_array(OFFSETS[k]),
+                    |k| {
+                        let at = (frame * J + k) * 3;
+                        contract::euler_to_quat(&euler[at..at + 3])
+                    },
+                    glam::Vec3::from_slice(&root[frame * 3..frame * 3 + 3]),
+                )
+                .1
+            };
+            let (p, t) = (
+                pose(&prediction.euler, &prediction.root),
+                pose(sample.euler, sample.root),
+            );
+            for (a, b) in p.iter().zip(&t) {
+                total += a.distance(*b) as f64;
+                count += 1;
+            }
+        }
+    }
+    let expected = (total / count as f64) as f32;
+    assert!(expected > 1e-3, "the untrained model is off the truth");
+    let paper = make(None)
+        .train_step_in_shards_with(&batch, &[(0, 4)], Some(&offsets))
+        .unwrap();
+    let weight = 2.5f32;
+    let whole = make(Some(weight))
+        .train_step_in_shards_with(&batch, &[(0, 4)], Some(&offsets))
+        .unwrap();
+    let sharded = make(Some(weight))
+        .train_step_in_shards_with(&batch, &[(0, 1), (1, 3)], Some(&offsets))
+        .unwrap();
+    let term = whole - paper;
+    assert!(
+        (term - weight * expected).abs() < 1e-4 * (weight * expected),
+        "position term {term} vs {weight} x {expected}"
+    );
+    assert!(
+        (whole - sharded).abs() < 1e-6 * whole,
+        "{whole} vs {sharded}"
+    );
 }

@@ -13,7 +13,7 @@ use crate::checkpoint::{
     read_config, read_tensors, write_json, write_tensors, CheckpointConfig, Model, Prediction,
     CONFIG_FILE, WEIGHTS_FILE,
 };
-use crate::encoder::{loss_weight_tensor, masked_l1, masked_l1_over, BatchTensors, Encoder, Mode};
+use crate::encoder::{loss_weight_tensor, masked_l1_over, BatchTensors, Encoder, Mode};
 use crate::rng::Rng;
 use crate::Error;
 
@@ -36,6 +36,10 @@ pub struct TrainConfig {
     /// this setting existed).
     #[serde(default)]
     pub zero_head: bool,
+    /// The position term of the loss (forward kinematics of the masked frames), a departure from
+    /// the paper; `None`: the paper's loss alone.
+    #[serde(default)]
+    pub position_loss: Option<crate::fk::PositionLoss>,
 }
 
 impl Default for TrainConfig {
@@ -45,6 +49,7 @@ impl Default for TrainConfig {
             batch_size: 32,
             seed: 0,
             zero_head: true,
+            position_loss: None,
         }
     }
 }
@@ -110,6 +115,29 @@ pub struct TrainerState {
     pub rng: Rng,
     /// The log so far.
     pub history: Vec<EpochLog>,
+    /// Gradient norms per layer at the measured steps (see [`Trainer::measure_gradients`]).
+    #[serde(default)]
+    pub gradient_norms: Vec<GradientNorms>,
+}
+
+/// The L2 norm of one step's whole-batch gradient over each layer's variables.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GradientNorms {
+    /// The Adam step (from 1) whose gradient this is.
+    pub step: usize,
+    /// `(layer, norm)` in the order of the variables' names: `layers.N` for an encoder layer,
+    /// else the variable's first name component (`frame_in`, `head`, `mask_embedding`, ...).
+    pub layers: Vec<(String, f32)>,
+}
+
+/// The layer a variable belongs to, for [`GradientNorms`].
+fn layer_of(name: &str) -> &str {
+    let mut parts = name.splitn(3, '.');
+    let first = parts.next().unwrap_or(name);
+    match (first, parts.next()) {
+        ("layers", Some(index)) => &name[..first.len() + 1 + index.len()],
+        _ => first,
+    }
 }
 
 /// Adam (Kingma and Ba), written out so that its moments can be saved and resumed. The moments
@@ -199,6 +227,35 @@ impl Adam {
         })
     }
 
+    /// The L2 norm of the summed gradient (over the shards' stores) per layer.
+    fn gradient_norms(&self, grads: &[GradStore]) -> candle_core::Result<Vec<(String, f32)>> {
+        let mut layers: Vec<(String, f64)> = Vec::new();
+        for (name, var) in &self.vars {
+            let mut sum: Option<Tensor> = None;
+            for store in grads {
+                if let Some(grad) = store.get(var.as_tensor()) {
+                    sum = Some(match sum {
+                        Some(s) => (s + grad)?,
+                        None => grad.clone(),
+                    });
+                }
+            }
+            let squares = match sum {
+                Some(g) => g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64,
+                None => 0.0,
+            };
+            let layer = layer_of(name);
+            match layers.last_mut() {
+                Some((last, total)) if last == layer => *total += squares,
+                _ => layers.push((layer.to_string(), squares)),
+            }
+        }
+        Ok(layers
+            .into_iter()
+            .map(|(layer, squares)| (layer, squares.sqrt() as f32))
+            .collect())
+    }
+
     /// One update from the sum of the gradients in `grads` (one store per batch shard).
     fn step(&mut self, grads: &[GradStore], step: usize) -> candle_core::Result<()> {
         let total = |var: &Var| -> candle_core::Result<Option<Tensor>> {
@@ -271,6 +328,51 @@ pub struct Trainer {
     adam: Adam,
     weights: Tensor,
     device: Device,
+    /// Whether the next step records its gradient norms.
+    measure_next: bool,
+    /// The position term's denormalisation, when the loss has one.
+    position: Option<PositionTerm>,
+}
+
+/// What the position term needs besides the batch: the frame values' statistics (to turn the
+/// normalised outputs back into radians and metres) and the skeleton.
+struct PositionTerm {
+    weight: f32,
+    parents: Vec<Option<usize>>,
+    mean: Tensor,
+    std: Tensor,
+}
+
+impl PositionTerm {
+    /// `weight` times the mean distance between predicted and true global joint positions over
+    /// the masked frames of these sequences, summed over them and divided by `batch`.
+    fn loss(
+        &self,
+        predicted: &Tensor,
+        targets: &Tensor,
+        offsets: &Tensor,
+        batch: usize,
+    ) -> candle_core::Result<Tensor> {
+        let frames = tokens::END_MASKED - tokens::FIRST_MASKED;
+        let n = self.parents.len();
+        let b = predicted.dim(0)?;
+        let motion = |values: &Tensor| -> candle_core::Result<(Tensor, Tensor)> {
+            let raw = values
+                .narrow(1, tokens::FIRST_MASKED, frames)?
+                .broadcast_mul(&self.std)?
+                .broadcast_add(&self.mean)?;
+            Ok((
+                raw.narrow(2, 0, 3 * n)?.reshape((b, frames, n, 3))?,
+                raw.narrow(2, 3 * n, 3)?.contiguous()?,
+            ))
+        };
+        let (angles, root) = motion(predicted)?;
+        let (true_angles, true_root) = motion(targets)?;
+        let p = crate::fk::global_positions(&angles, &root, offsets, &self.parents)?;
+        let t = crate::fk::global_positions(&true_angles, &true_root, offsets, &self.parents)?;
+        let distance = ((p - t)?.sqr()?.sum(candle_core::D::Minus1)? + 1e-12)?.sqrt()?;
+        distance.sum_all()? * (self.weight as f64 / (batch * frames * n) as f64)
+    }
 }
 
 impl Trainer {
@@ -290,6 +392,20 @@ impl Trainer {
                 train.learning_rate, train.batch_size
             )));
         }
+        let position = match &train.position_loss {
+            Some(term) => {
+                term.validate(config.joint_names.len())
+                    .map_err(Error::Mismatch)?;
+                let d = config.normalisation.frame_mean.len();
+                Some(PositionTerm {
+                    weight: term.weight,
+                    parents: term.parents.clone(),
+                    mean: Tensor::from_slice(&config.normalisation.frame_mean, d, device)?,
+                    std: Tensor::from_slice(&config.normalisation.frame_std, d, device)?,
+                })
+            }
+            None => None,
+        };
         let varmap = VarMap::new();
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
         let encoder = Encoder::new(&config.model, vb)?;
@@ -317,11 +433,14 @@ impl Trainer {
                 step: 0,
                 rng,
                 history: Vec::new(),
+                gradient_norms: Vec::new(),
             },
             encoder,
             adam,
             weights,
             device: device.clone(),
+            measure_next: false,
+            position,
         })
     }
 
@@ -414,8 +533,68 @@ impl Trainer {
         batch: &tokens::TokenBatch,
         shards: &[(usize, usize)],
     ) -> Result<f32, Error> {
+        self.train_step_in_shards_with(batch, shards, None)
+    }
+
+    /// [`Trainer::train_step`] with each window's rest offsets (`[B, J, 3]`, metres, as the
+    /// dataset's characters give them), which the position term of the loss needs.
+    pub fn train_step_with_offsets(
+        &mut self,
+        batch: &tokens::TokenBatch,
+        rest_offsets_m: &[f32],
+    ) -> Result<f32, Error> {
+        let shards = crate::ops::batch_shards(batch.batch_size, &self.device);
+        self.train_step_in_shards_with(batch, &shards, Some(rest_offsets_m))
+    }
+
+    /// Whether the loss has the position term (whose steps need [`Trainer::train_step_with_offsets`]).
+    pub fn has_position_loss(&self) -> bool {
+        self.position.is_some()
+    }
+
+    /// [`Trainer::train_step_in_shards`] with the rest offsets the position term needs.
+    pub fn train_step_in_shards_with(
+        &mut self,
+        batch: &tokens::TokenBatch,
+        shards: &[(usize, usize)],
+        rest_offsets_m: Option<&[f32]>,
+    ) -> Result<f32, Error> {
         let tensors = BatchTensors::new(batch, &self.device)?;
         let b = batch.batch_size;
+        let offsets =
+            match (&self.position, rest_offsets_m) {
+                (None, _) => None,
+                (Some(_), None) => return Err(Error::Mismatch(
+                    "the position loss needs each window's rest offsets (train_step_with_offsets)"
+                        .into(),
+                )),
+                (Some(_), Some(values)) => {
+                    if values.len() != b * batch.n_joints * 3 {
+                        return Err(Error::Mismatch(format!(
+                            "{} rest-offset values for {b} windows of {} joints",
+                            values.len(),
+                            batch.n_joints
+                        )));
+                    }
+                    Some(Tensor::from_slice(
+                        values,
+                        (b, batch.n_joints, 3),
+                        &self.device,
+                    )?)
+                }
+            };
+        let position = self.position.as_ref();
+        let objective = |predicted: &Tensor,
+                         targets: &Tensor,
+                         weights: &Tensor,
+                         offsets: Option<Tensor>|
+         -> candle_core::Result<Tensor> {
+            let loss = masked_l1_over(predicted, targets, weights, b)?;
+            match (position, offsets) {
+                (Some(term), Some(offsets)) => loss + term.loss(predicted, targets, &offsets, b)?,
+                _ => Ok(loss),
+            }
+        };
         let (loss, grads) = if shards.len() > 1 {
             use rayon::prelude::*;
             let start_rng = self.state.rng.clone();
@@ -433,7 +612,11 @@ impl Trainer {
                             len,
                         };
                         let predicted = encoder.forward_whole(&shard, mode)?;
-                        let loss = masked_l1_over(&predicted, &shard.targets, weights, b)?;
+                        let shard_offsets = match &offsets {
+                            Some(o) => Some(o.narrow(0, start, len)?),
+                            None => None,
+                        };
+                        let loss = objective(&predicted, &shard.targets, weights, shard_offsets)?;
                         let grads = loss.backward()?;
                         Ok((loss.to_scalar::<f32>()?, grads, rng))
                     })
@@ -451,11 +634,18 @@ impl Trainer {
             let predicted = self
                 .encoder
                 .forward_whole(&tensors, Mode::Train(&mut self.state.rng))?;
-            let loss = masked_l1(&predicted, &tensors.targets, &self.weights)?;
+            let loss = objective(&predicted, &tensors.targets, &self.weights, offsets)?;
             let grads = loss.backward()?;
             (loss.to_scalar::<f32>()?, vec![grads])
         };
         self.state.step += 1;
+        if std::mem::take(&mut self.measure_next) {
+            let layers = self.adam.gradient_norms(&grads)?;
+            self.state.gradient_norms.push(GradientNorms {
+                step: self.state.step,
+                layers,
+            });
+        }
         self.adam.step(&grads, self.state.step)?;
         Ok(loss)
     }
@@ -496,6 +686,12 @@ impl Trainer {
     /// The learning rate the next step uses.
     pub fn learning_rate(&self) -> f64 {
         self.adam.learning_rate
+    }
+
+    /// Makes the next training step record the L2 norm of its whole-batch gradient per layer
+    /// in [`TrainerState::gradient_norms`] (one extra pass over the gradients, that step only).
+    pub fn measure_gradients(&mut self) {
+        self.measure_next = true;
     }
 
     /// Appends a line to the log.
@@ -593,6 +789,15 @@ fn initial_value(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn variables_group_into_layers() {
+        assert_eq!(layer_of("layers.0.attention.qkv.weight"), "layers.0");
+        assert_eq!(layer_of("layers.12.norm1.bias"), "layers.12");
+        assert_eq!(layer_of("head.weight"), "head");
+        assert_eq!(layer_of("mask_embedding"), "mask_embedding");
+        assert_eq!(layer_of("layers"), "layers");
+    }
 
     #[test]
     fn in_place_adam_follows_the_formula() {

@@ -178,10 +178,16 @@ impl Bvh {
             line: 0,
             problem: format!("cannot read: {err}"),
         })?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// Parses a BVH file's bytes, gzip-compressed when `path` ends in `.gz` (as [`Bvh::read`]
+    /// does); `path` names the source in errors.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self, Error> {
         let text = if path.extension().is_some_and(|e| e == "gz") {
             let limit = contract::limits::MAX_DECOMPRESSED_BYTES;
             let mut inflated = Vec::new();
-            flate2::read::GzDecoder::new(&bytes[..])
+            flate2::read::GzDecoder::new(bytes)
                 .take(limit + 1)
                 .read_to_end(&mut inflated)
                 .map_err(|err| Error::Bvh {
@@ -202,7 +208,7 @@ impl Bvh {
                 problem: "decompresses to bytes that are not UTF-8 text".into(),
             })?
         } else {
-            String::from_utf8(bytes).map_err(|_| Error::Bvh {
+            String::from_utf8(bytes.to_vec()).map_err(|_| Error::Bvh {
                 path: path.to_path_buf(),
                 line: 0,
                 problem: "not UTF-8 text".into(),

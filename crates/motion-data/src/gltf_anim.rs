@@ -30,7 +30,17 @@ pub fn read_gltf_animation(
 ) -> Result<(makehuman::Character, Clip), Error> {
     // One read and one check of the file, for the character and its animation.
     let bytes = std::fs::read(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
-    let document = rig_proxy::read_document(path, &bytes).map_err(|e| err(path, e.to_string()))?;
+    read_gltf_animation_bytes(path, &bytes, animation)
+}
+
+/// [`read_gltf_animation`] of a file's bytes already read (`path` names it in errors and
+/// locates its external buffers).
+pub fn read_gltf_animation_bytes(
+    path: &Path,
+    bytes: &[u8],
+    animation: Option<usize>,
+) -> Result<(makehuman::Character, Clip), Error> {
+    let document = rig_proxy::read_document(path, bytes).map_err(|e| err(path, e.to_string()))?;
     let (character, _) = rig_proxy::load_character_from(path, &document, &Default::default())
         .map_err(|e| err(path, e.to_string()))?;
     let blob = document.blob.clone().unwrap_or_default();

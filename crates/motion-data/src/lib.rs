@@ -13,6 +13,7 @@ mod dataset;
 mod gltf_anim;
 mod mirror;
 mod retarget;
+mod spec;
 
 use std::path::PathBuf;
 
@@ -24,13 +25,14 @@ pub use build::{
 pub use bvh::{Bvh, BvhJoint, Channel, Pose, PositionChannels};
 pub use canonical::canonicalize_character;
 pub use collide::{BodyHulls, CollisionConfig};
-pub use gltf_anim::read_gltf_animation;
+pub use gltf_anim::{read_gltf_animation, read_gltf_animation_bytes};
 pub use mirror::{mirror_map, mirror_window, reverse_window};
 pub use retarget::{
     check_position_channels, forward_kinematics, frame_align, from_euler, primary_children,
     resample, retarget, source_positions, to_euler_unwrapped, JointMap, SourceJoint, SourceRig,
     BANDAI_MAPPING, CMU_MAPPING, LAFAN1_MAPPING, MIXAMO_MAPPING,
 };
+pub use spec::{DatasetSpec, SpecSource};
 
 /// A motion on a canonical skeleton: local rotations relative to the rest pose and root positions.
 pub type Clip = makehuman::Animation;
