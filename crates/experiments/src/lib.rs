@@ -18,7 +18,7 @@ mod run;
 pub mod view;
 
 pub use data::{load_dataset, make_splits, samples, thin_out, Splits};
-pub use meter::HullMeter;
+pub use meter::{BodyMeter, HullMeter};
 pub use options::{BaseChoice, Protocol, TrainOptions};
 pub use run::{
     best_epoch, finished_run, loss_series, stopped_early, train_run, Progress, RunResult, RunSpec,

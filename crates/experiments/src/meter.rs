@@ -32,10 +32,14 @@ impl HullMeter {
             .collect::<Result<_>>()?;
         Ok(Self { hulls })
     }
+}
 
-    /// One character's hulls.
-    pub fn of(hulls: motion_data::BodyHulls) -> Self {
-        Self { hulls: vec![hulls] }
+/// The meter of one character's hulls, borrowed (character index 0).
+pub struct BodyMeter<'a>(pub &'a motion_data::BodyHulls);
+
+impl eval::PenetrationMeter for BodyMeter<'_> {
+    fn penetration_m(&self, _character_idx: usize, rotations: &[Quat], positions: &[Vec3]) -> f32 {
+        self.0.max_penetration_world(rotations, positions)
     }
 }
 

@@ -15,6 +15,16 @@ pub struct Body {
     pub character: makehuman::Character,
     /// Its bone lengths and proxy radii.
     pub morphology: rig_proxy::Morphology,
+    /// Its collision hulls, built on first use (the measures and the viewer's sidecar share them).
+    hulls: std::sync::OnceLock<motion_data::BodyHulls>,
+}
+
+impl Body {
+    /// The character's collision hulls (the evaluation's), built once.
+    pub fn hulls(&self) -> &motion_data::BodyHulls {
+        self.hulls
+            .get_or_init(|| motion_data::BodyHulls::new(&self.character, &Default::default()))
+    }
 }
 
 /// Loads any skinned glTF character, reduces it to the canonical skeleton (through `mapping` when its
@@ -28,6 +38,7 @@ pub fn load_body(path: &Path, mapping: Option<&Path>) -> Result<Body> {
     Ok(Body {
         character,
         morphology,
+        hulls: std::sync::OnceLock::new(),
     })
 }
 
@@ -195,10 +206,7 @@ pub fn in_between(
         rest_offsets_m: &rest_offsets_m,
     };
     let stats = eval::PositionStats::of_windows(&eval_skeleton, std::slice::from_ref(&window));
-    let meter = crate::HullMeter::of(motion_data::BodyHulls::new(
-        &body.character,
-        &Default::default(),
-    ));
+    let meter = crate::BodyMeter(body.hulls());
     let predicted_motion = eval::Motion {
         euler: prediction.euler.clone(),
         root: prediction.root.clone(),

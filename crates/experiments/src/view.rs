@@ -124,7 +124,7 @@ pub fn view_data(
     source: &str,
 ) -> Result<ViewData> {
     let skeleton = &body.character.skeleton;
-    let hulls = motion_data::BodyHulls::new(&body.character, &Default::default());
+    let hulls = body.hulls();
     let world = |clip: &Clip, frame: usize| {
         motion_data::forward_kinematics(
             skeleton,
