@@ -47,6 +47,11 @@ pub struct Args {
     /// `bandai2`); training is unchanged, so with `--reuse` this re-evaluates the same runs.
     #[arg(long)]
     test_source: Option<String>,
+    /// Report on the test windows of this character only; training is unchanged, so with
+    /// `--reuse` this shows how models trained on every body do on the one that
+    /// `--holdout-character` tests on.
+    #[arg(long)]
+    test_character: Option<String>,
     /// Report on the test windows listed in this file only (`take character start` per line, as
     /// `correction-gap --subset-out` writes the body-dependent subset); training is unchanged.
     #[arg(long)]
@@ -114,6 +119,7 @@ pub fn run(args: Args) -> Result<()> {
         radius: args.radius,
         holdout_character: args.holdout_character.clone(),
         test_source: args.test_source.clone(),
+        test_character: args.test_character.clone(),
         test_windows: args.test_windows.clone(),
         quick: args.quick,
         reuse: args.reuse,

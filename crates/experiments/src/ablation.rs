@@ -35,6 +35,9 @@ pub struct Plan {
     pub holdout_character: Option<String>,
     /// Report on the test windows of this source only.
     pub test_source: Option<String>,
+    /// Report on the test windows of this character only (training is unchanged: with
+    /// `--reuse`, how models trained on every body do on the one a held-out run tests on).
+    pub test_character: Option<String>,
     /// Report on the test windows listed in this file only (`take character start` per line).
     pub test_windows: Option<PathBuf>,
     /// Names the tables `-quick`.
@@ -150,6 +153,17 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         splits
             .test
             .retain(|&w| &dataset.manifest.takes[dataset.take[w] as usize].source == source);
+    }
+    if let Some(name) = &args.test_character {
+        let Some(c) = dataset
+            .manifest
+            .characters
+            .iter()
+            .position(|c| &c.name == name)
+        else {
+            bail!("--test-character {name}: the dataset has no character of that name");
+        };
+        splits.test.retain(|&w| dataset.character[w] as usize == c);
     }
     if let Some(path) = &args.test_windows {
         let text = std::fs::read_to_string(path)
@@ -396,7 +410,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         format!("seeds per design: {}", overrides.join(", "))
     };
     let protocol = format!(
-        "protocol {:?}{}{}{}, {} train / {} validation / {} test windows, {}, {}, d_model {}, {} layers",
+        "protocol {:?}{}{}{}{}, {} train / {} validation / {} test windows, {}, {}, d_model {}, {} layers",
         args.protocol,
         args.holdout_character
             .as_ref()
@@ -405,6 +419,10 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         args.test_source
             .as_ref()
             .map(|s| format!(" (test windows of source {s} only)"))
+            .unwrap_or_default(),
+        args.test_character
+            .as_ref()
+            .map(|c| format!(" (test windows of character {c} only)"))
             .unwrap_or_default(),
         args.test_windows
             .as_ref()
@@ -480,10 +498,14 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         ],
     };
     let stem = format!(
-        "ablation{suffix}{}{}{}",
+        "ablation{suffix}{}{}{}{}",
         args.test_source
             .as_ref()
             .map(|s| format!("-source-{s}"))
+            .unwrap_or_default(),
+        args.test_character
+            .as_ref()
+            .map(|c| format!("-character-{c}"))
             .unwrap_or_default(),
         args.test_windows
             .as_ref()

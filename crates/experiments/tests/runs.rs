@@ -209,6 +209,7 @@ fn a_tiny_ablation_writes_its_tables() {
         radius: None,
         holdout_character: None,
         test_source: None,
+        test_character: None,
         test_windows: None,
         quick: false,
         reuse: false,
@@ -333,4 +334,75 @@ fn holdout_and_resume_and_mismatch() {
     assert!(format!("{err:#}").contains("bone-radius"), "{err:#}");
     let missing = load_dataset(&dir.path().join("nothing")).unwrap_err();
     assert!(missing.to_string().contains("cargo xtask dataset"));
+}
+
+/// `--radius on` trains only the radius models; `--test-character` reports on one body's test
+/// windows; an unknown body is a clear error before any training.
+#[test]
+fn an_ablation_of_radius_models_on_one_character() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("synthetic");
+    eval::synthetic_dataset(8, 2).write(&data).unwrap();
+    let plan = |character: &str| Plan {
+        dataset: data.clone(),
+        characters: PathBuf::from("fixtures/characters"),
+        protocol: Protocol::Full,
+        epochs: 1,
+        seeds: 1,
+        seeds_of: Vec::new(),
+        designs: vec![TokenDesign::One],
+        radius: Some(true),
+        holdout_character: None,
+        test_source: None,
+        test_character: Some(character.into()),
+        test_windows: None,
+        quick: false,
+        reuse: false,
+        out: Some(dir.path().join("results")),
+        runs: Some(dir.path().join("runs")),
+        options: tiny_arch(),
+    };
+    let err = experiments::ablation::run(&plan("nobody"), &Silent)
+        .err()
+        .expect("an unknown character is refused");
+    assert!(err.to_string().contains("--test-character nobody"), "{err}");
+    assert!(!dir.path().join("runs").exists(), "nothing trained");
+    let report = experiments::ablation::run(&plan("heavy"), &Silent).unwrap();
+    let names: Vec<&str> = report
+        .summary
+        .rows
+        .iter()
+        .map(|r| r.name.as_str())
+        .collect();
+    assert_eq!(names[0], "One-token + radius", "{names:?}");
+    assert!(!names.contains(&"One-token"), "{names:?}");
+    assert!(
+        report
+            .summary
+            .protocol
+            .contains("test windows of character heavy only"),
+        "{}",
+        report.summary.protocol
+    );
+    let dataset = motion_data::Dataset::read(&data).unwrap();
+    let splits = experiments::make_splits(&dataset, Protocol::Full, None).unwrap();
+    let heavy = splits
+        .test
+        .iter()
+        .filter(|&&w| dataset.manifest.characters[dataset.character[w] as usize].name == "heavy")
+        .count();
+    assert!(heavy > 0 && heavy < splits.test.len());
+    assert!(
+        report
+            .summary
+            .protocol
+            .contains(&format!("/ {heavy} test windows")),
+        "{}",
+        report.summary.protocol
+    );
+    assert!(
+        report.section.contains("character-heavy"),
+        "{}",
+        report.section
+    );
 }
