@@ -209,6 +209,20 @@ impl candle_core::InplaceOp2 for AdamUpdate<'_> {
     }
 }
 
+/// A variable's gradient summed over the shards' stores (`None` when no store has one).
+fn summed_gradient(grads: &[GradStore], var: &Var) -> candle_core::Result<Option<Tensor>> {
+    let mut sum: Option<Tensor> = None;
+    for store in grads {
+        if let Some(grad) = store.get(var.as_tensor()) {
+            sum = Some(match sum {
+                Some(s) => (s + grad)?,
+                None => grad.clone(),
+            });
+        }
+    }
+    Ok(sum)
+}
+
 impl Adam {
     fn new(vars: Vec<(String, Var)>, learning_rate: f64) -> candle_core::Result<Adam> {
         let m: Vec<Vec<f32>> = vars
@@ -231,16 +245,7 @@ impl Adam {
     fn gradient_norms(&self, grads: &[GradStore]) -> candle_core::Result<Vec<(String, f32)>> {
         let mut layers: Vec<(String, f64)> = Vec::new();
         for (name, var) in &self.vars {
-            let mut sum: Option<Tensor> = None;
-            for store in grads {
-                if let Some(grad) = store.get(var.as_tensor()) {
-                    sum = Some(match sum {
-                        Some(s) => (s + grad)?,
-                        None => grad.clone(),
-                    });
-                }
-            }
-            let squares = match sum {
+            let squares = match summed_gradient(grads, var)? {
                 Some(g) => g.sqr()?.sum_all()?.to_scalar::<f32>()? as f64,
                 None => 0.0,
             };
@@ -258,18 +263,7 @@ impl Adam {
 
     /// One update from the sum of the gradients in `grads` (one store per batch shard).
     fn step(&mut self, grads: &[GradStore], step: usize) -> candle_core::Result<()> {
-        let total = |var: &Var| -> candle_core::Result<Option<Tensor>> {
-            let mut sum: Option<Tensor> = None;
-            for store in grads {
-                if let Some(grad) = store.get(var.as_tensor()) {
-                    sum = Some(match sum {
-                        Some(s) => (s + grad)?,
-                        None => grad.clone(),
-                    });
-                }
-            }
-            Ok(sum)
-        };
+        let total = |var: &Var| summed_gradient(grads, var);
         let bias1 = 1.0 - self.beta1.powi(step as i32);
         let bias2 = 1.0 - self.beta2.powi(step as i32);
         let on_cpu = |var: &Var| var.device().is_cpu() && var.dtype() == DType::F32;
