@@ -46,6 +46,9 @@ pub struct BenchRow {
     pub batch64_ms_per_seq: f64,
     /// Milliseconds of one training step at batch 32 (median).
     pub train_step_ms: f64,
+    /// The same step with the position term of the loss (`--position-loss 1`: forward
+    /// kinematics of the predicted and true masked frames), milliseconds (median).
+    pub train_step_position_ms: f64,
 }
 
 /// Synthetic owned windows for timing (`tokens::synthetic`, values irrelevant).
@@ -87,6 +90,10 @@ fn time_calls(repeats: usize, mut f: impl FnMut() -> Result<()>) -> Result<Vec<f
 struct Bench {
     tokens: TokenConfig,
     trainer: Trainer,
+    /// The same model and batch with the position term in the loss.
+    trainer_position: Trainer,
+    /// The training batch's rest offsets, `[32, J, 3]` metres.
+    offsets: Vec<f32>,
     model: Model,
     one: BatchTensors,
     many: BatchTensors,
@@ -106,7 +113,20 @@ impl Bench {
             seed: 0,
             morphology_range: None,
         };
-        let trainer = Trainer::new(config, TrainConfig::default(), &device)?;
+        let trainer = Trainer::new(config.clone(), TrainConfig::default(), &device)?;
+        let trainer_position = Trainer::new(
+            config,
+            TrainConfig {
+                position_loss: Some(model::fk::PositionLoss {
+                    weight: 1.0,
+                    parents: bench_parents(n_joints),
+                }),
+                ..TrainConfig::default()
+            },
+            &device,
+        )?;
+        // A limb's length in every direction: the values do not change the work.
+        let offsets = vec![0.1f32; 32 * n_joints * 3];
         let model: Model = trainer.to_model()?;
         let norm = &model.config.normalisation;
         let one = BatchTensors::new(&tokens::make_batch(tokens, norm, &samples[..1])?, &device)?;
@@ -115,6 +135,8 @@ impl Bench {
         Ok(Bench {
             tokens,
             trainer,
+            trainer_position,
+            offsets,
             model,
             one,
             many,
@@ -122,8 +144,9 @@ impl Bench {
         })
     }
 
-    /// One round: `[batch 1 ms, batch 64 ms per sequence, train step ms]`, each a median.
-    fn round(&mut self, repeats: usize) -> Result<[f64; 3]> {
+    /// One round: `[batch 1 ms, batch 64 ms per sequence, train step ms, train step with the
+    /// position term ms]`, each a median.
+    fn round(&mut self, repeats: usize) -> Result<[f64; 4]> {
         let (model, one, many) = (&self.model, &self.one, &self.many);
         let batch1 = time_calls(repeats, || {
             model.forward(one)?;
@@ -138,7 +161,17 @@ impl Bench {
             trainer.train_step(train_batch)?;
             Ok(())
         })?;
-        Ok([median(batch1), median(batch64) / 64.0, median(train)])
+        let (trainer, offsets) = (&mut self.trainer_position, &self.offsets);
+        let train_position = time_calls((repeats / 20).max(2), || {
+            trainer.train_step_with_offsets(train_batch, offsets)?;
+            Ok(())
+        })?;
+        Ok([
+            median(batch1),
+            median(batch64) / 64.0,
+            median(train),
+            median(train_position),
+        ])
     }
 }
 
@@ -158,14 +191,14 @@ pub fn bench_configs(
         .collect::<Result<Vec<_>>>()?;
     let rounds = rounds.max(1);
     let per_round = repeats.div_ceil(rounds).max(1);
-    let mut results: Vec<Vec<[f64; 3]>> = vec![Vec::new(); benches.len()];
+    let mut results: Vec<Vec<[f64; 4]>> = vec![Vec::new(); benches.len()];
     for round in 0..rounds {
         tracing::info!("round {} of {rounds}", round + 1);
         for (bench, result) in benches.iter_mut().zip(&mut results) {
             result.push(bench.round(per_round)?);
         }
     }
-    let column = |rounds: &[[f64; 3]], i: usize| median(rounds.iter().map(|r| r[i]).collect());
+    let column = |rounds: &[[f64; 4]], i: usize| median(rounds.iter().map(|r| r[i]).collect());
     let rows = benches
         .iter()
         .zip(&results)
@@ -174,6 +207,7 @@ pub fn bench_configs(
             batch1_ms: column(rounds, 0),
             batch64_ms_per_seq: column(rounds, 1),
             train_step_ms: column(rounds, 2),
+            train_step_position_ms: column(rounds, 3),
         })
         .collect();
     // Radius cost: per round, the radius twin's time over the no-radius one's (measured
@@ -235,7 +269,7 @@ pub fn run(args: Args) -> Result<()> {
         .collect();
     let (rows, costs) = bench_configs(&configs, args.joints, args.repeats, args.rounds)?;
     let mut table = format!(
-        "threads: {} (RAYON_NUM_THREADS), avx512: {}, precision: {}, {} rounds over the configurations\n\n| configuration | batch 1 (ms/seq) | batch 64 (ms/seq) | train step b32 (ms) |\n|---|---:|---:|---:|\n",
+        "threads: {} (RAYON_NUM_THREADS), avx512: {}, precision: {}, {} rounds over the configurations\n\n| configuration | batch 1 (ms/seq) | batch 64 (ms/seq) | train step b32 (ms) | + position term (ms) |\n|---|---:|---:|---:|---:|\n",
         candle_core::utils::get_num_threads(),
         has_avx512(),
         precision.name(),
@@ -243,8 +277,12 @@ pub fn run(args: Args) -> Result<()> {
     );
     for row in &rows {
         table.push_str(&format!(
-            "| {} | {:.3} | {:.3} | {:.1} |\n",
-            row.config, row.batch1_ms, row.batch64_ms_per_seq, row.train_step_ms
+            "| {} | {:.3} | {:.3} | {:.1} | {:.1} |\n",
+            row.config,
+            row.batch1_ms,
+            row.batch64_ms_per_seq,
+            row.train_step_ms,
+            row.train_step_position_ms
         ));
     }
     table.push_str("\nTargets: batch 1 <= 1.5 ms, batch 64 <= 1.0 ms/seq (One, Bone), train step <= 200 ms (One).\n");
@@ -277,6 +315,21 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// The parents of the benchmark's skeleton: the canonical one for its 22 joints, else a chain.
+fn bench_parents(n_joints: usize) -> Vec<Option<usize>> {
+    let canonical = makehuman::CANONICAL_JOINTS;
+    if n_joints == canonical.len() {
+        canonical
+            .iter()
+            .map(|(_, parent)| {
+                parent.and_then(|p| canonical.iter().position(|(name, _)| *name == p))
+            })
+            .collect()
+    } else {
+        (0..n_joints).map(|j| j.checked_sub(1)).collect()
+    }
+}
+
 fn has_avx512() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
@@ -304,11 +357,24 @@ mod tests {
         let names: Vec<&str> = rows.iter().map(|r| r.config.as_str()).collect();
         assert_eq!(names, ["one-noradius", "one-radius"]);
         for row in &rows {
-            for ms in [row.batch1_ms, row.batch64_ms_per_seq, row.train_step_ms] {
+            for ms in [
+                row.batch1_ms,
+                row.batch64_ms_per_seq,
+                row.train_step_ms,
+                row.train_step_position_ms,
+            ] {
                 assert!(ms.is_finite() && ms > 0.0, "{}: {ms}", row.config);
             }
         }
         assert_eq!(costs.len(), 1);
+        // The canonical skeleton's parents come before their children.
+        let parents = bench_parents(22);
+        assert_eq!(parents[0], None);
+        assert!(parents
+            .iter()
+            .enumerate()
+            .skip(1)
+            .all(|(j, p)| p.is_some_and(|p| p < j)));
         assert_eq!(costs[0].design, "one");
         // Every cost is a finite percentage (its value scatters with the machine: no bound).
         let c = &costs[0];

@@ -21,6 +21,6 @@ pub use data::{load_dataset, make_splits, samples, thin_out, Splits};
 pub use meter::{BodyMeter, HullMeter};
 pub use options::{BaseChoice, Protocol, TrainOptions};
 pub use run::{
-    best_epoch, finished_run, loss_series, stopped_early, train_run, Progress, RunResult, RunSpec,
-    Silent,
+    best_epoch, finished_run, loss_series, read_timings, stopped_early, train_run, IntervalTiming,
+    Progress, RunResult, RunSpec, Silent, TIMING_FILE,
 };

@@ -340,8 +340,14 @@ fn train_scale(
     let batch_size = arch.batch_size.max(1);
     let (mut loss_sum, mut loss_count) = (0.0f64, 0usize);
     let mut interval_start = Instant::now();
+    let timing_path = spec.out.join(TIMING_FILE);
+    // Earlier sittings' intervals stay; any past this run's restart point are redone.
+    let mut timings: Vec<IntervalTiming> = read_timings(&timing_path);
+    timings.retain(|t| t.step <= first_step);
+    let mut interval = IntervalTiming::starting(first_step);
     let end = arch.stop_at.map_or(total, |s| s.clamp(first_step, total));
     for step in first_step..end {
+        let batch_start = Instant::now();
         trainer.set_learning_rate(schedule.at(step));
         // The batch of this step depends only on the seed and the step: a resumed run draws the
         // same batches.
@@ -385,8 +391,10 @@ fn train_scale(
             &trainer.config().normalisation,
             &batch_samples,
         )?;
+        interval.batch_s += batch_start.elapsed().as_secs_f64();
         let done = step + 1;
         let evaluate = done % eval_every == 0 || done == total || done == end;
+        let step_start = Instant::now();
         if evaluate {
             // The gradient of the step before each validation, per layer: gradient_norms.csv.
             trainer.measure_gradients();
@@ -414,15 +422,20 @@ fn train_scale(
                 last_dir.display()
             );
         }
+        interval.train_s += step_start.elapsed().as_secs_f64();
+        interval.steps += 1;
         loss_sum += loss as f64;
         loss_count += 1;
         progress.step(&format!("loss {loss:.4} lr {:.2e}", schedule.at(step)));
         if evaluate {
+            let validation_start = Instant::now();
             let val_loss = if val.is_empty() {
                 f32::NAN
             } else {
                 trainer.loss(val)?
             };
+            interval.validation_s = validation_start.elapsed().as_secs_f64();
+            let checkpoint_start = Instant::now();
             trainer.record(EpochLog {
                 epoch: done,
                 train_loss: (loss_sum / loss_count.max(1) as f64) as f32,
@@ -442,6 +455,11 @@ fn train_scale(
                 &trainer.state().gradient_norms,
             )?;
             plot_scale_curves(spec, &trainer.state().history)?;
+            interval.step = done;
+            interval.checkpoint_s = checkpoint_start.elapsed().as_secs_f64();
+            timings.push(interval);
+            write_timings(&timing_path, &timings)?;
+            interval = IntervalTiming::starting(done);
         }
     }
     progress.finish();
@@ -517,6 +535,93 @@ fn write_gradient_norms(path: &Path, norms: &[model::GradientNorms]) -> Result<(
             })
             .collect();
         text.push_str(&format!("{},{}\n", record.step, cells.join(",")));
+    }
+    makehuman::write_atomically(path, text.as_bytes())?;
+    Ok(())
+}
+
+/// Where the scale loop writes where each validation interval's time went.
+pub const TIMING_FILE: &str = "timing.csv";
+
+/// Where the time of one validation interval of the scale loop went (`timing.csv`), so that a
+/// run shows whether preparing batches stalls training.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IntervalTiming {
+    /// The step (from 1) that ended the interval.
+    pub step: usize,
+    /// Adam steps in the interval.
+    pub steps: usize,
+    /// Seconds spent drawing, mirroring and tokenising batches.
+    pub batch_s: f64,
+    /// Seconds spent in the training steps themselves (forward, backward, Adam).
+    pub train_s: f64,
+    /// Seconds of the validation pass.
+    pub validation_s: f64,
+    /// Seconds spent saving checkpoints, the log and the curves.
+    pub checkpoint_s: f64,
+}
+
+impl IntervalTiming {
+    fn starting(step: usize) -> Self {
+        Self {
+            step,
+            steps: 0,
+            batch_s: 0.0,
+            train_s: 0.0,
+            validation_s: 0.0,
+            checkpoint_s: 0.0,
+        }
+    }
+
+    /// Share of the interval's wall time spent preparing batches.
+    pub fn batch_share(&self) -> f64 {
+        let all = self.batch_s + self.train_s + self.validation_s + self.checkpoint_s;
+        if all > 0.0 {
+            self.batch_s / all
+        } else {
+            0.0
+        }
+    }
+}
+
+const TIMING_HEADER: &str = "step,steps,batch_s,train_s,validation_s,checkpoint_s";
+
+/// The intervals of `timing.csv`; none where the file is missing or unreadable (it is a report,
+/// and a run must not fail over it).
+pub fn read_timings(path: &Path) -> Vec<IntervalTiming> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Vec::new();
+    };
+    let mut lines = text.lines();
+    if lines.next() != Some(TIMING_HEADER) {
+        return Vec::new();
+    }
+    lines
+        .map_while(|line| {
+            let cells: Vec<&str> = line.split(',').collect();
+            if cells.len() != 6 {
+                return None;
+            }
+            let number = |i: usize| cells[i].parse::<f64>().ok().filter(|v| v.is_finite());
+            Some(IntervalTiming {
+                step: cells[0].parse().ok()?,
+                steps: cells[1].parse().ok()?,
+                batch_s: number(2)?,
+                train_s: number(3)?,
+                validation_s: number(4)?,
+                checkpoint_s: number(5)?,
+            })
+        })
+        .collect()
+}
+
+fn write_timings(path: &Path, timings: &[IntervalTiming]) -> Result<()> {
+    let mut text = format!("{TIMING_HEADER}\n");
+    for t in timings {
+        text.push_str(&format!(
+            "{},{},{:.4},{:.4},{:.4},{:.4}\n",
+            t.step, t.steps, t.batch_s, t.train_s, t.validation_s, t.checkpoint_s
+        ));
     }
     makehuman::write_atomically(path, text.as_bytes())?;
     Ok(())

@@ -181,6 +181,19 @@ fn scale_run_resumes(position_loss: f32) {
             assert!(norm.is_finite() && norm >= 0.0, "{line}");
         }
     }
+    // Where each interval's time went; the resumed run keeps its first sitting's intervals.
+    let intervals = |run: &str| -> Vec<(usize, usize)> {
+        let timings =
+            experiments::read_timings(&dir.path().join(run).join(experiments::TIMING_FILE));
+        for t in &timings {
+            assert!(t.train_s > 0.0 && t.batch_s > 0.0, "{t:?}");
+            assert!(t.validation_s >= 0.0 && t.checkpoint_s > 0.0, "{t:?}");
+            assert!((0.0..1.0).contains(&t.batch_share()), "{t:?}");
+        }
+        timings.iter().map(|t| (t.step, t.steps)).collect()
+    };
+    assert_eq!(intervals("whole"), [(10, 10), (20, 10), (30, 10)]);
+    assert_eq!(intervals("split"), [(10, 10), (17, 7), (20, 3), (30, 10)]);
     // The resumed run kept its loss.
     let state: model::TrainerState = serde_json::from_str(
         &std::fs::read_to_string(dir.path().join("split/last").join(model::TRAINER_FILE)).unwrap(),

@@ -91,8 +91,12 @@ mod tests;
 /// - It asks glibc to keep freed memory in the process (a no-op elsewhere). Each forward pass
 ///   allocates and frees buffers of several megabytes; by default glibc hands them back to the
 ///   kernel and the next pass pays a page fault for every 4 KiB it touches again (about a tenth
-///   of an inference batch of 64 here). The mmap threshold goes to its maximum (32 MiB) and
-///   trimming is turned off.
+///   of an inference batch of 64 here). The mmap threshold goes to its maximum (32 MiB),
+///   trimming is turned off, and every thread allocates from the one main arena: a worker
+///   thread's arena lives in 64 MiB heaps, and glibc unmaps a heap whenever everything in it is
+///   freed, whatever the trim setting, so a step whose buffers straddle two heaps faulted all of
+///   the second back in every step (a position-loss training step at 215 to 280 ms instead of
+///   130, 5.9 million page faults in 250 steps instead of 1.1 million).
 /// - Unless `CANDLE_NUM_THREADS` is set, it sets it to 1. Batches are split into one shard per
 ///   thread (rayon's, `RAYON_NUM_THREADS`), and candle's own pool for element-wise operations
 ///   would otherwise compete with the shards for the same cores (training steps about 25%
@@ -102,6 +106,22 @@ mod tests;
 ///   Subnormal floats arise as training goes on (attention probabilities sharpen) and each costs
 ///   a microcode assist: a full-protocol training slowed from 36 s to 92 s per epoch without it.
 pub fn configure_process() {
+    // Before any thread exists (rayon's below): a thread's first allocation picks its arena.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        extern "C" {
+            fn mallopt(param: std::ffi::c_int, value: std::ffi::c_int) -> std::ffi::c_int;
+        }
+        const M_TRIM_THRESHOLD: std::ffi::c_int = -1;
+        const M_MMAP_THRESHOLD: std::ffi::c_int = -3;
+        const M_ARENA_MAX: std::ffi::c_int = -8;
+        // Safety: mallopt only changes allocator parameters; the values are in range.
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 32 << 20);
+            mallopt(M_TRIM_THRESHOLD, std::ffi::c_int::MAX);
+            mallopt(M_ARENA_MAX, 1);
+        }
+    }
     flush_denormals();
     // Fails only when the global pool already exists (a second call, or a test harness that
     // used rayon first); its threads then keep their modes, and `flush_denormals` per shard
@@ -111,19 +131,6 @@ pub fn configure_process() {
         .build_global();
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
-    }
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    {
-        extern "C" {
-            fn mallopt(param: std::ffi::c_int, value: std::ffi::c_int) -> std::ffi::c_int;
-        }
-        const M_TRIM_THRESHOLD: std::ffi::c_int = -1;
-        const M_MMAP_THRESHOLD: std::ffi::c_int = -3;
-        // Safety: mallopt only changes allocator parameters; both values are in range.
-        unsafe {
-            mallopt(M_MMAP_THRESHOLD, 32 << 20);
-            mallopt(M_TRIM_THRESHOLD, std::ffi::c_int::MAX);
-        }
     }
 }
 
