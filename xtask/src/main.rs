@@ -54,6 +54,10 @@ enum Command {
     View(view::Args),
 }
 
+/// mimalloc instead of glibc's malloc: see `model::configure_process` and docs/DECISIONS.md.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() {
     model::configure_process();
     tracing_subscriber::fmt()

@@ -91,12 +91,14 @@ mod tests;
 /// - It asks glibc to keep freed memory in the process (a no-op elsewhere). Each forward pass
 ///   allocates and frees buffers of several megabytes; by default glibc hands them back to the
 ///   kernel and the next pass pays a page fault for every 4 KiB it touches again (about a tenth
-///   of an inference batch of 64 here). The mmap threshold goes to its maximum (32 MiB),
-///   trimming is turned off, and every thread allocates from the one main arena: a worker
-///   thread's arena lives in 64 MiB heaps, and glibc unmaps a heap whenever everything in it is
-///   freed, whatever the trim setting, so a step whose buffers straddle two heaps faulted all of
-///   the second back in every step (a position-loss training step at 215 to 280 ms instead of
-///   130, 5.9 million page faults in 250 steps instead of 1.1 million).
+///   of an inference batch of 64 here). The mmap threshold goes to its maximum (32 MiB) and
+///   trimming is turned off. That is not enough where several threads allocate: a worker
+///   thread's arena lives in 64 MiB heaps that glibc 2.36 unmaps whenever all of one is free,
+///   and a training step whose buffers straddle two heaps faulted the second back in every step
+///   (a position-loss step at 215 to 280 ms instead of 130, 5.9 million page faults in 250
+///   steps instead of 1.1 million, in six runs of eight). One arena for all threads ends that but
+///   slows batch-1 inference by 10 to 20%, so the xtask binary uses mimalloc as its global
+///   allocator instead; a library user's binary may do the same.
 /// - Unless `CANDLE_NUM_THREADS` is set, it sets it to 1. Batches are split into one shard per
 ///   thread (rayon's, `RAYON_NUM_THREADS`), and candle's own pool for element-wise operations
 ///   would otherwise compete with the shards for the same cores (training steps about 25%
@@ -114,12 +116,10 @@ pub fn configure_process() {
         }
         const M_TRIM_THRESHOLD: std::ffi::c_int = -1;
         const M_MMAP_THRESHOLD: std::ffi::c_int = -3;
-        const M_ARENA_MAX: std::ffi::c_int = -8;
         // Safety: mallopt only changes allocator parameters; the values are in range.
         unsafe {
             mallopt(M_MMAP_THRESHOLD, 32 << 20);
             mallopt(M_TRIM_THRESHOLD, std::ffi::c_int::MAX);
-            mallopt(M_ARENA_MAX, 1);
         }
     }
     flush_denormals();
