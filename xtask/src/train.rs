@@ -26,7 +26,7 @@ pub struct Args {
     /// Seed of initialisation, shuffling and dropout.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Output folder (log.csv, best/, last/, curves.png).
+    /// Output folder (log.csv, best/, last/, curves.png; scale runs also gradient_norms.csv and timing.csv).
     #[arg(long)]
     pub out: PathBuf,
     /// Epochs (in total, counting resumed ones).

@@ -95,10 +95,10 @@ mod tests;
 ///   trimming is turned off. That is not enough where several threads allocate: a worker
 ///   thread's arena lives in 64 MiB heaps that glibc 2.36 unmaps whenever all of one is free,
 ///   and a training step whose buffers straddle two heaps faulted the second back in every step
-///   (a position-loss step at 215 to 280 ms instead of 130, 5.9 million page faults in 250
-///   steps instead of 1.1 million, in six runs of eight). One arena for all threads ends that but
-///   slows batch-1 inference by 10 to 20%, so the xtask binary uses mimalloc as its global
-///   allocator instead; a library user's binary may do the same.
+///   (a position-loss step at 206 to 280 ms instead of 130, 5.9 million page faults in 250
+///   steps instead of 1.1 million, in six runs of eight). One arena for all threads ends that
+///   but slows batch-1 inference (median +17% over six paired runs), so the xtask binary uses
+///   mimalloc as its global allocator instead; a library user's binary may do the same.
 /// - Unless `CANDLE_NUM_THREADS` is set, it sets it to 1. Batches are split into one shard per
 ///   thread (rayon's, `RAYON_NUM_THREADS`), and candle's own pool for element-wise operations
 ///   would otherwise compete with the shards for the same cores (training steps about 25%
