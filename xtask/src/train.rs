@@ -114,6 +114,30 @@ pub struct ArchArgs {
     /// kinematics through each window's rest offsets) to the loss; 0 (default): the paper's loss.
     #[arg(long, default_value_t = TrainOptions::default().position_loss, value_parser = parse_weight)]
     pub position_loss: f32,
+    /// A departure from the paper: what the radius inputs measure. absolute (default): the
+    /// proxy radius in metres (the paper's); over-length: the radius over the bone's length, a
+    /// girth that does not grow with overall size (which the lengths already carry).
+    #[arg(long, value_enum, default_value_t = RadiusInputArg::Absolute)]
+    pub radius_input: RadiusInputArg,
+}
+
+/// `--radius-input` of train and ablation.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RadiusInputArg {
+    /// The proxy cylinder's radius (the paper's).
+    Absolute,
+    /// The radius over the bone's length.
+    OverLength,
+}
+
+impl RadiusInputArg {
+    /// The tokens' value.
+    pub fn input(self) -> tokens::RadiusInput {
+        match self {
+            RadiusInputArg::Absolute => tokens::RadiusInput::Absolute,
+            RadiusInputArg::OverLength => tokens::RadiusInput::OverLength,
+        }
+    }
 }
 
 fn parse_weight(text: &str) -> Result<f32, String> {
@@ -178,6 +202,7 @@ impl ArchArgs {
             val_windows: self.val_windows,
             precision: self.precision.precision(),
             position_loss: self.position_loss,
+            radius_input: self.radius_input.input(),
         }
     }
 }

@@ -433,7 +433,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         splits.test.len(),
         if args.protocol == Protocol::Scale {
             format!(
-                "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, base {}{}, the best validation checkpoint evaluated",
+                "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, base {}{}{}, the best validation checkpoint evaluated",
                 args.options.steps,
                 args.options.batch_size,
                 args.options.warmup,
@@ -454,6 +454,11 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
                     )
                 } else {
                     String::new()
+                },
+                if args.options.radius_input.is_absolute() {
+                    String::new()
+                } else {
+                    ", radius inputs: radius over bone length".to_string()
                 }
             )
         } else if args.options.patience > 0 {

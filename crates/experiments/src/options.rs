@@ -85,6 +85,9 @@ pub struct TrainOptions {
     /// between predicted and true global joint positions over the masked frames, by forward
     /// kinematics through each window's rest offsets); 0, the paper's loss alone.
     pub position_loss: f32,
+    /// What the radius inputs measure: the paper's radius, or the radius over the bone's length
+    /// (a departure; it reaches the checkpoint's normalisation, so predict uses it too).
+    pub radius_input: tokens::RadiusInput,
 }
 
 impl Default for TrainOptions {
@@ -118,6 +121,7 @@ impl Default for TrainOptions {
             val_windows: 1024,
             precision: model::Precision::Fp32,
             position_loss: 0.0,
+            radius_input: tokens::RadiusInput::Absolute,
         }
     }
 }

@@ -168,9 +168,18 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
                     dataset.manifest.variant
                 )
             })?;
+        let trained_with = trainer.config().normalisation.radius_input;
+        if trained_with != spec.options.radius_input {
+            bail!(
+                "{} was trained with --radius-input {}, not {}: resume it with the same flag or train into another folder",
+                last_dir.display(),
+                trained_with.name(),
+                spec.options.radius_input.name()
+            );
+        }
         trainer
     } else {
-        let normalisation = Normalisation::from_samples(&train)?;
+        let normalisation = Normalisation::from_samples_with(&train, spec.options.radius_input)?;
         let config = CheckpointConfig {
             model: Config {
                 d_model: spec.options.d_model,
@@ -701,6 +710,9 @@ pub fn finished_run(spec: &RunSpec, epochs: usize) -> Option<RunResult> {
         return None;
     }
     let best = Model::load(&spec.out.join("best"), &Device::Cpu).ok()?;
+    if best.config.normalisation.radius_input != spec.options.radius_input {
+        return None;
+    }
     best.config
         .check_compatible(
             &spec

@@ -33,6 +33,7 @@ fn tiny_arch() -> TrainOptions {
         val_windows: 1024,
         precision: model::Precision::Fp32,
         position_loss: 0.0,
+        radius_input: tokens::RadiusInput::Absolute,
     }
 }
 
@@ -202,6 +203,48 @@ fn scale_run_resumes(position_loss: f32) {
     assert_eq!(
         state.train.position_loss.map(|p| p.weight),
         (position_loss > 0.0).then_some(position_loss)
+    );
+}
+
+/// `--radius-input over-length` reaches the checkpoint, and a run trained with one measure is
+/// neither reused nor resumed as the other.
+#[test]
+fn the_radius_input_is_kept_and_checked_on_reuse_and_resume() {
+    let dataset = eval::synthetic_dataset(8, 3);
+    let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let spec = |radius_input, resume| RunSpec {
+        dataset: &dataset,
+        splits: &splits,
+        tokens: TokenConfig {
+            design: TokenDesign::One,
+            radius: true,
+        },
+        seed: 1,
+        epochs: 1,
+        options: TrainOptions {
+            reverse: false,
+            steps: 10,
+            radius_input,
+            ..tiny_arch()
+        },
+        out: dir.path().join("run"),
+        resume,
+        label: "ratio".into(),
+        protocol: Protocol::Scale,
+    };
+    let ratio = tokens::RadiusInput::OverLength;
+    let result = train_run(&spec(ratio, false), &Silent).unwrap();
+    assert_eq!(result.best.config.normalisation.radius_input, ratio);
+    assert!(experiments::finished_run(&spec(ratio, false), 1).is_some());
+    let absolute = tokens::RadiusInput::Absolute;
+    assert!(experiments::finished_run(&spec(absolute, false), 1).is_none());
+    let Err(err) = train_run(&spec(absolute, true), &Silent) else {
+        panic!("an over-length run resumed as an absolute one");
+    };
+    assert!(
+        format!("{err:#}").contains("--radius-input over-length"),
+        "{err:#}"
     );
 }
 

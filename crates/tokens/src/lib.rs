@@ -56,6 +56,38 @@ pub enum Error {
     NoSamples,
 }
 
+/// What the radius inputs measure: the paper's radius, or the radius over the bone's length (a
+/// girth that does not grow with overall size, which the lengths already carry; a departure from
+/// the paper, docs/DECISIONS.md).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RadiusInput {
+    /// The proxy cylinder's radius, metres (the paper's).
+    #[default]
+    Absolute,
+    /// The radius divided by the bone's length (at least [`RadiusInput::MIN_LENGTH_M`]).
+    OverLength,
+}
+
+impl RadiusInput {
+    /// The shortest length a radius is divided by, metres (no bone of a humanoid is shorter).
+    pub const MIN_LENGTH_M: f32 = 0.01;
+
+    /// Whether this is the paper's radius (kept out of written configs, which then stay as
+    /// they were before the choice existed).
+    pub fn is_absolute(&self) -> bool {
+        *self == RadiusInput::Absolute
+    }
+
+    /// The command-line name (`absolute`, `over-length`).
+    pub fn name(self) -> &'static str {
+        match self {
+            RadiusInput::Absolute => "absolute",
+            RadiusInput::OverLength => "over-length",
+        }
+    }
+}
+
 /// How morphology enters the token sequence (the paper's three designs; docs/DECISIONS.md).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -304,8 +336,21 @@ impl<'a> Sample<'a> {
 
     /// Raw morphology values `[2J]`: all lengths, then all radii.
     pub fn morph_values(&self) -> Vec<f32> {
+        self.morph_values_as(RadiusInput::Absolute)
+    }
+
+    /// Raw morphology values `[2J]`: all lengths, then all radii measured as `input` says.
+    pub fn morph_values_as(&self, input: RadiusInput) -> Vec<f32> {
         let mut values = self.bone_lengths_m.to_vec();
-        values.extend_from_slice(self.radii_m);
+        match input {
+            RadiusInput::Absolute => values.extend_from_slice(self.radii_m),
+            RadiusInput::OverLength => values.extend(
+                self.radii_m
+                    .iter()
+                    .zip(self.bone_lengths_m)
+                    .map(|(r, l)| r / l.max(RadiusInput::MIN_LENGTH_M)),
+            ),
+        }
         values
     }
 }
@@ -340,6 +385,9 @@ pub struct Normalisation {
     pub morph_mean: Vec<f32>,
     /// Standard deviation of each morphology value, `[2J]`.
     pub morph_std: Vec<f32>,
+    /// What the radius values (and their statistics) measure; absent in a config: the paper's.
+    #[serde(default, skip_serializing_if = "RadiusInput::is_absolute")]
+    pub radius_input: RadiusInput,
 }
 
 impl Normalisation {
@@ -348,6 +396,14 @@ impl Normalisation {
 
     /// Statistics over every frame of the given (training) samples.
     pub fn from_samples(samples: &[Sample]) -> Result<Normalisation, Error> {
+        Self::from_samples_with(samples, RadiusInput::Absolute)
+    }
+
+    /// [`Normalisation::from_samples`] with the radius inputs measured as `radius_input` says.
+    pub fn from_samples_with(
+        samples: &[Sample],
+        radius_input: RadiusInput,
+    ) -> Result<Normalisation, Error> {
         let first = samples.first().ok_or(Error::NoSamples)?;
         let n_joints = first.n_joints();
         for (idx, sample) in samples.iter().enumerate() {
@@ -360,7 +416,7 @@ impl Normalisation {
             for values in sample.frame_values().chunks_exact(width) {
                 frame.add(values);
             }
-            morph.add(&sample.morph_values());
+            morph.add(&sample.morph_values_as(radius_input));
         }
         let (frame_mean, frame_std) = frame.finish();
         let (morph_mean, morph_std) = morph.finish();
@@ -369,6 +425,7 @@ impl Normalisation {
             frame_std,
             morph_mean,
             morph_std,
+            radius_input,
         })
     }
 
@@ -380,6 +437,7 @@ impl Normalisation {
             frame_std: vec![1.0; width],
             morph_mean: vec![0.0; 2 * n_joints],
             morph_std: vec![1.0; 2 * n_joints],
+            radius_input: RadiusInput::Absolute,
         }
     }
 
@@ -503,7 +561,7 @@ pub fn make_batch(
                 *v = (*v - mean) / std;
             }
         }
-        let raw_morph = sample.morph_values();
+        let raw_morph = sample.morph_values_as(normalisation.radius_input);
         let norm_morph: Vec<f32> = raw_morph
             .iter()
             .zip(&normalisation.morph_mean)

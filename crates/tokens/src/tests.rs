@@ -196,3 +196,65 @@ fn design_names_round_trip() {
     }
     assert!("two".parse::<TokenDesign>().is_err());
 }
+
+#[test]
+fn radius_over_length_divides_each_radius_by_its_bone_and_is_kept_in_the_config() {
+    let mut owned = [
+        Owned::smooth(0, J),
+        Owned::smooth(1, J),
+        Owned::smooth(2, J),
+    ];
+    // A zero-length bone is divided by the floor, not by zero.
+    owned[2].lengths[0] = 0.0;
+    let samples: Vec<Sample> = owned.iter().map(Owned::sample).collect();
+    let values = samples[1].morph_values_as(RadiusInput::OverLength);
+    assert_eq!(&values[..J], &owned[1].lengths[..]);
+    for j in 0..J {
+        assert_eq!(
+            values[J + j],
+            owned[1].radii[j] / owned[1].lengths[j],
+            "joint {j}"
+        );
+    }
+    let floored = samples[2].morph_values_as(RadiusInput::OverLength);
+    assert_eq!(floored[J], owned[2].radii[0] / RadiusInput::MIN_LENGTH_M);
+    assert_eq!(
+        samples[1].morph_values(),
+        samples[1].morph_values_as(RadiusInput::Absolute)
+    );
+
+    let absolute = Normalisation::from_samples(&samples).unwrap();
+    let ratio = Normalisation::from_samples_with(&samples, RadiusInput::OverLength).unwrap();
+    // The lengths' statistics are shared; the radii's are the ratios'.
+    assert_eq!(absolute.morph_mean[..J], ratio.morph_mean[..J]);
+    let mean0: f32 = samples
+        .iter()
+        .map(|s| s.morph_values_as(RadiusInput::OverLength)[J])
+        .sum::<f32>()
+        / 3.0;
+    assert!((ratio.morph_mean[J] - mean0).abs() < 1e-4 * mean0.abs().max(1.0));
+    assert_ne!(absolute.morph_mean[J], ratio.morph_mean[J]);
+
+    // make_batch reads the measure from the statistics: the radius values of the One token are
+    // the standardised ratios.
+    let config = TokenConfig {
+        design: TokenDesign::One,
+        radius: true,
+    };
+    let batch = make_batch(config, &ratio, &samples[1..2]).unwrap();
+    let r0 = (values[J] - ratio.morph_mean[J]) / ratio.morph_std[J];
+    assert!(
+        (batch.morph[J] - r0).abs() < 1e-5,
+        "{} against {r0}",
+        batch.morph[J]
+    );
+
+    // Written configs keep the paper's measure implicit and read the other back.
+    let text = serde_json::to_string(&absolute).unwrap();
+    assert!(!text.contains("radius_input"), "{text}");
+    let back: Normalisation = serde_json::from_str(&text).unwrap();
+    assert_eq!(back.radius_input, RadiusInput::Absolute);
+    let text = serde_json::to_string(&ratio).unwrap();
+    assert!(text.contains("\"radius_input\":\"over-length\""), "{text}");
+    assert_eq!(serde_json::from_str::<Normalisation>(&text).unwrap(), ratio);
+}
