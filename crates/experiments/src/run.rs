@@ -628,7 +628,7 @@ fn write_timings(path: &Path, timings: &[IntervalTiming]) -> Result<()> {
     let mut text = format!("{TIMING_HEADER}\n");
     for t in timings {
         text.push_str(&format!(
-            "{},{},{:.4},{:.4},{:.4},{:.4}\n",
+            "{},{},{:.6},{:.6},{:.6},{:.6}\n",
             t.step, t.steps, t.batch_s, t.train_s, t.validation_s, t.checkpoint_s
         ));
     }

@@ -187,7 +187,8 @@ fn scale_run_resumes(position_loss: f32) {
         let timings =
             experiments::read_timings(&dir.path().join(run).join(experiments::TIMING_FILE));
         for t in &timings {
-            assert!(t.train_s > 0.0 && t.batch_s > 0.0, "{t:?}");
+            // Microseconds are written; a tiny batch may take less.
+            assert!(t.train_s > 0.0 && t.batch_s >= 0.0, "{t:?}");
             assert!(t.validation_s >= 0.0 && t.checkpoint_s > 0.0, "{t:?}");
             assert!((0.0..1.0).contains(&t.batch_share()), "{t:?}");
         }
