@@ -395,6 +395,8 @@ struct LayerNorm {
     weight: Tensor,
     bias: Tensor,
     eps: f64,
+    /// Weight and bias as values, for the frozen layer stack (set by `freeze`).
+    frozen: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 impl LayerNorm {
@@ -403,7 +405,15 @@ impl LayerNorm {
             weight: vb.get(dim, "weight")?,
             bias: vb.get(dim, "bias")?,
             eps,
+            frozen: None,
         })
+    }
+
+    fn freeze(&mut self) -> Result<()> {
+        if self.weight.device().is_cpu() && self.weight.dtype() == candle_core::DType::F32 {
+            self.frozen = Some((self.weight.to_vec1()?, self.bias.to_vec1()?));
+        }
+        Ok(())
     }
 
     /// `norm(xs + residual)`, the residual add fused into the normalisation.
@@ -579,7 +589,106 @@ impl Encoder {
         for linear in linears {
             linear.freeze()?;
         }
+        for layer in &mut self.layers {
+            layer.norm1.freeze()?;
+            layer.norm2.freeze()?;
+        }
         Ok(())
+    }
+
+    /// The layers' frozen weights when the model is frozen and every product of its layer stack
+    /// on `b` sequences of `t` tokens (`n_queries` of them in the last layer) goes to the packed
+    /// kernel (small batches on a CPU with AVX-512 F); `None` otherwise.
+    fn frozen_weights(
+        &self,
+        (b, t): (usize, usize),
+        n_queries: usize,
+    ) -> Option<Vec<crate::frozen::FrozenLayer<'_>>> {
+        fn dense(linear: &Linear) -> Option<crate::frozen::Dense<'_>> {
+            linear
+                .packed
+                .as_ref()
+                .map(|(w, bias)| (&**w, bias.as_slice()))
+        }
+        fn norm(norm: &LayerNorm) -> Option<(&[f32], &[f32])> {
+            norm.frozen
+                .as_ref()
+                .map(|(w, bias)| (w.as_slice(), bias.as_slice()))
+        }
+        let (d, d_ff) = (self.cfg.d_model, self.cfg.d_ff);
+        let takes =
+            |rows: usize| crate::packed::handles(rows, d) && crate::packed::handles(rows, d_ff);
+        if self.layers.is_empty()
+            || !crate::packed::PackedWeight::available()
+            || !takes(b * t)
+            || !takes(b * n_queries)
+        {
+            return None;
+        }
+        self.layers
+            .iter()
+            // Both norms of a layer share the configuration's epsilon.
+            .filter(|layer| layer.norm1.eps == layer.norm2.eps)
+            .map(|layer| {
+                Some(crate::frozen::FrozenLayer {
+                    qkv: dense(&layer.attention.qkv)?,
+                    out: dense(&layer.attention.out)?,
+                    ff1: dense(&layer.linear1)?,
+                    ff2: dense(&layer.linear2)?,
+                    norm1: norm(&layer.norm1)?,
+                    norm2: norm(&layer.norm2)?,
+                    eps: layer.norm1.eps as f32,
+                })
+            })
+            .collect::<Option<Vec<_>>>()
+            .filter(|layers| layers.len() == self.layers.len())
+    }
+
+    /// Whether the frozen layer stack runs the layers of `batch` in inference.
+    #[cfg(test)]
+    pub(crate) fn frozen_layers_take(&self, batch: &BatchTensors) -> Result<bool> {
+        let b = batch.frames.dim(0)?;
+        let n_morph = match &batch.morph {
+            Some(morph) => morph.dim(1)?,
+            None => 0,
+        };
+        let masked = tokens::END_MASKED - tokens::FIRST_MASKED;
+        Ok(self.frozen_weights((b, WINDOW + n_morph), masked).is_some())
+    }
+
+    /// The layer stack as one schedule of phases (`crate::frozen`) on `xs` (`[b*t, d]`), the
+    /// last layer on the tokens `last_queries`, when [`Encoder::frozen_weights`] allows it and
+    /// `xs` is f32 on the CPU; `None` otherwise.
+    fn frozen_layers(
+        &self,
+        xs: &Tensor,
+        (b, t): (usize, usize),
+        last_queries: std::ops::Range<usize>,
+    ) -> Result<Option<Tensor>> {
+        if !xs.device().is_cpu() || xs.dtype() != candle_core::DType::F32 {
+            return Ok(None);
+        }
+        let Some(layers) = self.frozen_weights((b, t), last_queries.len()) else {
+            return Ok(None);
+        };
+        let d = self.cfg.d_model;
+        let helpers = if crate::ops::may_parallelise() {
+            crate::ops::num_threads().saturating_sub(1)
+        } else {
+            0
+        };
+        let rows = b * last_queries.len();
+        let values = crate::ops::with_values(xs, "frozen-layers", |xs| {
+            crate::frozen::layers(
+                &layers,
+                self.cfg.n_heads,
+                xs,
+                (b, t),
+                last_queries,
+                helpers,
+            )
+        })?;
+        Ok(Some(Tensor::from_vec(values, (rows, d), xs.device())?))
     }
 
     /// The configuration.
@@ -624,7 +733,18 @@ impl Encoder {
     }
 
     /// The forward pass on the whole batch, without sharding (kernels may still use threads).
-    pub fn forward_whole(&self, batch: &BatchTensors, mut mode: Mode) -> Result<Tensor> {
+    pub fn forward_whole(&self, batch: &BatchTensors, mode: Mode) -> Result<Tensor> {
+        self.forward_whole_with(batch, mode, true)
+    }
+
+    /// [`Encoder::forward_whole`], with the layers kernel by kernel when `frozen_stack` is false
+    /// (the tests compare both).
+    pub(crate) fn forward_whole_with(
+        &self,
+        batch: &BatchTensors,
+        mut mode: Mode,
+        frozen_stack: bool,
+    ) -> Result<Tensor> {
         let (b, _, frame_width) = batch.frames.dims3()?;
         let d = self.cfg.d_model;
         let frame_add = self
@@ -661,8 +781,22 @@ impl Encoder {
         // observed frames of the output are the input's values. Training runs every token, so
         // that the dropout masks keep their shapes.
         let masked = tokens::FIRST_MASKED..tokens::END_MASKED;
-        for (i, layer) in self.layers.iter().enumerate() {
-            let queries = if predicting && i + 1 == self.layers.len() {
+        let frozen = if predicting && frozen_stack {
+            self.frozen_layers(&xs, (b, t), masked.clone())?
+        } else {
+            None
+        };
+        // The frozen stack has run every layer; otherwise they run here, one kernel at a time.
+        let layers = match frozen {
+            Some(frozen) => {
+                xs = frozen;
+                t = masked.len();
+                &[]
+            }
+            None => &self.layers[..],
+        };
+        for (i, layer) in layers.iter().enumerate() {
+            let queries = if predicting && i + 1 == layers.len() {
                 masked.clone()
             } else {
                 0..t

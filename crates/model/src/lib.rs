@@ -27,6 +27,7 @@
 
 mod checkpoint;
 mod encoder;
+mod frozen;
 pub mod fk;
 mod ops;
 mod packed;

@@ -72,7 +72,13 @@ impl PackedWeight {
         self.in_dim
     }
 
-    fn n_panels(&self) -> usize {
+    /// Output width.
+    pub(crate) fn out_dim(&self) -> usize {
+        self.out_dim
+    }
+
+    /// Panels of 64 output columns.
+    pub(crate) fn n_panels(&self) -> usize {
         self.out_dim.div_ceil(PANEL)
     }
 }
@@ -120,6 +126,31 @@ pub(crate) fn dense(x: &[f32], w: &PackedWeight, bias: &[f32], relu: bool) -> Ve
     // Safety: the panels cover every column and every row was stored.
     unsafe { y.set_len(rows * out) };
     y
+}
+
+/// One panel's columns (`panel * 64..`) of `x[rows, in] · Wᵀ + bias` (through a ReLU when
+/// `relu`), written into the row-major `[rows, out]` output `y`: the part of [`dense`] that one
+/// task of a caller's own schedule computes.
+///
+/// # Safety
+///
+/// [`PackedWeight::available`] is true; `x` holds `rows * in` values, `bias` `out` values, `y`
+/// has room for `[rows, out]`, `panel < out.div_ceil(64)`, and no other thread touches this
+/// panel's columns of `y` meanwhile.
+pub(crate) unsafe fn dense_panel(
+    x: &[f32],
+    rows: usize,
+    w: &PackedWeight,
+    panel: usize,
+    bias: &[f32],
+    relu: bool,
+    y: *mut f32,
+) {
+    debug_assert!(x.len() == rows * w.in_dim && bias.len() == w.out_dim);
+    #[cfg(target_arch = "x86_64")]
+    panel_all_rows(x, rows, w, panel, bias, relu, y);
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (x, rows, w, panel, bias, relu, y);
 }
 
 /// Depth of a block of the input (64 x 128 weights, 32 KiB, stay in the first-level cache while

@@ -116,6 +116,55 @@ fn a_zero_head_starts_exactly_at_its_base_curve() {
 }
 
 #[test]
+fn the_frozen_layer_stack_computes_the_kernels_values_bit_for_bit() {
+    // The paper's widths (several panels per product, a feed-forward deeper than one sum block),
+    // random weights; one sequence (the frozen stack, threads sharing each phase) and three (one
+    // shard per thread, each stack serial), against the layers run one kernel at a time.
+    let data = owned(3);
+    let samples = samples(&data);
+    for tokens in TokenConfig::all() {
+        let mut config = checkpoint_config(tokens, &samples);
+        config.model = Config::paper(tokens, J);
+        let train = TrainConfig {
+            batch_size: 4,
+            zero_head: false,
+            ..TrainConfig::default()
+        };
+        let model = Trainer::new(config, train, &Device::Cpu)
+            .unwrap()
+            .to_model()
+            .unwrap();
+        let batch = tokens::make_batch(tokens, &model.config.normalisation, &samples).unwrap();
+        let tensors = BatchTensors::new(&batch, &Device::Cpu).unwrap();
+        for n in [1, 3] {
+            let part = tensors.narrow(0, n).unwrap();
+            let values = |t: candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let stacked = values(model.forward(&part).unwrap());
+            let kernels = values(
+                crate::ops::on_worker(|| {
+                    model.encoder().forward_whole_with(&part, Mode::Predict, false)
+                })
+                .unwrap(),
+            );
+            let single = values(model.encoder().forward_whole(&part, Mode::Predict).unwrap());
+            assert_eq!(stacked.len(), n * WINDOW * (3 * J + 3), "{tokens:?}");
+            assert!(stacked.iter().all(|v| v.is_finite()), "{tokens:?}");
+            if crate::packed::PackedWeight::available() {
+                assert!(
+                    model
+                        .encoder()
+                        .frozen_layers_take(&part)
+                        .unwrap(),
+                    "{tokens:?}: the frozen stack should take {n} sequences"
+                );
+            }
+            assert_eq!(stacked, kernels, "{tokens:?}, {n} sequences");
+            assert_eq!(single, kernels, "{tokens:?}, {n} sequences, unsharded");
+        }
+    }
+}
+
+#[test]
 fn every_design_predicts_every_frame() {
     let data = owned(3);
     let samples = samples(&data);

@@ -56,23 +56,13 @@ impl AttentionOp {
     ///
     /// `qkv` must hold `[B*T, 3*d]` values, `probs` `rows * T`, and `first_query + rows <= T`.
     unsafe fn probs(&self, qkv: *const f32, bi: usize, hi: usize, dh: usize, probs: &mut [f32]) {
-        let t = self.tokens;
-        let rows = probs.len() / t;
-        let d = self.heads * dh;
-        let row0 = bi * t * 3 * d;
-        let q = qkv.add(row0 + self.first_query * 3 * d + hi * dh);
-        let k = qkv.add(row0 + d + hi * dh);
-        let scale = 1.0 / (dh as f32).sqrt();
-        gemm_raw(
-            (rows, t, dh),
-            probs.as_mut_ptr(),
-            (t, 1),
-            false,
-            (q, 3 * d, 1),
-            (k, 1, 3 * d),
-            scale,
+        head_probs(
+            qkv,
+            (self.tokens, self.heads, dh),
+            self.first_query,
+            (bi, hi),
+            probs,
         );
-        crate::simd::softmax_rows(probs, t);
     }
 
     fn mask(&self, bi: usize, hi: usize) -> Option<&[f32]> {
@@ -80,6 +70,75 @@ impl AttentionOp {
         let start = (bi * self.heads + hi) * tt;
         self.dropout.as_ref().map(|m| &m[start..start + tt])
     }
+}
+
+/// Softmax of the scaled scores of (batch `bi`, head `hi`) into `probs` `[rows, T]`: the `rows`
+/// queries from `first_query` on against every key.
+///
+/// # Safety
+///
+/// `qkv` must hold `[B*T, 3*h*dh]` values with `bi < B`, `hi < h`, `probs` `rows * T` values, and
+/// `first_query + rows <= T`.
+unsafe fn head_probs(
+    qkv: *const f32,
+    (t, h, dh): (usize, usize, usize),
+    first_query: usize,
+    (bi, hi): (usize, usize),
+    probs: &mut [f32],
+) {
+    let rows = probs.len() / t;
+    let d = h * dh;
+    let row0 = bi * t * 3 * d;
+    let q = qkv.add(row0 + first_query * 3 * d + hi * dh);
+    let k = qkv.add(row0 + d + hi * dh);
+    let scale = 1.0 / (dh as f32).sqrt();
+    gemm_raw(
+        (rows, t, dh),
+        probs.as_mut_ptr(),
+        (t, 1),
+        false,
+        (q, 3 * d, 1),
+        (k, 1, 3 * d),
+        scale,
+    );
+    crate::simd::softmax_rows(probs, t);
+}
+
+/// One (batch `bi`, head `hi`) task of the attention's forward pass: the context of the `nq`
+/// queries from `first_query` on, written to rows `bi*nq..(bi+1)*nq`, columns
+/// `hi*dh..(hi+1)*dh` of the `[B*nq, h*dh]` output `out`; `probs` (`nq * T` values) is scratch,
+/// `dropout` the `[T, T]` factors of this task, if any.
+///
+/// # Safety
+///
+/// As [`head_probs`]; `out` has room for `[B*nq, h*dh]` and no other thread writes this task's
+/// block meanwhile.
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn attention_head(
+    qkv: *const f32,
+    (t, h, dh): (usize, usize, usize),
+    (first_query, nq): (usize, usize),
+    (bi, hi): (usize, usize),
+    probs: &mut [f32],
+    dropout: Option<&[f32]>,
+    out: *mut f32,
+) {
+    let d = h * dh;
+    head_probs(qkv, (t, h, dh), first_query, (bi, hi), probs);
+    if let Some(mask) = dropout {
+        probs.iter_mut().zip(mask).for_each(|(p, m)| *p *= m);
+    }
+    let v = qkv.add(bi * t * 3 * d + 2 * d + hi * dh);
+    let dst = out.add(bi * nq * d + hi * dh);
+    gemm_raw(
+        (nq, dh, t),
+        dst,
+        (d, 1),
+        false,
+        (probs.as_ptr(), t, 1),
+        (v, 3 * d, 1),
+        1.0,
+    );
 }
 
 impl CustomOp1 for AttentionOp {
@@ -104,20 +163,14 @@ impl CustomOp1 for AttentionOp {
             // columns hi*dh..(hi+1)*dh of `out`, which no other task touches; `probs` is written
             // in full by the scores' product before it is read.
             unsafe {
-                self.probs(qkv, bi, hi, dh, probs);
-                if let Some(mask) = self.mask(bi, hi) {
-                    probs.iter_mut().zip(mask).for_each(|(p, m)| *p *= m);
-                }
-                let v = qkv.add(bi * t * 3 * d + 2 * d + hi * dh);
-                let dst = { out_ptr }.0.add(bi * nq * d + hi * dh);
-                gemm_raw(
-                    (nq, dh, t),
-                    dst,
-                    (d, 1),
-                    false,
-                    (probs.as_ptr(), t, 1),
-                    (v, 3 * d, 1),
-                    1.0,
+                attention_head(
+                    qkv,
+                    (t, h, dh),
+                    (self.first_query, nq),
+                    (bi, hi),
+                    probs,
+                    self.mask(bi, hi),
+                    { out_ptr }.0,
                 );
             }
         };

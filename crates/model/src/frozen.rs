@@ -1,0 +1,334 @@
+//! Inference of a frozen encoder's layer stack at small batches as one schedule of phases.
+//!
+//! On the candle path every kernel is its own parallel region: at batch 1 rayon wakes the other
+//! thread for each product and puts it back to sleep after, and in a profile of One-token calls
+//! a fifth of the samples were the kernel's futex and scheduler paths. Here the whole stack is
+//! one plan: per layer the query/key/value product, attention, the output product, add + norm,
+//! the two feed-forward products and add + norm, each phase cut into chunks (a panel of 64
+//! output columns, a head, a block of rows). Threads claim chunks in order from one counter and
+//! wait, spinning, only for the phases before; the calling thread can finish the plan alone, so
+//! a helper that starts late (or never) costs nothing but its share. Each chunk runs the kernel
+//! the candle path runs, on the same values: the outputs are the same bit for bit (tested).
+
+use std::ops::Range;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use crate::packed::{dense_panel, PackedWeight};
+
+/// Runs `work(phase, chunk)` for every chunk of every phase (`chunks[phase]` of them), a phase's
+/// chunks only after every chunk of the phases before it has finished, on the calling thread and
+/// on up to `helpers` tasks of rayon's pool.
+///
+/// Chunks are claimed in order; a thread waits only for the phase before its chunk's, which the
+/// threads working on it finish: no chunk of a phase completes before every earlier chunk has,
+/// so the count of finished chunks tells when a phase may start.
+pub(crate) fn run_phases(chunks: &[usize], helpers: usize, work: impl Fn(usize, usize) + Sync) {
+    let mut starts = Vec::with_capacity(chunks.len() + 1);
+    let mut total = 0;
+    for &n in chunks {
+        starts.push(total);
+        total += n;
+    }
+    starts.push(total);
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let worker = || loop {
+        let claimed = next.fetch_add(1, Ordering::Relaxed);
+        if claimed >= total {
+            break;
+        }
+        // The chunk's phase: the last one starting at or before it (empty phases share a start).
+        let phase = starts.partition_point(|&s| s <= claimed) - 1;
+        while done.load(Ordering::Acquire) < starts[phase] {
+            std::hint::spin_loop();
+        }
+        // Counted as finished even if `work` panics, so that no thread waits for it forever
+        // (rayon's scope then passes the panic on).
+        let _finished = Finished(&done);
+        work(phase, claimed - starts[phase]);
+    };
+    if helpers == 0 || total < 2 {
+        worker();
+        return;
+    }
+    rayon::in_place_scope(|scope| {
+        for _ in 0..helpers {
+            scope.spawn(|_| worker());
+        }
+        worker();
+        // A helper may still be on its last chunk: wait for it here, spinning, rather than in
+        // the scope, which may put this thread to sleep.
+        while done.load(Ordering::Acquire) < total {
+            std::hint::spin_loop();
+        }
+    });
+}
+
+/// Adds one to the count of finished chunks when dropped.
+struct Finished<'a>(&'a AtomicUsize);
+
+impl Drop for Finished<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_add(1, Ordering::Release);
+    }
+}
+
+/// A dense layer packed for [`dense_panel`]: the weight and its bias.
+pub(crate) type Dense<'a> = (&'a PackedWeight, &'a [f32]);
+
+/// One post-norm encoder layer's frozen weights (`x = norm1(x + attn(x)); x = norm2(x + ff(x))`).
+pub(crate) struct FrozenLayer<'a> {
+    pub(crate) qkv: Dense<'a>,
+    pub(crate) out: Dense<'a>,
+    pub(crate) ff1: Dense<'a>,
+    pub(crate) ff2: Dense<'a>,
+    /// Weight and bias of the first norm.
+    pub(crate) norm1: (&'a [f32], &'a [f32]),
+    /// Weight and bias of the second norm.
+    pub(crate) norm2: (&'a [f32], &'a [f32]),
+    pub(crate) eps: f32,
+}
+
+/// Rows per chunk of a layer norm.
+const NORM_ROWS: usize = 8;
+
+/// Phases per layer.
+const STAGES: usize = 7;
+
+/// Where one layer's phases read and write: offsets into one scratch allocation.
+#[derive(Clone, Copy)]
+struct Buffers {
+    /// `[B*T, 3d]`.
+    qkv: usize,
+    /// `[B*Q, d]`: attention context.
+    context: usize,
+    /// `[B*Q, d]`: the output product.
+    attended: usize,
+    /// `[B*Q, d]`: after the first norm.
+    x1: usize,
+    /// `[B*Q, d_ff]`.
+    hidden: usize,
+    /// `[B*Q, d]`.
+    ff: usize,
+    /// `[B*Q, d]`: the layer's output.
+    x2: usize,
+}
+
+/// A raw pointer to the scratch allocation that may cross threads (each chunk writes its own
+/// block, and reads only blocks that earlier phases finished).
+#[derive(Clone, Copy)]
+struct Scratch(*mut f32);
+// Safety: see the type's comment; `run_phases` orders the phases.
+unsafe impl Send for Scratch {}
+unsafe impl Sync for Scratch {}
+
+/// The encoder's layer stack on `xs` (`[b*t, d]` token rows), every layer on every token but the
+/// last, which computes the tokens `last_queries` of each sequence (every token still serves as
+/// key and value): `[b * last_queries.len(), d]`. Every product must be one the packed kernel
+/// takes (`crate::packed::handles`), and the CPU must have AVX-512 F.
+pub(crate) fn layers(
+    layers: &[FrozenLayer],
+    heads: usize,
+    xs: &[f32],
+    (b, t): (usize, usize),
+    last_queries: Range<usize>,
+    helpers: usize,
+) -> Vec<f32> {
+    assert!(
+        crate::packed::PackedWeight::available(),
+        "frozen layers: needs AVX-512"
+    );
+    let Some(first) = layers.first() else {
+        return xs.to_vec();
+    };
+    let d = first.qkv.0.in_dim();
+    let d_ff = first.ff1.0.out_dim();
+    assert!(
+        d > 0 && heads > 0 && d.is_multiple_of(heads) && xs.len() == b * t * d,
+        "frozen layers: sizes"
+    );
+    assert!(
+        last_queries.end <= t && !last_queries.is_empty(),
+        "frozen layers: queries"
+    );
+    let dh = d / heads;
+    let n = layers.len();
+    let queries = |l: usize| {
+        if l + 1 == n {
+            last_queries.clone()
+        } else {
+            0..t
+        }
+    };
+    // One allocation for every layer's buffers, written by the phases before it is read.
+    let mut size = 0;
+    let mut take = |len: usize| {
+        let offset = size;
+        size += len;
+        offset
+    };
+    let buffers: Vec<Buffers> = (0..n)
+        .map(|l| {
+            let rows = b * queries(l).len();
+            Buffers {
+                qkv: take(b * t * 3 * d),
+                context: take(rows * d),
+                attended: take(rows * d),
+                x1: take(rows * d),
+                hidden: take(rows * d_ff),
+                ff: take(rows * d),
+                x2: take(rows * d),
+            }
+        })
+        .collect();
+    let mut scratch: Vec<f32> = Vec::with_capacity(size);
+    let base = Scratch(scratch.as_mut_ptr());
+    let norm_chunks = |rows: usize| rows.div_ceil(NORM_ROWS);
+    let chunks: Vec<usize> = (0..n)
+        .flat_map(|l| {
+            let layer = &layers[l];
+            let nq = queries(l).len();
+            [
+                layer.qkv.0.n_panels(),
+                b * heads,
+                layer.out.0.n_panels(),
+                b * nq.div_ceil(NORM_ROWS),
+                layer.ff1.0.n_panels(),
+                layer.ff2.0.n_panels(),
+                norm_chunks(b * nq),
+            ]
+        })
+        .collect();
+    run_phases(&chunks, helpers, |phase, chunk| {
+        let (l, stage) = (phase / STAGES, phase % STAGES);
+        let layer = &layers[l];
+        let at = buffers[l];
+        let q = queries(l);
+        let nq = q.len();
+        let rows = b * nq;
+        let ptr = { base }.0;
+        // Safety: each buffer is read only after the phase that writes it has finished
+        // (`run_phases`), in full (every panel, head and block of rows of it), and each chunk
+        // writes a block no other chunk of its phase writes.
+        unsafe {
+            let read = |offset: usize, len: usize| std::slice::from_raw_parts(ptr.add(offset), len);
+            let input: &[f32] = if l == 0 {
+                xs
+            } else {
+                read(buffers[l - 1].x2, b * t * d)
+            };
+            match stage {
+                0 => {
+                    let (w, bias) = layer.qkv;
+                    dense_panel(input, b * t, w, chunk, bias, false, ptr.add(at.qkv));
+                }
+                1 => {
+                    let mut probs = vec![0.0f32; nq * t];
+                    crate::ops::attention_head(
+                        ptr.add(at.qkv),
+                        (t, heads, dh),
+                        (q.start, nq),
+                        (chunk / heads, chunk % heads),
+                        &mut probs,
+                        None,
+                        ptr.add(at.context),
+                    );
+                }
+                2 => {
+                    let (w, bias) = layer.out;
+                    let context = read(at.context, rows * d);
+                    dense_panel(context, rows, w, chunk, bias, false, ptr.add(at.attended));
+                }
+                3 => {
+                    // Rows `r0..r1` of sequence `bi`: the input's rows of the queries plus the
+                    // attention's.
+                    let blocks = nq.div_ceil(NORM_ROWS);
+                    let (bi, block) = (chunk / blocks, chunk % blocks);
+                    let r0 = block * NORM_ROWS;
+                    let r1 = (r0 + NORM_ROWS).min(nq);
+                    let x = &input[(bi * t + q.start + r0) * d..(bi * t + q.start + r1) * d];
+                    let attended = read(at.attended + (bi * nq + r0) * d, (r1 - r0) * d);
+                    let out = std::slice::from_raw_parts_mut(
+                        ptr.add(at.x1 + (bi * nq + r0) * d),
+                        (r1 - r0) * d,
+                    );
+                    let (weight, bias) = layer.norm1;
+                    crate::simd::layer_norm_rows(x, Some(attended), weight, bias, layer.eps, out);
+                }
+                4 => {
+                    let (w, bias) = layer.ff1;
+                    let x1 = read(at.x1, rows * d);
+                    dense_panel(x1, rows, w, chunk, bias, true, ptr.add(at.hidden));
+                }
+                5 => {
+                    let (w, bias) = layer.ff2;
+                    let hidden = read(at.hidden, rows * d_ff);
+                    dense_panel(hidden, rows, w, chunk, bias, false, ptr.add(at.ff));
+                }
+                _ => {
+                    let r0 = chunk * NORM_ROWS;
+                    let r1 = (r0 + NORM_ROWS).min(rows);
+                    let x1 = read(at.x1 + r0 * d, (r1 - r0) * d);
+                    let ff = read(at.ff + r0 * d, (r1 - r0) * d);
+                    let out =
+                        std::slice::from_raw_parts_mut(ptr.add(at.x2 + r0 * d), (r1 - r0) * d);
+                    let (weight, bias) = layer.norm2;
+                    crate::simd::layer_norm_rows(x1, Some(ff), weight, bias, layer.eps, out);
+                }
+            }
+        }
+    });
+    let last = buffers[n - 1];
+    let rows = b * last_queries.len();
+    // Safety: the last phase wrote the last layer's output in full.
+    unsafe { std::slice::from_raw_parts(base.0.add(last.x2), rows * d) }.to_vec()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn phases_run_in_order_and_every_chunk_once() {
+        // Each chunk records the number of chunks finished before it started; a chunk of phase p
+        // must see every chunk of the phases before it finished.
+        let chunks = [3, 0, 5, 1, 7, 2];
+        let starts: Vec<usize> = chunks
+            .iter()
+            .scan(0, |s, &n| {
+                let start = *s;
+                *s += n;
+                Some(start)
+            })
+            .collect();
+        let total: usize = chunks.iter().sum();
+        for helpers in [0, 1, 3] {
+            let finished = AtomicUsize::new(0);
+            let seen: Vec<AtomicUsize> = (0..total).map(|_| AtomicUsize::new(usize::MAX)).collect();
+            run_phases(&chunks, helpers, |phase, chunk| {
+                let before = finished.load(Ordering::SeqCst);
+                seen[starts[phase] + chunk].store(before, Ordering::SeqCst);
+                // A little work, so that threads overlap.
+                let mut x = 1.0f64;
+                for i in 0..2_000 {
+                    x = (x + i as f64).sqrt();
+                }
+                std::hint::black_box(x);
+                finished.fetch_add(1, Ordering::SeqCst);
+            });
+            assert_eq!(finished.load(Ordering::SeqCst), total, "helpers {helpers}");
+            for (phase, &n) in chunks.iter().enumerate() {
+                for chunk in 0..n {
+                    let before = seen[starts[phase] + chunk].load(Ordering::SeqCst);
+                    assert_ne!(before, usize::MAX, "chunk {chunk} of phase {phase} never ran");
+                    assert!(
+                        before >= starts[phase],
+                        "helpers {helpers}: chunk {chunk} of phase {phase} started after {before} \
+                         finished chunks, before the {} of the earlier phases",
+                        starts[phase]
+                    );
+                }
+            }
+        }
+    }
+}
