@@ -378,6 +378,13 @@ impl Linear {
 }
 
 impl Linear {
+    /// The packed weight and the bias, when frozen on a CPU with the packed kernel.
+    fn dense(&self) -> Option<crate::frozen::Dense<'_>> {
+        self.packed
+            .as_ref()
+            .map(|(w, bias)| (&**w, bias.as_slice()))
+    }
+
     /// `xs`: `[N, in]` -> `relu([N, out])`.
     fn forward_relu(&self, xs: &Tensor) -> Result<Tensor> {
         self.apply(xs, true)
@@ -519,6 +526,18 @@ pub struct Encoder {
     base_weights: Option<[Tensor; 4]>,
     layers: Vec<EncoderLayer>,
     head: Linear,
+    /// The values `forward_frozen` adds, set by `freeze` on the CPU.
+    frozen_adds: Option<FrozenAdds>,
+}
+
+/// What a frozen encoder adds to its tokens and outputs, as values.
+struct FrozenAdds {
+    /// `[40, d]`: to the frame tokens.
+    frame: Vec<f32>,
+    /// `[n_morph, d]`: to the morphology tokens, when the design has them.
+    morph: Option<Vec<f32>>,
+    /// The base curve's `[40, D]` weights of frames 8, 9, 30 and 31, when there is a base.
+    base: Option<[Vec<f32>; 4]>,
 }
 
 impl Encoder {
@@ -569,6 +588,7 @@ impl Encoder {
             },
             layers,
             head: Linear::new(d, cfg.n_outputs(), vb.pp("head"))?,
+            frozen_adds: None,
         })
     }
 
@@ -593,6 +613,24 @@ impl Encoder {
             layer.norm1.freeze()?;
             layer.norm2.freeze()?;
         }
+        if self.frame_in.weight.device().is_cpu()
+            && self.frame_in.weight.dtype() == candle_core::DType::F32
+        {
+            let values = |t: Tensor| t.flatten_all()?.to_vec1::<f32>();
+            self.frozen_adds = Some(FrozenAdds {
+                frame: values(self.frame_add()?)?,
+                morph: self.morph_add()?.map(values).transpose()?,
+                base: match &self.base_weights {
+                    Some([a, b, c, e]) => Some([
+                        values(a.clone())?,
+                        values(b.clone())?,
+                        values(c.clone())?,
+                        values(e.clone())?,
+                    ]),
+                    None => None,
+                },
+            });
+        }
         Ok(())
     }
 
@@ -604,12 +642,6 @@ impl Encoder {
         (b, t): (usize, usize),
         n_queries: usize,
     ) -> Option<Vec<crate::frozen::FrozenLayer<'_>>> {
-        fn dense(linear: &Linear) -> Option<crate::frozen::Dense<'_>> {
-            linear
-                .packed
-                .as_ref()
-                .map(|(w, bias)| (&**w, bias.as_slice()))
-        }
         fn norm(norm: &LayerNorm) -> Option<(&[f32], &[f32])> {
             norm.frozen
                 .as_ref()
@@ -631,10 +663,10 @@ impl Encoder {
             .filter(|layer| layer.norm1.eps == layer.norm2.eps)
             .map(|layer| {
                 Some(crate::frozen::FrozenLayer {
-                    qkv: dense(&layer.attention.qkv)?,
-                    out: dense(&layer.attention.out)?,
-                    ff1: dense(&layer.linear1)?,
-                    ff2: dense(&layer.linear2)?,
+                    qkv: layer.attention.qkv.dense()?,
+                    out: layer.attention.out.dense()?,
+                    ff1: layer.linear1.dense()?,
+                    ff2: layer.linear2.dense()?,
                     norm1: norm(&layer.norm1)?,
                     norm2: norm(&layer.norm2)?,
                     eps: layer.norm1.eps as f32,
@@ -656,39 +688,128 @@ impl Encoder {
         Ok(self.frozen_weights((b, WINDOW + n_morph), masked).is_some())
     }
 
-    /// The layer stack as one schedule of phases (`crate::frozen`) on `xs` (`[b*t, d]`), the
-    /// last layer on the tokens `last_queries`, when [`Encoder::frozen_weights`] allows it and
-    /// `xs` is f32 on the CPU; `None` otherwise.
-    fn frozen_layers(
-        &self,
-        xs: &Tensor,
-        (b, t): (usize, usize),
-        last_queries: std::ops::Range<usize>,
-    ) -> Result<Option<Tensor>> {
-        if !xs.device().is_cpu() || xs.dtype() != candle_core::DType::F32 {
-            return Ok(None);
-        }
-        let Some(layers) = self.frozen_weights((b, t), last_queries.len()) else {
+    /// The whole inference pass as one schedule of phases (`crate::frozen`), when the model is
+    /// frozen on the CPU and every product of it goes to the packed kernel (small batches);
+    /// `None` otherwise. The values are [`Encoder::forward_whole`]'s, bit for bit.
+    fn forward_frozen(&self, batch: &BatchTensors) -> Result<Option<Tensor>> {
+        let Some(adds) = &self.frozen_adds else {
             return Ok(None);
         };
+        if !batch.frames.device().is_cpu() || batch.frames.dtype() != candle_core::DType::F32 {
+            return Ok(None);
+        }
+        let (b, _, frame_width) = batch.frames.dims3()?;
+        let n_morph = match &batch.morph {
+            Some(morph) => morph.dim(1)?,
+            None => 0,
+        };
+        let t = WINDOW + n_morph;
+        let masked = tokens::FIRST_MASKED..tokens::END_MASKED;
         let d = self.cfg.d_model;
+        let Some(layers) = self.frozen_weights((b, t), masked.len()) else {
+            return Ok(None);
+        };
+        let (Some(frame_in), Some(head)) = (self.frame_in.dense(), self.head.dense()) else {
+            return Ok(None);
+        };
+        if !crate::packed::handles(b * WINDOW, frame_width)
+            || frame_in.0.in_dim() != frame_width
+            || !crate::packed::handles(b * masked.len(), d)
+        {
+            return Ok(None);
+        }
+        // The morphology tokens' layer as on the kernel path (its shapes are not the packed
+        // kernel's: one row, or two inputs).
+        let morph = match (&batch.morph, &self.morph_in, &adds.morph) {
+            (Some(morph), Some(morph_in), Some(add)) => {
+                let width = morph.dim(2)?;
+                let values = morph_in
+                    .forward(&morph.reshape((b * n_morph, width))?)?
+                    .flatten_all()?
+                    .to_vec1::<f32>()?;
+                Some((values, add))
+            }
+            (None, None, None) => None,
+            _ => candle_core::bail!(
+                "the batch's morphology tokens do not match the model's design ({})",
+                self.cfg.tokens.name()
+            ),
+        };
         let helpers = if crate::ops::may_parallelise() {
             crate::ops::num_threads().saturating_sub(1)
         } else {
             0
         };
-        let rows = b * last_queries.len();
-        let values = crate::ops::with_values(xs, "frozen-layers", |xs| {
-            crate::frozen::layers(
-                &layers,
-                self.cfg.n_heads,
-                xs,
-                (b, t),
-                last_queries,
-                helpers,
-            )
-        })?;
-        Ok(Some(Tensor::from_vec(values, (rows, d), xs.device())?))
+        let n_out = self.cfg.n_outputs();
+        let frames = batch.frames.flatten_all()?.to_vec1::<f32>()?;
+        let out = crate::frozen::forward(
+            &crate::frozen::Embedding {
+                frames: &frames,
+                frame_in,
+                frame_add: &adds.frame,
+                morph: morph.as_ref().map(|(v, a)| (v.as_slice(), a.as_slice())),
+            },
+            &layers,
+            head,
+            self.cfg.n_heads,
+            (b, t),
+            masked.clone(),
+            helpers,
+        );
+        // The observed frames as given, the masked ones the head's plus the base curve: per
+        // value `((t8 + t9) + t30) + t31` with `tf = value at frame f * its weight`, then added
+        // to the head's, in the kernel path's order.
+        let rows = masked.len();
+        let mut result = Vec::with_capacity(b * WINDOW * n_out);
+        for bi in 0..b {
+            let sequence = &frames[bi * WINDOW * frame_width..(bi + 1) * WINDOW * frame_width];
+            let value = |f: usize, c: usize| sequence[f * frame_width + c];
+            for f in 0..WINDOW {
+                if !masked.contains(&f) {
+                    result.extend((0..n_out).map(|c| value(f, c)));
+                    continue;
+                }
+                let r = f - masked.start;
+                let head_row = &out[(bi * rows + r) * n_out..(bi * rows + r + 1) * n_out];
+                match &adds.base {
+                    None => result.extend_from_slice(head_row),
+                    Some(weights) => {
+                        let frames_of_base = [
+                            tokens::LAST_OBSERVED - 1,
+                            tokens::LAST_OBSERVED,
+                            tokens::END_MASKED,
+                            tokens::END_MASKED + 1,
+                        ];
+                        result.extend((0..n_out).map(|c| {
+                            let term =
+                                |k: usize| value(frames_of_base[k], c) * weights[k][f * n_out + c];
+                            let base = ((term(0) + term(1)) + term(2)) + term(3);
+                            head_row[c] + base
+                        }));
+                    }
+                }
+            }
+        }
+        Ok(Some(Tensor::from_vec(
+            result,
+            (b, WINDOW, n_out),
+            batch.frames.device(),
+        )?))
+    }
+
+    /// `[40, d]`, added to the frame tokens: position, type and, on masked frames, the mask.
+    fn frame_add(&self) -> Result<Tensor> {
+        self.frame_position_embedding
+            .broadcast_add(&self.type_embedding.get(0)?)?
+            .broadcast_add(&self.mask_indicator.broadcast_mul(&self.mask_embedding)?)
+    }
+
+    /// `[n_morph, d]`, added to the morphology tokens: position and type.
+    fn morph_add(&self) -> Result<Option<Tensor>> {
+        match &self.morph_position_embedding {
+            Some(position) => Ok(Some(position.broadcast_add(&self.type_embedding.get(1)?)?)),
+            None => Ok(None),
+        }
     }
 
     /// The configuration.
@@ -745,12 +866,14 @@ impl Encoder {
         mut mode: Mode,
         frozen_stack: bool,
     ) -> Result<Tensor> {
+        if frozen_stack && matches!(mode, Mode::Predict) {
+            if let Some(out) = self.forward_frozen(batch)? {
+                return Ok(out);
+            }
+        }
         let (b, _, frame_width) = batch.frames.dims3()?;
         let d = self.cfg.d_model;
-        let frame_add = self
-            .frame_position_embedding
-            .broadcast_add(&self.type_embedding.get(0)?)?
-            .broadcast_add(&self.mask_indicator.broadcast_mul(&self.mask_embedding)?)?;
+        let frame_add = self.frame_add()?;
         let frames = self
             .frame_in
             .forward(&batch.frames.reshape((b * WINDOW, frame_width))?)?
@@ -781,22 +904,8 @@ impl Encoder {
         // observed frames of the output are the input's values. Training runs every token, so
         // that the dropout masks keep their shapes.
         let masked = tokens::FIRST_MASKED..tokens::END_MASKED;
-        let frozen = if predicting && frozen_stack {
-            self.frozen_layers(&xs, (b, t), masked.clone())?
-        } else {
-            None
-        };
-        // The frozen stack has run every layer; otherwise they run here, one kernel at a time.
-        let layers = match frozen {
-            Some(frozen) => {
-                xs = frozen;
-                t = masked.len();
-                &[]
-            }
-            None => &self.layers[..],
-        };
-        for (i, layer) in layers.iter().enumerate() {
-            let queries = if predicting && i + 1 == layers.len() {
+        for (i, layer) in self.layers.iter().enumerate() {
+            let queries = if predicting && i + 1 == self.layers.len() {
                 masked.clone()
             } else {
                 0..t

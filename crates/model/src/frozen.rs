@@ -92,7 +92,7 @@ pub(crate) struct FrozenLayer<'a> {
 /// Rows per chunk of a layer norm.
 const NORM_ROWS: usize = 8;
 
-/// Phases per layer.
+/// Phases per layer (after the two of the tokens).
 const STAGES: usize = 7;
 
 /// Where one layer's phases read and write: offsets into one scratch allocation.
@@ -122,37 +122,64 @@ struct Scratch(*mut f32);
 unsafe impl Send for Scratch {}
 unsafe impl Sync for Scratch {}
 
-/// The encoder's layer stack on `xs` (`[b*t, d]` token rows), every layer on every token but the
-/// last, which computes the tokens `last_queries` of each sequence (every token still serves as
-/// key and value): `[b * last_queries.len(), d]`. Every product must be one the packed kernel
-/// takes (`crate::packed::handles`), and the CPU must have AVX-512 F.
-pub(crate) fn layers(
+/// The input side of the encoder: the frame tokens' layer and the values added to every token.
+pub(crate) struct Embedding<'a> {
+    /// `[b*40, frame_width]` frame values.
+    pub(crate) frames: &'a [f32],
+    /// The frame tokens' dense layer.
+    pub(crate) frame_in: Dense<'a>,
+    /// `[40, d]`: added to each sequence's frame tokens (position, type, mask).
+    pub(crate) frame_add: &'a [f32],
+    /// The morphology tokens, when the design has them: their dense layer's outputs
+    /// `[b*n_morph, d]` and the `[n_morph, d]` values added to them (position, type).
+    pub(crate) morph: Option<(&'a [f32], &'a [f32])>,
+}
+
+/// The encoder from its frame values to the head's outputs on the tokens `last_queries` of each
+/// sequence (`[b * last_queries.len(), n_out]`, before the base curve): the frame layer, the
+/// tokens (frames, then morphology), every layer (the last on `last_queries` only, every token
+/// still serving as key and value), the head. Every product must be one the packed kernel takes
+/// (`crate::packed::handles`), and the CPU must have AVX-512 F.
+pub(crate) fn forward(
+    embedding: &Embedding,
     layers: &[FrozenLayer],
+    head: Dense,
     heads: usize,
-    xs: &[f32],
     (b, t): (usize, usize),
     last_queries: Range<usize>,
     helpers: usize,
 ) -> Vec<f32> {
     assert!(
         crate::packed::PackedWeight::available(),
-        "frozen layers: needs AVX-512"
+        "frozen forward: needs AVX-512"
     );
-    let Some(first) = layers.first() else {
-        return xs.to_vec();
-    };
-    let d = first.qkv.0.in_dim();
-    let d_ff = first.ff1.0.out_dim();
+    let window = tokens::WINDOW;
+    let (frame_in, frame_bias) = embedding.frame_in;
+    let d = frame_in.out_dim();
+    let n_morph = t.saturating_sub(window);
+    let d_ff = layers.first().map_or(0, |l| l.ff1.0.out_dim());
+    let n_out = head.0.out_dim();
     assert!(
-        d > 0 && heads > 0 && d.is_multiple_of(heads) && xs.len() == b * t * d,
-        "frozen layers: sizes"
+        d > 0
+            && heads > 0
+            && d.is_multiple_of(heads)
+            && t >= window
+            && embedding.frames.len() == b * window * frame_in.in_dim()
+            && embedding.frame_add.len() == window * d
+            && head.0.in_dim() == d
+            && match embedding.morph {
+                Some((values, add)) => values.len() == b * n_morph * d && add.len() == n_morph * d,
+                None => n_morph == 0,
+            },
+        "frozen forward: sizes"
     );
     assert!(
         last_queries.end <= t && !last_queries.is_empty(),
-        "frozen layers: queries"
+        "frozen forward: queries"
     );
     let dh = d / heads;
     let n = layers.len();
+    assert!(n > 0, "frozen forward: no layers");
     let queries = |l: usize| {
         if l + 1 == n {
             last_queries.clone()
@@ -160,13 +187,15 @@ pub(crate) fn layers(
             0..t
         }
     };
-    // One allocation for every layer's buffers, written by the phases before it is read.
+    // One allocation for every buffer, each written by a phase before it is read.
     let mut size = 0;
     let mut take = |len: usize| {
         let offset = size;
         size += len;
         offset
     };
+    let embedded = take(b * window * d);
+    let tokens = take(b * t * d);
     let buffers: Vec<Buffers> = (0..n)
         .map(|l| {
             let rows = b * queries(l).len();
@@ -181,107 +210,165 @@ pub(crate) fn layers(
             }
         })
         .collect();
+    let head_rows = b * last_queries.len();
+    let out = take(head_rows * n_out);
     let mut scratch: Vec<f32> = Vec::with_capacity(size);
     let base = Scratch(scratch.as_mut_ptr());
-    let norm_chunks = |rows: usize| rows.div_ceil(NORM_ROWS);
-    let chunks: Vec<usize> = (0..n)
-        .flat_map(|l| {
-            let layer = &layers[l];
-            let nq = queries(l).len();
-            [
-                layer.qkv.0.n_panels(),
-                b * heads,
-                layer.out.0.n_panels(),
-                b * nq.div_ceil(NORM_ROWS),
-                layer.ff1.0.n_panels(),
-                layer.ff2.0.n_panels(),
-                norm_chunks(b * nq),
-            ]
-        })
-        .collect();
+    // Phases: the frame layer, the tokens, each layer's seven, the head.
+    let mut chunks = vec![frame_in.n_panels(), b];
+    for (l, layer) in layers.iter().enumerate() {
+        let nq = queries(l).len();
+        chunks.extend([
+            layer.qkv.0.n_panels(),
+            b * heads,
+            layer.out.0.n_panels(),
+            b * nq.div_ceil(NORM_ROWS),
+            layer.ff1.0.n_panels(),
+            layer.ff2.0.n_panels(),
+            (b * nq).div_ceil(NORM_ROWS),
+        ]);
+    }
+    chunks.push(head.0.n_panels());
+    let head_phase = chunks.len() - 1;
     run_phases(&chunks, helpers, |phase, chunk| {
-        let (l, stage) = (phase / STAGES, phase % STAGES);
-        let layer = &layers[l];
-        let at = buffers[l];
-        let q = queries(l);
-        let nq = q.len();
-        let rows = b * nq;
         let ptr = { base }.0;
         // Safety: each buffer is read only after the phase that writes it has finished
-        // (`run_phases`), in full (every panel, head and block of rows of it), and each chunk
-        // writes a block no other chunk of its phase writes.
+        // (`run_phases`), in full (every panel, head, sequence and block of rows of it), and
+        // each chunk writes a block no other chunk of its phase writes.
         unsafe {
             let read = |offset: usize, len: usize| std::slice::from_raw_parts(ptr.add(offset), len);
-            let input: &[f32] = if l == 0 {
-                xs
-            } else {
-                read(buffers[l - 1].x2, b * t * d)
+            // The output of the last layer (the tokens before the first).
+            let layer_output = |l: usize| {
+                if l == 0 {
+                    read(tokens, b * t * d)
+                } else {
+                    read(buffers[l - 1].x2, b * queries(l - 1).len() * d)
+                }
             };
-            match stage {
+            match phase {
                 0 => {
-                    let (w, bias) = layer.qkv;
-                    dense_panel(input, b * t, w, chunk, bias, false, ptr.add(at.qkv));
+                    let frames = embedding.frames;
+                    let rows = b * window;
+                    dense_panel(
+                        frames,
+                        rows,
+                        frame_in,
+                        chunk,
+                        frame_bias,
+                        false,
+                        ptr.add(embedded),
+                    );
                 }
                 1 => {
-                    let mut probs = vec![0.0f32; nq * t];
-                    crate::ops::attention_head(
-                        ptr.add(at.qkv),
-                        (t, heads, dh),
-                        (q.start, nq),
-                        (chunk / heads, chunk % heads),
-                        &mut probs,
-                        None,
-                        ptr.add(at.context),
-                    );
+                    // Sequence `chunk`: its frame tokens, then its morphology tokens.
+                    let bi = chunk;
+                    let dst = std::slice::from_raw_parts_mut(ptr.add(tokens + bi * t * d), t * d);
+                    let frames = read(embedded + bi * window * d, window * d);
+                    let (frame_dst, morph_dst) = dst.split_at_mut(window * d);
+                    for ((y, x), a) in frame_dst.iter_mut().zip(frames).zip(embedding.frame_add) {
+                        *y = x + a;
+                    }
+                    if let Some((values, add)) = embedding.morph {
+                        let values = &values[bi * n_morph * d..(bi + 1) * n_morph * d];
+                        for ((y, x), a) in morph_dst.iter_mut().zip(values).zip(add) {
+                            *y = x + a;
+                        }
+                    }
                 }
-                2 => {
-                    let (w, bias) = layer.out;
-                    let context = read(at.context, rows * d);
-                    dense_panel(context, rows, w, chunk, bias, false, ptr.add(at.attended));
+                p if p == head_phase => {
+                    let x = layer_output(n);
+                    dense_panel(x, head_rows, head.0, chunk, head.1, false, ptr.add(out));
                 }
-                3 => {
-                    // Rows `r0..r1` of sequence `bi`: the input's rows of the queries plus the
-                    // attention's.
-                    let blocks = nq.div_ceil(NORM_ROWS);
-                    let (bi, block) = (chunk / blocks, chunk % blocks);
-                    let r0 = block * NORM_ROWS;
-                    let r1 = (r0 + NORM_ROWS).min(nq);
-                    let x = &input[(bi * t + q.start + r0) * d..(bi * t + q.start + r1) * d];
-                    let attended = read(at.attended + (bi * nq + r0) * d, (r1 - r0) * d);
-                    let out = std::slice::from_raw_parts_mut(
-                        ptr.add(at.x1 + (bi * nq + r0) * d),
-                        (r1 - r0) * d,
-                    );
-                    let (weight, bias) = layer.norm1;
-                    crate::simd::layer_norm_rows(x, Some(attended), weight, bias, layer.eps, out);
-                }
-                4 => {
-                    let (w, bias) = layer.ff1;
-                    let x1 = read(at.x1, rows * d);
-                    dense_panel(x1, rows, w, chunk, bias, true, ptr.add(at.hidden));
-                }
-                5 => {
-                    let (w, bias) = layer.ff2;
-                    let hidden = read(at.hidden, rows * d_ff);
-                    dense_panel(hidden, rows, w, chunk, bias, false, ptr.add(at.ff));
-                }
-                _ => {
-                    let r0 = chunk * NORM_ROWS;
-                    let r1 = (r0 + NORM_ROWS).min(rows);
-                    let x1 = read(at.x1 + r0 * d, (r1 - r0) * d);
-                    let ff = read(at.ff + r0 * d, (r1 - r0) * d);
-                    let out =
-                        std::slice::from_raw_parts_mut(ptr.add(at.x2 + r0 * d), (r1 - r0) * d);
-                    let (weight, bias) = layer.norm2;
-                    crate::simd::layer_norm_rows(x1, Some(ff), weight, bias, layer.eps, out);
+                p => {
+                    let (l, stage) = ((p - 2) / STAGES, (p - 2) % STAGES);
+                    let layer = &layers[l];
+                    let at = buffers[l];
+                    let q = queries(l);
+                    let nq = q.len();
+                    let rows = b * nq;
+                    let input = layer_output(l);
+                    match stage {
+                        0 => {
+                            let (w, bias) = layer.qkv;
+                            dense_panel(input, b * t, w, chunk, bias, false, ptr.add(at.qkv));
+                        }
+                        1 => {
+                            let mut probs = vec![0.0f32; nq * t];
+                            crate::ops::attention_head(
+                                ptr.add(at.qkv),
+                                (t, heads, dh),
+                                (q.start, nq),
+                                (chunk / heads, chunk % heads),
+                                &mut probs,
+                                None,
+                                ptr.add(at.context),
+                            );
+                        }
+                        2 => {
+                            let (w, bias) = layer.out;
+                            let context = read(at.context, rows * d);
+                            dense_panel(context, rows, w, chunk, bias, false, ptr.add(at.attended));
+                        }
+                        3 => {
+                            // Rows `r0..r1` of sequence `bi`: the input's rows of the queries
+                            // plus the attention's.
+                            let blocks = nq.div_ceil(NORM_ROWS);
+                            let (bi, block) = (chunk / blocks, chunk % blocks);
+                            let r0 = block * NORM_ROWS;
+                            let r1 = (r0 + NORM_ROWS).min(nq);
+                            let x =
+                                &input[(bi * t + q.start + r0) * d..(bi * t + q.start + r1) * d];
+                            let attended = read(at.attended + (bi * nq + r0) * d, (r1 - r0) * d);
+                            let out = std::slice::from_raw_parts_mut(
+                                ptr.add(at.x1 + (bi * nq + r0) * d),
+                                (r1 - r0) * d,
+                            );
+                            let (weight, bias) = layer.norm1;
+                            crate::simd::layer_norm_rows(
+                                x,
+                                Some(attended),
+                                weight,
+                                bias,
+                                layer.eps,
+                                out,
+                            );
+                        }
+                        4 => {
+                            let (w, bias) = layer.ff1;
+                            let x1 = read(at.x1, rows * d);
+                            dense_panel(x1, rows, w, chunk, bias, true, ptr.add(at.hidden));
+                        }
+                        5 => {
+                            let (w, bias) = layer.ff2;
+                            let hidden = read(at.hidden, rows * d_ff);
+                            dense_panel(hidden, rows, w, chunk, bias, false, ptr.add(at.ff));
+                        }
+                        _ => {
+                            let r0 = chunk * NORM_ROWS;
+                            let r1 = (r0 + NORM_ROWS).min(rows);
+                            let x1 = read(at.x1 + r0 * d, (r1 - r0) * d);
+                            let ff = read(at.ff + r0 * d, (r1 - r0) * d);
+                            let out = std::slice::from_raw_parts_mut(
+                                ptr.add(at.x2 + r0 * d),
+                                (r1 - r0) * d,
+                            );
+                            let (weight, bias) = layer.norm2;
+                            crate::simd::layer_norm_rows(
+                                x1,
+                                Some(ff),
+                                weight,
+                                bias,
+                                layer.eps,
+                                out,
+                            );
+                        }
+                    }
                 }
             }
         }
     });
-    let last = buffers[n - 1];
-    let rows = b * last_queries.len();
-    // Safety: the last phase wrote the last layer's output in full.
-    unsafe { std::slice::from_raw_parts(base.0.add(last.x2), rows * d) }.to_vec()
+    // Safety: the head's phase wrote its output in full.
+    unsafe { std::slice::from_raw_parts(base.0.add(out), head_rows * n_out) }.to_vec()
 }
 
 #[cfg(test)]
@@ -320,7 +407,11 @@ mod tests {
             for (phase, &n) in chunks.iter().enumerate() {
                 for chunk in 0..n {
                     let before = seen[starts[phase] + chunk].load(Ordering::SeqCst);
-                    assert_ne!(before, usize::MAX, "chunk {chunk} of phase {phase} never ran");
+                    assert_ne!(
+                        before,
+                        usize::MAX,
+                        "chunk {chunk} of phase {phase} never ran"
+                    );
                     assert!(
                         before >= starts[phase],
                         "helpers {helpers}: chunk {chunk} of phase {phase} started after {before} \

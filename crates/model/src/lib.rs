@@ -27,8 +27,8 @@
 
 mod checkpoint;
 mod encoder;
-mod frozen;
 pub mod fk;
+mod frozen;
 mod ops;
 mod packed;
 mod precision;

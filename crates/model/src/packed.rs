@@ -225,6 +225,11 @@ unsafe fn panel_all_rows(
                     ys: y.add(row * out + col0),
                     y_stride: out,
                     valid,
+                    prefetch: if row == 0 && depth + len < k {
+                        weights.add((depth + len) * PANEL)
+                    } else {
+                        std::ptr::null()
+                    },
                 };
                 let block = Block {
                     total: block.total.map(|t| t.add(row * PANEL)),
@@ -291,6 +296,8 @@ struct TileArgs<'a> {
     y_stride: usize,
     /// Columns of the panel inside the output (64 but in the last panel).
     valid: usize,
+    /// The next block of the panel, prefetched row by row as this tile runs (null: none).
+    prefetch: *const f32,
 }
 
 /// `R` rows times one panel over one block of the input: `R x 4` accumulators (from zero or
@@ -314,6 +321,7 @@ unsafe fn tile<const R: usize>(args: TileArgs, block: Block) {
         ys,
         y_stride,
         valid,
+        prefetch,
     } = args;
     let mask_of = |j: usize| -> __mmask16 {
         let start = j * 16;
@@ -336,6 +344,13 @@ unsafe fn tile<const R: usize>(args: TileArgs, block: Block) {
     }
     for i in block.depth..block.depth + block.len {
         let wp = weights.add(i * PANEL);
+        if !prefetch.is_null() {
+            let next = prefetch.add((i - block.depth) * PANEL) as *const i8;
+            _mm_prefetch::<_MM_HINT_T0>(next);
+            _mm_prefetch::<_MM_HINT_T0>(next.add(64));
+            _mm_prefetch::<_MM_HINT_T0>(next.add(128));
+            _mm_prefetch::<_MM_HINT_T0>(next.add(192));
+        }
         let w = [
             _mm512_loadu_ps(wp),
             _mm512_loadu_ps(wp.add(16)),

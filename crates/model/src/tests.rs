@@ -116,15 +116,20 @@ fn a_zero_head_starts_exactly_at_its_base_curve() {
 }
 
 #[test]
-fn the_frozen_layer_stack_computes_the_kernels_values_bit_for_bit() {
+fn the_frozen_forward_computes_the_kernels_values_bit_for_bit() {
     // The paper's widths (several panels per product, a feed-forward deeper than one sum block),
     // random weights; one sequence (the frozen stack, threads sharing each phase) and three (one
     // shard per thread, each stack serial), against the layers run one kernel at a time.
     let data = owned(3);
     let samples = samples(&data);
-    for tokens in TokenConfig::all() {
+    let bases = [Base::None, Base::cubic_default()];
+    for (tokens, base) in TokenConfig::all()
+        .into_iter()
+        .flat_map(|t| bases.iter().map(move |b| (t, *b)))
+    {
         let mut config = checkpoint_config(tokens, &samples);
         config.model = Config::paper(tokens, J);
+        config.model.base = base;
         let train = TrainConfig {
             batch_size: 4,
             zero_head: false,
@@ -138,11 +143,14 @@ fn the_frozen_layer_stack_computes_the_kernels_values_bit_for_bit() {
         let tensors = BatchTensors::new(&batch, &Device::Cpu).unwrap();
         for n in [1, 3] {
             let part = tensors.narrow(0, n).unwrap();
-            let values = |t: candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let values =
+                |t: candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
             let stacked = values(model.forward(&part).unwrap());
             let kernels = values(
                 crate::ops::on_worker(|| {
-                    model.encoder().forward_whole_with(&part, Mode::Predict, false)
+                    model
+                        .encoder()
+                        .forward_whole_with(&part, Mode::Predict, false)
                 })
                 .unwrap(),
             );
@@ -151,15 +159,15 @@ fn the_frozen_layer_stack_computes_the_kernels_values_bit_for_bit() {
             assert!(stacked.iter().all(|v| v.is_finite()), "{tokens:?}");
             if crate::packed::PackedWeight::available() {
                 assert!(
-                    model
-                        .encoder()
-                        .frozen_layers_take(&part)
-                        .unwrap(),
-                    "{tokens:?}: the frozen stack should take {n} sequences"
+                    model.encoder().frozen_layers_take(&part).unwrap(),
+                    "{tokens:?}: the frozen forward should take {n} sequences"
                 );
             }
-            assert_eq!(stacked, kernels, "{tokens:?}, {n} sequences");
-            assert_eq!(single, kernels, "{tokens:?}, {n} sequences, unsharded");
+            assert_eq!(stacked, kernels, "{tokens:?}, {base:?}, {n} sequences");
+            assert_eq!(
+                single, kernels,
+                "{tokens:?}, {base:?}, {n} sequences, unsharded"
+            );
         }
     }
 }
