@@ -38,6 +38,19 @@ fn trainer(tokens: TokenConfig, samples: &[Sample], seed: u64) -> Trainer {
     Trainer::new(checkpoint_config(tokens, samples), train, &Device::Cpu).unwrap()
 }
 
+/// A frozen model of `config`, seed 0, its output layer zero (`zero_head`) or random.
+fn model_of(config: CheckpointConfig, zero_head: bool) -> Model {
+    let train = TrainConfig {
+        batch_size: 4,
+        zero_head,
+        ..TrainConfig::default()
+    };
+    Trainer::new(config, train, &Device::Cpu)
+        .unwrap()
+        .to_model()
+        .unwrap()
+}
+
 /// The cubic Hermite curve (end velocities from frames 8 to 9 and 30 to 31) blended with the
 /// straight line by `share`, on raw values: what a base should produce, written independently.
 fn expected_base(values: &[f32], width: usize, i: usize, frame: usize, share: f32) -> f32 {
@@ -78,15 +91,7 @@ fn a_zero_head_starts_exactly_at_its_base_curve() {
     for (base, angle_share, root_share) in bases {
         let mut config = checkpoint_config(tokens, &samples);
         config.model.base = base;
-        let train = TrainConfig {
-            batch_size: 4,
-            zero_head: true,
-            ..TrainConfig::default()
-        };
-        let model = Trainer::new(config, train, &Device::Cpu)
-            .unwrap()
-            .to_model()
-            .unwrap();
+        let model = model_of(config, true);
         let predictions = model.predict(&samples).unwrap();
         for (p, s) in predictions.iter().zip(&samples) {
             for frame in tokens::FIRST_MASKED..tokens::END_MASKED {
@@ -130,15 +135,7 @@ fn the_frozen_forward_computes_the_kernels_values_bit_for_bit() {
         let mut config = checkpoint_config(tokens, &samples);
         config.model = Config::paper(tokens, J);
         config.model.base = base;
-        let train = TrainConfig {
-            batch_size: 4,
-            zero_head: false,
-            ..TrainConfig::default()
-        };
-        let model = Trainer::new(config, train, &Device::Cpu)
-            .unwrap()
-            .to_model()
-            .unwrap();
+        let model = model_of(config, false);
         let batch = tokens::make_batch(tokens, &model.config.normalisation, &samples).unwrap();
         let tensors = BatchTensors::new(&batch, &Device::Cpu).unwrap();
         for n in [1, 3] {
