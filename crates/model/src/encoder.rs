@@ -722,6 +722,10 @@ impl Encoder {
         // kernel's: one row, or two inputs).
         let morph = match (&batch.morph, &self.morph_in, &adds.morph) {
             (Some(morph), Some(morph_in), Some(add)) => {
+                if add.len() != n_morph * d {
+                    // Not the model's number of morphology tokens: the kernel path says so.
+                    return Ok(None);
+                }
                 let width = morph.dim(2)?;
                 let values = morph_in
                     .forward(&morph.reshape((b * n_morph, width))?)?

@@ -39,9 +39,7 @@ pub(crate) fn run_phases(chunks: &[usize], helpers: usize, work: impl Fn(usize, 
         }
         // The chunk's phase: the last one starting at or before it (empty phases share a start).
         let phase = starts.partition_point(|&s| s <= claimed) - 1;
-        while done.load(Ordering::Acquire) < starts[phase] {
-            std::hint::spin_loop();
-        }
+        wait_until(&done, starts[phase]);
         // Counted as finished even if `work` panics, so that no thread waits for it forever
         // (rayon's scope then passes the panic on).
         let _finished = Finished(&done);
@@ -58,11 +56,27 @@ pub(crate) fn run_phases(chunks: &[usize], helpers: usize, work: impl Fn(usize, 
         worker();
         // A helper may still be on its last chunk: wait for it here, spinning, rather than in
         // the scope, which may put this thread to sleep.
-        while done.load(Ordering::Acquire) < total {
-            std::hint::spin_loop();
-        }
+        wait_until(&done, total);
     });
 }
+
+/// Spins until `count` reaches `target`, yielding the core after a while (a thread it waits for
+/// may be off the core when there are more threads than cores).
+fn wait_until(count: &AtomicUsize, target: usize) {
+    let mut spins = 0u32;
+    while count.load(Ordering::Acquire) < target {
+        if spins < SPINS_BEFORE_YIELD {
+            spins += 1;
+            std::hint::spin_loop();
+        } else {
+            std::thread::yield_now();
+        }
+    }
+}
+
+/// About 10 to 50 us of spinning: longer than a phase boundary takes on this machine (the
+/// helper waited about 40 us in all per call, over 80 chunks).
+const SPINS_BEFORE_YIELD: u32 = 1 << 14;
 
 /// Adds one to the count of finished chunks when dropped.
 struct Finished<'a>(&'a AtomicUsize);

@@ -170,6 +170,35 @@ fn the_frozen_forward_computes_the_kernels_values_bit_for_bit() {
 }
 
 #[test]
+fn a_frozen_model_refuses_another_designs_tokens() {
+    // The frozen path must fall back or fail with an error, never panic, on tokens made for
+    // another design (other morphology tokens, other widths).
+    let data = owned(2);
+    let samples = samples(&data);
+    for model_tokens in TokenConfig::all() {
+        let mut config = checkpoint_config(model_tokens, &samples);
+        config.model = Config::paper(model_tokens, J);
+        let model = model_of(config, false);
+        for batch_tokens in TokenConfig::all() {
+            let batch =
+                tokens::make_batch(batch_tokens, &model.config.normalisation, &samples).unwrap();
+            let tensors = BatchTensors::new(&batch, &Device::Cpu).unwrap();
+            let same_shapes = batch_tokens.design == model_tokens.design
+                && batch_tokens.radius == model_tokens.radius;
+            for n in [1, 2] {
+                let out = model.forward(&tensors.narrow(0, n).unwrap());
+                assert_eq!(
+                    out.is_ok(),
+                    same_shapes,
+                    "model {model_tokens:?}, batch {batch_tokens:?}: {:?}",
+                    out.err()
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn every_design_predicts_every_frame() {
     let data = owned(3);
     let samples = samples(&data);
