@@ -60,23 +60,28 @@ pub(crate) fn run_phases(chunks: &[usize], helpers: usize, work: impl Fn(usize, 
     });
 }
 
-/// Spins until `count` reaches `target`, yielding the core after a while (a thread it waits for
-/// may be off the core when there are more threads than cores).
+/// Spins until `count` reaches `target`, yielding the core once the wait passes
+/// [`SPIN_LIMIT`] (a thread it waits for may be off its core when there are more threads than
+/// cores).
 fn wait_until(count: &AtomicUsize, target: usize) {
     let mut spins = 0u32;
+    let mut since: Option<std::time::Instant> = None;
     while count.load(Ordering::Acquire) < target {
-        if spins < SPINS_BEFORE_YIELD {
-            spins += 1;
-            std::hint::spin_loop();
-        } else {
-            std::thread::yield_now();
+        spins = spins.wrapping_add(1);
+        if spins.is_multiple_of(64) {
+            let start = *since.get_or_insert_with(std::time::Instant::now);
+            if start.elapsed() > SPIN_LIMIT {
+                std::thread::yield_now();
+                continue;
+            }
         }
+        std::hint::spin_loop();
     }
 }
 
-/// About 10 to 50 us of spinning: longer than a phase boundary takes on this machine (the
-/// helper waited about 40 us in all per call, over 80 chunks).
-const SPINS_BEFORE_YIELD: u32 = 1 << 14;
+/// Longer than a wait at a phase boundary takes when both threads have a core (at batch 1 the
+/// helper waited about 40 us in all per call, over some 80 chunks).
+const SPIN_LIMIT: std::time::Duration = std::time::Duration::from_micros(50);
 
 /// Adds one to the count of finished chunks when dropped.
 struct Finished<'a>(&'a AtomicUsize);
