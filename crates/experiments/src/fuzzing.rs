@@ -64,6 +64,38 @@ fn slim() -> &'static makehuman::Character {
     })
 }
 
+/// `character` (a canonical one) as binary glTF animated by the first `frames` frames of the CMU
+/// take 005_01 retargeted onto it: the animated-clip seed of the glTF target, and the clip the
+/// mutation tests start from. Panics when a fixture is missing or broken.
+pub fn animated_glb(character: &makehuman::Character, frames: usize) -> Vec<u8> {
+    let fixture = |e: &dyn std::fmt::Display| -> ! { panic!("fuzz fixture: {e}") };
+    let path = source_root().join("fixtures/mocap/cmu/005_01.bvh.gz");
+    let bvh = motion_data::Bvh::read(&path).unwrap_or_else(|e| fixture(&e));
+    let clip = motion_data::retarget(
+        &bvh,
+        Path::new("005_01"),
+        &motion_data::JointMap::cmu(),
+        &character.skeleton,
+    )
+    .unwrap_or_else(|e| fixture(&e));
+    let frames = frames.min(clip.rotations.len());
+    let clip = motion_data::Clip {
+        fps: clip.fps,
+        rotations: clip.rotations[..frames].to_vec(),
+        root_positions: clip.root_positions[..frames].to_vec(),
+    };
+    makehuman::glb_bytes(
+        &[makehuman::Instance {
+            character,
+            label: "slim".into(),
+            offset: glam::Vec3::ZERO,
+            animation: Some(&clip),
+        }],
+        "take",
+    )
+    .unwrap_or_else(|e| fixture(&e))
+}
+
 /// The first 10 frames of the CMU take 005_01 as BVH text (the seed of the BVH targets, and the
 /// take a fuzzed mapping is resolved against).
 pub fn short_cmu_take() -> &'static str {

@@ -99,29 +99,7 @@ fn small_slim_glbs() -> (Vec<u8>, Vec<u8>) {
         "",
     )
     .unwrap();
-    let bvh = motion_data::Bvh::read(&root.join("fixtures/mocap/cmu/005_01.bvh.gz")).unwrap();
-    let clip = motion_data::retarget(
-        &bvh,
-        Path::new("005_01"),
-        &motion_data::JointMap::cmu(),
-        &slim.skeleton,
-    )
-    .unwrap();
-    let clip = motion_data::Clip {
-        fps: clip.fps,
-        rotations: clip.rotations[..8].to_vec(),
-        root_positions: clip.root_positions[..8].to_vec(),
-    };
-    let animated = makehuman::glb_bytes(
-        &[makehuman::Instance {
-            character: &slim,
-            label: "slim".into(),
-            offset: glam::Vec3::ZERO,
-            animation: Some(&clip),
-        }],
-        "take",
-    )
-    .unwrap();
+    let animated = fuzzing::animated_glb(&slim, 8);
     (character, animated)
 }
 

@@ -250,29 +250,7 @@ fn mutated_animated_gltf_clips_never_panic() {
     )
     .unwrap();
     let slim = motion_data::canonicalize_character(&slim, None).unwrap();
-    let bvh = motion_data::Bvh::read(&root().join("fixtures/mocap/cmu/005_01.bvh.gz")).unwrap();
-    let clip = motion_data::retarget(
-        &bvh,
-        Path::new("005_01"),
-        &motion_data::JointMap::cmu(),
-        &slim.skeleton,
-    )
-    .unwrap();
-    let clip = motion_data::Clip {
-        fps: clip.fps,
-        rotations: clip.rotations[..8].to_vec(),
-        root_positions: clip.root_positions[..8].to_vec(),
-    };
-    let bytes = makehuman::glb_bytes(
-        &[makehuman::Instance {
-            character: &slim,
-            label: "slim".into(),
-            offset: glam::Vec3::ZERO,
-            animation: Some(&clip),
-        }],
-        "take",
-    )
-    .unwrap();
+    let bytes = experiments::fuzzing::animated_glb(&slim, 8);
     let glb_file = gltf::Glb::from_slice(&bytes).unwrap();
     let json: Value = serde_json::from_slice(&glb_file.json).unwrap();
     let bin = glb_file.bin.unwrap().into_owned();
