@@ -212,7 +212,6 @@ fn checkpoint_config(data: &[u8]) -> bool {
     let Ok(config) = model::CheckpointConfig::parse(text, &path) else {
         return false;
     };
-    let n = config.joint_names.len();
     let Ok(model) = model::Model::from_tensors(
         config,
         shipped_weights().clone(),
@@ -221,6 +220,14 @@ fn checkpoint_config(data: &[u8]) -> bool {
     ) else {
         return true;
     };
+    let _ = predict_one_window(&model);
+    true
+}
+
+/// Predicts one plain window (every angle 0.1 rad, root at the origin, bones 0.2 m long and
+/// 0.05 m wide) for each of `model`'s joints: what a model that loads must survive.
+pub fn predict_one_window(model: &model::Model) -> Result<(), model::Error> {
+    let n = model.config.joint_names.len();
     let euler = vec![0.1f32; contract::WINDOW * n * 3];
     let root = vec![0.0f32; contract::WINDOW * 3];
     let lengths = vec![0.2f32; n];
@@ -231,6 +238,5 @@ fn checkpoint_config(data: &[u8]) -> bool {
         bone_lengths_m: &lengths,
         radii_m: &radii,
     };
-    let _ = model.predict(&[sample]);
-    true
+    model.predict(&[sample]).map(|_| ())
 }

@@ -301,18 +301,7 @@ fn mutated_mappings_specs_and_checkpoint_configs_never_panic() {
         no_panic("checkpoint config", k, || {
             if let Ok(model) = model::Model::load(dir.path(), &candle_core::Device::Cpu) {
                 // A model that loads must also predict one window without panicking.
-                let n = model.config.joint_names.len();
-                let euler = vec![0.1f32; contract::WINDOW * n * 3];
-                let root = vec![0.0f32; contract::WINDOW * 3];
-                let lengths = vec![0.2f32; n];
-                let radii = vec![0.05f32; n];
-                let sample = tokens::Sample {
-                    euler: &euler,
-                    root: &root,
-                    bone_lengths_m: &lengths,
-                    radii_m: &radii,
-                };
-                let _ = model.predict(&[sample]);
+                let _ = experiments::fuzzing::predict_one_window(&model);
             }
         });
     }
