@@ -530,6 +530,14 @@ pub struct Encoder {
     frozen_adds: Option<FrozenAdds>,
 }
 
+/// The observed frames the base curve is made from: 8, 9, 30 and 31.
+const BASE_FRAMES: [usize; 4] = [
+    tokens::LAST_OBSERVED - 1,
+    tokens::LAST_OBSERVED,
+    tokens::END_MASKED,
+    tokens::END_MASKED + 1,
+];
+
 /// What a frozen encoder adds to its tokens and outputs, as values.
 struct FrozenAdds {
     /// `[40, d]`: to the frame tokens.
@@ -659,8 +667,6 @@ impl Encoder {
         }
         self.layers
             .iter()
-            // Both norms of a layer share the configuration's epsilon.
-            .filter(|layer| layer.norm1.eps == layer.norm2.eps)
             .map(|layer| {
                 Some(crate::frozen::FrozenLayer {
                     qkv: layer.attention.qkv.dense()?,
@@ -669,29 +675,17 @@ impl Encoder {
                     ff2: layer.linear2.dense()?,
                     norm1: norm(&layer.norm1)?,
                     norm2: norm(&layer.norm2)?,
-                    eps: layer.norm1.eps as f32,
+                    // Every norm of the encoder has the configuration's epsilon.
+                    eps: self.cfg.layer_norm_eps as f32,
                 })
             })
-            .collect::<Option<Vec<_>>>()
-            .filter(|layers| layers.len() == self.layers.len())
-    }
-
-    /// Whether the frozen layer stack runs the layers of `batch` in inference.
-    #[cfg(test)]
-    pub(crate) fn frozen_layers_take(&self, batch: &BatchTensors) -> Result<bool> {
-        let b = batch.frames.dim(0)?;
-        let n_morph = match &batch.morph {
-            Some(morph) => morph.dim(1)?,
-            None => 0,
-        };
-        let masked = tokens::END_MASKED - tokens::FIRST_MASKED;
-        Ok(self.frozen_weights((b, WINDOW + n_morph), masked).is_some())
+            .collect()
     }
 
     /// The whole inference pass as one schedule of phases (`crate::frozen`), when the model is
     /// frozen on the CPU and every product of it goes to the packed kernel (small batches);
     /// `None` otherwise. The values are [`Encoder::forward_whole`]'s, bit for bit.
-    fn forward_frozen(&self, batch: &BatchTensors) -> Result<Option<Tensor>> {
+    pub(crate) fn forward_frozen(&self, batch: &BatchTensors) -> Result<Option<Tensor>> {
         let Some(adds) = &self.frozen_adds else {
             return Ok(None);
         };
@@ -778,15 +772,9 @@ impl Encoder {
                 match &adds.base {
                     None => result.extend_from_slice(head_row),
                     Some(weights) => {
-                        let frames_of_base = [
-                            tokens::LAST_OBSERVED - 1,
-                            tokens::LAST_OBSERVED,
-                            tokens::END_MASKED,
-                            tokens::END_MASKED + 1,
-                        ];
                         result.extend((0..n_out).map(|c| {
                             let term =
-                                |k: usize| value(frames_of_base[k], c) * weights[k][f * n_out + c];
+                                |k: usize| value(BASE_FRAMES[k], c) * weights[k][f * n_out + c];
                             let base = ((term(0) + term(1)) + term(2)) + term(3);
                             head_row[c] + base
                         }));
@@ -964,12 +952,7 @@ impl Encoder {
     ) -> Result<Tensor> {
         // The base uses only the observed frames 8, 9, 30 and 31 of the input.
         let values = batch.frames.narrow(2, 0, self.cfg.n_outputs())?;
-        let frames = [
-            tokens::LAST_OBSERVED - 1,
-            tokens::LAST_OBSERVED,
-            tokens::END_MASKED,
-            tokens::END_MASKED + 1,
-        ];
+        let frames = BASE_FRAMES;
         // Summed first, then added (the order the committed tables were computed in).
         let terms = frames
             .into_iter()

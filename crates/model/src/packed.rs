@@ -109,12 +109,9 @@ pub(crate) fn dense(x: &[f32], w: &PackedWeight, bias: &[f32], relu: bool) -> Ve
         .collect();
     let block = |&(first, end): &(usize, usize)| {
         for panel in first..end {
-            // Safety: the assert above checked the sizes; this block writes only the columns of
-            // its own panels, of every row of `y`, which has room for `[rows, out]`.
-            #[cfg(target_arch = "x86_64")]
-            unsafe {
-                panel_all_rows(x, rows, w, panel, bias, relu, { y_ptr }.0)
-            };
+            // Safety: the asserts above checked the kernel and the sizes; this block writes only
+            // the columns of its own panels, of every row of `y`, which has room for `[rows, out]`.
+            unsafe { dense_panel(x, rows, w, panel, bias, relu, { y_ptr }.0) };
         }
     };
     if blocks.len() > 1 {
@@ -225,10 +222,15 @@ unsafe fn panel_all_rows(
                     ys: y.add(row * out + col0),
                     y_stride: out,
                     valid,
+                    // The first tile of each block fetches the next block of the same sum
+                    // block or the next one (no further: its rows lie inside the panel).
                     prefetch: if row == 0 && depth + len < k {
-                        weights.add((depth + len) * PANEL)
+                        (
+                            weights.add((depth + len) * PANEL),
+                            (k - depth - len).min(DEPTH_BLOCK),
+                        )
                     } else {
-                        std::ptr::null()
+                        (std::ptr::null(), 0)
                     },
                 };
                 let block = Block {
@@ -296,8 +298,9 @@ struct TileArgs<'a> {
     y_stride: usize,
     /// Columns of the panel inside the output (64 but in the last panel).
     valid: usize,
-    /// The next block of the panel, prefetched row by row as this tile runs (null: none).
-    prefetch: *const f32,
+    /// The next block of the panel and its number of input rows, prefetched row by row as this
+    /// tile runs (null and 0: none).
+    prefetch: (*const f32, usize),
 }
 
 /// `R` rows times one panel over one block of the input: `R x 4` accumulators (from zero or
@@ -344,8 +347,9 @@ unsafe fn tile<const R: usize>(args: TileArgs, block: Block) {
     }
     for i in block.depth..block.depth + block.len {
         let wp = weights.add(i * PANEL);
-        if !prefetch.is_null() {
-            let next = prefetch.add((i - block.depth) * PANEL) as *const i8;
+        let (next_block, next_rows) = prefetch;
+        if i - block.depth < next_rows {
+            let next = next_block.add((i - block.depth) * PANEL) as *const i8;
             _mm_prefetch::<_MM_HINT_T0>(next);
             _mm_prefetch::<_MM_HINT_T0>(next.add(64));
             _mm_prefetch::<_MM_HINT_T0>(next.add(128));

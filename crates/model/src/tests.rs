@@ -155,10 +155,11 @@ fn the_frozen_forward_computes_the_kernels_values_bit_for_bit() {
             assert_eq!(stacked.len(), n * WINDOW * (3 * J + 3), "{tokens:?}");
             assert!(stacked.iter().all(|v| v.is_finite()), "{tokens:?}");
             if crate::packed::PackedWeight::available() {
-                assert!(
-                    model.encoder().frozen_layers_take(&part).unwrap(),
-                    "{tokens:?}: the frozen forward should take {n} sequences"
-                );
+                // The frozen pass itself, not a fallback, must take these shapes.
+                let frozen = crate::ops::on_worker(|| model.encoder().forward_frozen(&part))
+                    .unwrap()
+                    .unwrap_or_else(|| panic!("{tokens:?}: no frozen pass for {n} sequences"));
+                assert_eq!(values(frozen), kernels, "{tokens:?}, {base:?}, {n}, direct");
             }
             assert_eq!(stacked, kernels, "{tokens:?}, {base:?}, {n} sequences");
             assert_eq!(
