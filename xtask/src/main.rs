@@ -4,6 +4,7 @@ mod ablation;
 mod bench;
 mod characters;
 mod dataset;
+mod departures;
 mod fetch;
 mod figures;
 mod gap;
@@ -44,6 +45,8 @@ enum Command {
     Train(train::Args),
     /// Run the paper's ablation (three designs, radius off and on, several seeds) and write the tables.
     Ablation(ablation::Args),
+    /// Single-flag experiments beside their reference run: a generated table and one figure of validation curves.
+    Departures(departures::Args),
     /// Time inference and training steps of every token design.
     Bench(bench::Args),
     /// How much of the body adaptation inside the gap the observed frames already show.
@@ -77,6 +80,7 @@ fn main() {
         Command::FigureAdaptation(args) => figures::run(args),
         Command::Train(args) => train::run(args),
         Command::Ablation(args) => ablation::run(args),
+        Command::Departures(args) => departures::run(args),
         Command::Bench(args) => bench::run(args),
         Command::CorrectionGap(args) => gap::run(args),
         Command::Predict(args) => predict::run(args),

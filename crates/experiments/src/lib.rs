@@ -9,6 +9,7 @@
 
 pub mod ablation;
 mod data;
+pub mod departures;
 pub mod fuzzing;
 pub mod gap;
 mod meter;
