@@ -27,6 +27,8 @@ use serde::Deserialize;
 
 /// The table file every ablation run writes into its results folder.
 pub const TABLE_FILE: &str = "ablation-scale.json";
+/// The radius-swap report beside it (models with radius only).
+pub const SWAP_FILE: &str = "ablation-scale-swap.json";
 
 /// A departures spec.
 #[derive(Clone, Debug, Deserialize)]
@@ -103,6 +105,9 @@ pub struct RowReport {
     pub metrics: Option<SummaryRow>,
     /// The run's log (empty before its first checkpoint).
     pub history: Vec<EpochLog>,
+    /// How far the radius swap moves heavy's arms towards slim's, percent (mean over seeds;
+    /// models with radius only).
+    pub swap_shift_pct: Option<f64>,
 }
 
 impl RowReport {
@@ -169,6 +174,23 @@ pub fn collect(spec: &Spec) -> Result<Report> {
                 protocol = Some(summary.protocol.clone());
             }
         }
+        let swap_path = row.results.join(SWAP_FILE);
+        let swap_shift_pct = match (&metrics, std::fs::read_to_string(&swap_path)) {
+            (Some(m), Ok(text)) => {
+                let report: eval::SwapReport = serde_json::from_str(&text).map_err(|e| {
+                    anyhow::anyhow!("{}: not a radius-swap report: {e}", swap_path.display())
+                })?;
+                report
+                    .rows
+                    .iter()
+                    .find(|r| r.name == m.name && !r.measures.is_empty())
+                    .map(|r| {
+                        r.measures.iter().map(|m| m.shift_pct()).sum::<f64>()
+                            / r.measures.len() as f64
+                    })
+            }
+            _ => None,
+        };
         let state_path = row.run.join("last").join(model::TRAINER_FILE);
         let history = match std::fs::read_to_string(&state_path) {
             Ok(text) => {
@@ -184,6 +206,7 @@ pub fn collect(spec: &Spec) -> Result<Report> {
             spec: row.clone(),
             metrics,
             history,
+            swap_shift_pct,
         });
     }
     Ok(Report {
@@ -208,7 +231,7 @@ impl Report {
             .first()
             .and_then(|r| r.history.first())
             .map(|h| h.val_loss);
-        out.push_str("| Run | Flag | Loss | Loss against the reference | Rotation (deg) | Position (cm) | Root (cm) | L2P | Penetration (mm) | Best validation (against the base's) | Best step / steps trained | Training (min) |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+        out.push_str("| Run | Flag | Loss | Loss against the reference | Rotation (deg) | Position (cm) | Root (cm) | L2P | Penetration (mm) | Radius swap: shift towards slim | Best validation (against the base's) | Best step / steps trained | Training (min) |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
         for row in &self.rows {
             let flag = if row.spec.flag.is_empty() {
                 String::new()
@@ -237,7 +260,7 @@ impl Report {
                         _ => String::new(),
                     };
                     out.push_str(&format!(
-                        "| {} | {} | {} | {} | {:.2} | {} | {:.2} | {:.3} | {} | {} | {} | {} |\n",
+                        "| {} | {} | {} | {} | {:.2} | {} | {:.2} | {:.3} | {} | {} | {} | {} | {} |\n",
                         row.spec.label,
                         flag,
                         show(&m.loss, 5),
@@ -248,6 +271,9 @@ impl Report {
                         m.l2p.mean,
                         m.penetration_mm
                             .map(|p| format!("{:.2}", p.mean))
+                            .unwrap_or_default(),
+                        row.swap_shift_pct
+                            .map(|p| format!("{p:.1}%"))
                             .unwrap_or_default(),
                         validation,
                         steps,
@@ -262,7 +288,7 @@ impl Report {
                         None => "not yet run".to_string(),
                     };
                     out.push_str(&format!(
-                        "| {} | {} | {} |  |  |  |  |  |  | {} | {} |  |\n",
+                        "| {} | {} | {} |  |  |  |  |  |  |  | {} | {} |  |\n",
                         row.spec.label, flag, state, validation, steps
                     ));
                 }
@@ -270,7 +296,7 @@ impl Report {
         }
         for base in &self.baselines {
             out.push_str(&format!(
-                "| {} |  | {:.5} |  | {:.2} | {:.2} | {:.2} | {:.3} | {} |  |  |  |\n",
+                "| {} |  | {:.5} |  | {:.2} | {:.2} | {:.2} | {:.3} | {} |  |  |  |  |\n",
                 base.name,
                 base.loss.mean,
                 base.rotation_deg.mean,
@@ -282,7 +308,7 @@ impl Report {
                     .unwrap_or_default(),
             ));
         }
-        out.push_str("\nLoss: the paper's depth-weighted L1 over the masked frames of the test windows; against the reference: relative to the first row. Best validation: the lowest validation loss of the run's log (the checkpoint evaluated), against the base's validation loss (step 0 of the reference run: every row validates on the same windows); for a row of several seeds, the log and steps are those of the run named in the spec.\n");
+        out.push_str("\nLoss: the paper's depth-weighted L1 over the masked frames of the test windows; against the reference: relative to the first row. Radius swap: heavy's test windows predicted with slim's radii, how far the mean upper-arm elevation moves from heavy's own prediction towards slim's (100%: all the way; negative: away). Best validation: the lowest validation loss of the run's log (the checkpoint evaluated), against the base's validation loss (step 0 of the reference run: every row validates on the same windows); for a row of several seeds, the log and steps are those of the run named in the spec.\n");
         out
     }
 
@@ -469,6 +495,26 @@ run = "runs/none"
         );
         let md = collect(&spec).unwrap().markdown("x");
         assert!(md.contains("| 0.00950 | -5.0% |"), "{md}");
+        // Its radius swap moved heavy's arms a quarter of the way to slim's.
+        let swap = eval::SwapReport {
+            rows: vec![eval::SwapRow {
+                name: "One-token + radius".into(),
+                measures: vec![eval::SwapMeasure {
+                    own_deg: 50.0,
+                    swapped_deg: 49.0,
+                    light_deg: 46.0,
+                    ..Default::default()
+                }],
+            }],
+            ..Default::default()
+        };
+        std::fs::write(
+            root.join("results/long").join(SWAP_FILE),
+            serde_json::to_string(&swap).unwrap(),
+        )
+        .unwrap();
+        let md = collect(&spec).unwrap().markdown("x");
+        assert!(md.contains("| 0.50 | 25.0% | 0.00480 (-20.0%) |"), "{md}");
         // A reference of three seeds shows their spread.
         let mut seeds = model_row("One-token + radius", 0.0);
         seeds.loss = MeanStd::of(&[0.0099, 0.0100, 0.0101]);
