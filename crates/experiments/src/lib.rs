@@ -15,12 +15,14 @@ pub mod gap;
 mod meter;
 mod options;
 pub mod predict;
+mod recipe;
 mod run;
 pub mod view;
 
 pub use data::{load_dataset, make_splits, samples, thin_out, Splits};
 pub use meter::{BodyMeter, HullMeter};
 pub use options::{BaseChoice, Protocol, TrainOptions};
+pub use recipe::RECIPE_FILE;
 pub use run::{
     best_epoch, finished_run, loss_series, read_timings, stopped_early, train_run, IntervalTiming,
     Progress, RunResult, RunSpec, Silent, TIMING_FILE,

@@ -177,6 +177,8 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
                 spec.options.radius_input.name()
             );
         }
+        // Everything else that decides the training (the folder's recipe.json).
+        crate::recipe::check(spec)?;
         trainer
     } else {
         let normalisation = Normalisation::from_samples_with(&train, spec.options.radius_input)?;
@@ -230,6 +232,9 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
                 parents: dataset.manifest.joints.iter().map(|j| j.parent).collect(),
             }),
         };
+        std::fs::create_dir_all(&spec.out)
+            .with_context(|| format!("creating {}", spec.out.display()))?;
+        crate::recipe::write(spec)?;
         Trainer::new(config, train_config, &device)?
     };
     if scale {
@@ -706,7 +711,7 @@ pub fn finished_run(spec: &RunSpec, epochs: usize) -> Option<RunResult> {
         Protocol::Scale => state.step >= spec.options.steps,
         _ => state.epoch >= epochs || stopped_early(&state.history, spec.options.patience),
     };
-    if !finished {
+    if !finished || !crate::recipe::differences(spec).ok()?.is_empty() {
         return None;
     }
     let best = Model::load(&spec.out.join("best"), &Device::Cpu).ok()?;

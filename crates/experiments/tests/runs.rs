@@ -463,3 +463,91 @@ fn an_ablation_of_radius_models_on_one_character() {
         report.section
     );
 }
+
+/// A folder trained with other options is neither reused nor resumed under the asked ones: its
+/// recipe names what differs; a folder without a recipe (written before recipes) is checked on
+/// what its checkpoint records; an unreadable recipe is an error naming the file.
+#[test]
+fn a_folder_trained_otherwise_is_neither_reused_nor_resumed() {
+    let dataset = eval::synthetic_dataset(8, 3);
+    let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let spec = |options: TrainOptions, resume: bool| RunSpec {
+        dataset: &dataset,
+        splits: &splits,
+        tokens: TokenConfig {
+            design: TokenDesign::One,
+            radius: true,
+        },
+        seed: 2,
+        epochs: 1,
+        options,
+        out: out.clone(),
+        resume,
+        label: "recipe".into(),
+        protocol: Protocol::Scale,
+    };
+    let asked = TrainOptions {
+        reverse: false,
+        steps: 10,
+        ..tiny_arch()
+    };
+    train_run(&spec(asked.clone(), false), &Silent).unwrap();
+    let recipe = std::fs::read_to_string(out.join(experiments::RECIPE_FILE)).unwrap();
+    assert!(
+        recipe.contains("\"dropout\": \"0.1\"") && recipe.contains("\"steps\": \"10\""),
+        "{recipe}"
+    );
+    assert!(experiments::finished_run(&spec(asked.clone(), false), 1).is_some());
+    // Another dropout, another budget: not reused, and refused on resume with what differs.
+    for (other, expected) in [
+        (
+            TrainOptions {
+                dropout: 0.0,
+                ..asked.clone()
+            },
+            "dropout 0.1 (asked for 0)",
+        ),
+        (
+            TrainOptions {
+                steps: 20,
+                warmup: 2,
+                ..asked.clone()
+            },
+            "steps 10 (asked for 20), warmup 5 (asked for 2)",
+        ),
+    ] {
+        assert!(experiments::finished_run(&spec(other.clone(), false), 1).is_none());
+        let Err(err) = train_run(&spec(other, true), &Silent) else {
+            panic!("a folder trained otherwise was resumed");
+        };
+        let err = format!("{err:#}");
+        assert!(err.contains(expected) && err.contains("run"), "{err}");
+    }
+    // Written before recipes: the checkpoint still tells the dropout, not the budget.
+    std::fs::remove_file(out.join(experiments::RECIPE_FILE)).unwrap();
+    assert!(experiments::finished_run(&spec(asked.clone(), false), 1).is_some());
+    let no_dropout = TrainOptions {
+        dropout: 0.0,
+        ..asked.clone()
+    };
+    assert!(experiments::finished_run(&spec(no_dropout.clone(), false), 1).is_none());
+    let Err(err) = train_run(&spec(no_dropout, true), &Silent) else {
+        panic!("a folder without a recipe was resumed with another dropout");
+    };
+    assert!(
+        format!("{err:#}").contains("dropout 0.1 (asked for 0)"),
+        "{err:#}"
+    );
+    // A recipe that is not one.
+    std::fs::write(out.join(experiments::RECIPE_FILE), "[1, 2").unwrap();
+    let Err(err) = train_run(&spec(asked, true), &Silent) else {
+        panic!("an unreadable recipe was accepted");
+    };
+    let err = format!("{err:#}");
+    assert!(
+        err.contains(experiments::RECIPE_FILE) && err.contains("not a run recipe"),
+        "{err}"
+    );
+}
