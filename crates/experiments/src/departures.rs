@@ -260,18 +260,12 @@ impl Report {
                         _ => String::new(),
                     };
                     out.push_str(&format!(
-                        "| {} | {} | {} | {} | {:.2} | {} | {:.2} | {:.3} | {} | {} | {} | {} | {} |\n",
+                        "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
                         row.spec.label,
                         flag,
                         show(&m.loss, 5),
                         against,
-                        m.rotation_deg.mean,
-                        show(&m.position_cm, 2),
-                        m.root_cm.mean,
-                        m.l2p.mean,
-                        m.penetration_mm
-                            .map(|p| format!("{:.2}", p.mean))
-                            .unwrap_or_default(),
+                        error_cells(m),
                         row.swap_shift_pct
                             .map(|p| format!("{p:.1}%"))
                             .unwrap_or_default(),
@@ -296,16 +290,10 @@ impl Report {
         }
         for base in &self.baselines {
             out.push_str(&format!(
-                "| {} |  | {:.5} |  | {:.2} | {:.2} | {:.2} | {:.3} | {} |  |  |  |  |\n",
+                "| {} |  | {} |  | {} |  |  |  |  |\n",
                 base.name,
-                base.loss.mean,
-                base.rotation_deg.mean,
-                base.position_cm.mean,
-                base.root_cm.mean,
-                base.l2p.mean,
-                base.penetration_mm
-                    .map(|p| format!("{:.2}", p.mean))
-                    .unwrap_or_default(),
+                show(&base.loss, 5),
+                error_cells(base)
             ));
         }
         out.push_str("\nLoss: the paper's depth-weighted L1 over the masked frames of the test windows; against the reference: relative to the first row. Radius swap: heavy's test windows predicted with slim's radii, how far the mean upper-arm elevation moves from heavy's own prediction towards slim's (100%: all the way; negative: away). Best validation: the lowest validation loss of the run's log (the checkpoint evaluated), against the base's validation loss (step 0 of the reference run: every row validates on the same windows); for a row of several seeds, the log and steps are those of the run named in the spec.\n");
@@ -349,6 +337,20 @@ impl Report {
         }
         series
     }
+}
+
+/// The rotation, position, root, L2P and penetration cells of a table row.
+fn error_cells(m: &SummaryRow) -> String {
+    format!(
+        "{:.2} | {} | {:.2} | {:.3} | {}",
+        m.rotation_deg.mean,
+        show(&m.position_cm, 2),
+        m.root_cm.mean,
+        m.l2p.mean,
+        m.penetration_mm
+            .map(|p| format!("{:.2}", p.mean))
+            .unwrap_or_default()
+    )
 }
 
 /// A mean, with its standard deviation and seed count when there are several seeds.
