@@ -235,7 +235,11 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
         std::fs::create_dir_all(&spec.out)
             .with_context(|| format!("creating {}", spec.out.display()))?;
         crate::recipe::write(spec)?;
-        Trainer::new(config, train_config, &device)?
+        let trainer = Trainer::new(config, train_config, &device)?;
+        // A fresh run replaces whatever the folder held at once, so a `last/` left by another
+        // run can never pass for this one's (its recipe is already this run's).
+        trainer.save(&last_dir)?;
+        trainer
     };
     if scale {
         drop(train);

@@ -542,7 +542,7 @@ fn a_folder_trained_otherwise_is_neither_reused_nor_resumed() {
     );
     // A recipe that is not one.
     std::fs::write(out.join(experiments::RECIPE_FILE), "[1, 2").unwrap();
-    let Err(err) = train_run(&spec(asked, true), &Silent) else {
+    let Err(err) = train_run(&spec(asked.clone(), true), &Silent) else {
         panic!("an unreadable recipe was accepted");
     };
     let err = format!("{err:#}");
@@ -550,4 +550,18 @@ fn a_folder_trained_otherwise_is_neither_reused_nor_resumed() {
         err.contains(experiments::RECIPE_FILE) && err.contains("not a run recipe"),
         "{err}"
     );
+    // A fresh run into the folder, stopped before its first step: the finished `last/` of the
+    // run before it is gone at once, so it cannot pass for the new one's.
+    let fresh = TrainOptions {
+        dropout: 0.0,
+        stop_at: Some(0),
+        ..asked.clone()
+    };
+    train_run(&spec(fresh.clone(), false), &Silent).unwrap();
+    let done = TrainOptions {
+        stop_at: None,
+        ..fresh
+    };
+    assert!(experiments::finished_run(&spec(done, false), 1).is_none());
+    assert!(experiments::finished_run(&spec(asked, false), 1).is_none());
 }
