@@ -112,11 +112,8 @@ pub struct RowReport {
 
 impl RowReport {
     fn best(&self) -> Option<&EpochLog> {
-        self.history
-            .iter()
-            .skip(1)
-            .filter(|h| h.val_loss.is_finite())
-            .min_by(|a, b| a.val_loss.total_cmp(&b.val_loss))
+        // Step 0 is the model before training, not a point the run reached.
+        crate::run::best_entry(self.history.get(1..).unwrap_or_default())
     }
 }
 

@@ -168,16 +168,8 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
                     dataset.manifest.variant
                 )
             })?;
-        let trained_with = trainer.config().normalisation.radius_input;
-        if trained_with != spec.options.radius_input {
-            bail!(
-                "{} was trained with --radius-input {}, not {}: resume it with the same flag or train into another folder",
-                last_dir.display(),
-                trained_with.name(),
-                spec.options.radius_input.name()
-            );
-        }
-        // Everything else that decides the training (the folder's recipe.json).
+        // Everything else that decides the training, the radius input among it (the folder's
+        // recipe.json, or for a folder from before recipes what its checkpoint records).
         crate::recipe::check(spec)?;
         trainer
     } else {
@@ -719,9 +711,6 @@ pub fn finished_run(spec: &RunSpec, epochs: usize) -> Option<RunResult> {
         return None;
     }
     let best = Model::load(&spec.out.join("best"), &Device::Cpu).ok()?;
-    if best.config.normalisation.radius_input != spec.options.radius_input {
-        return None;
-    }
     best.config
         .check_compatible(
             &spec
@@ -744,10 +733,15 @@ pub fn finished_run(spec: &RunSpec, epochs: usize) -> Option<RunResult> {
 
 /// The epoch (or step) of the lowest validation loss (the last one without validation windows).
 pub fn best_epoch(history: &[EpochLog]) -> usize {
+    best_entry(history)
+        .or(history.last())
+        .map_or(0, |h| h.epoch)
+}
+
+/// The entry of the lowest finite validation loss, if any has one.
+pub fn best_entry(history: &[EpochLog]) -> Option<&EpochLog> {
     history
         .iter()
         .filter(|h| h.val_loss.is_finite())
         .min_by(|a, b| a.val_loss.total_cmp(&b.val_loss))
-        .or(history.last())
-        .map_or(0, |h| h.epoch)
 }

@@ -244,7 +244,18 @@ fn the_radius_input_is_kept_and_checked_on_reuse_and_resume() {
         panic!("an over-length run resumed as an absolute one");
     };
     assert!(
-        format!("{err:#}").contains("--radius-input over-length"),
+        format!("{err:#}").contains("radius-input over-length"),
+        "{err:#}"
+    );
+    // A folder from before recipes is checked on what its checkpoint records.
+    std::fs::remove_file(spec(ratio, false).out.join(experiments::RECIPE_FILE)).unwrap();
+    assert!(experiments::finished_run(&spec(ratio, false), 1).is_some());
+    assert!(experiments::finished_run(&spec(absolute, false), 1).is_none());
+    let Err(err) = train_run(&spec(absolute, true), &Silent) else {
+        panic!("an over-length run without a recipe resumed as an absolute one");
+    };
+    assert!(
+        format!("{err:#}").contains("radius-input over-length"),
         "{err:#}"
     );
 }
