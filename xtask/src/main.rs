@@ -1,6 +1,7 @@
 //! Project commands, reached with `cargo xtask <command>` (see `.cargo/config.toml`).
 
 mod ablation;
+mod asymmetry;
 mod bench;
 mod characters;
 mod dataset;
@@ -51,6 +52,8 @@ enum Command {
     Bench(bench::Args),
     /// How much of the body adaptation inside the gap the observed frames already show.
     CorrectionGap(gap::Args),
+    /// How far a dataset's motion leans to one side (left/right joint speeds, root travel, turns): what mirroring removes.
+    Asymmetry(asymmetry::Args),
     /// Fill in the middle of a 40-frame window of a clip on any character with a trained model.
     Predict(predict::Args),
     /// Play a predict or export-clip GLB in the browser, with the predicted frames and penetration marked.
@@ -83,6 +86,7 @@ fn main() {
         Command::Departures(args) => departures::run(args),
         Command::Bench(args) => bench::run(args),
         Command::CorrectionGap(args) => gap::run(args),
+        Command::Asymmetry(args) => asymmetry::run(args),
         Command::Predict(args) => predict::run(args),
         Command::View(args) => view::run(args),
     };

@@ -8,6 +8,7 @@
 //! [`Progress`]), no network or subprocess work.
 
 pub mod ablation;
+pub mod asymmetry;
 mod data;
 pub mod departures;
 pub mod fuzzing;
