@@ -16,7 +16,7 @@ pub struct CurveSeries {
     pub points: Vec<(f32, f32)>,
 }
 
-const COLORS: [[u8; 3]; 8] = [
+const COLORS: [[u8; 3]; 12] = [
     [31, 119, 180],
     [255, 127, 14],
     [44, 160, 44],
@@ -25,6 +25,10 @@ const COLORS: [[u8; 3]; 8] = [
     [140, 86, 75],
     [227, 119, 194],
     [23, 190, 207],
+    [188, 189, 34],
+    [0, 0, 0],
+    [0, 0, 128],
+    [127, 127, 127],
 ];
 
 /// Draws the curves (log-scaled loss axis) with a legend and writes a PNG atomically.
@@ -39,8 +43,16 @@ pub fn plot_curves(
     x_label: &str,
     series: &[CurveSeries],
 ) -> Result<(), Error> {
-    let (width, height) = (900usize, 560usize);
-    let (left, right, top, bottom) = (80.0f32, 240.0f32, 40.0f32, 50.0f32);
+    // The legend's column widens to its longest label (6 pixels a character), the plot keeps its
+    // size.
+    let longest = series
+        .iter()
+        .map(|s| s.label.chars().count())
+        .max()
+        .unwrap_or(0);
+    let right = (38 + 6 * longest + 12).max(240) as f32;
+    let (width, height) = (660 + right as usize, 560usize);
+    let (left, top, bottom) = (80.0f32, 40.0f32, 50.0f32);
     let mut canvas = Canvas::new(width, height, [255, 255, 255]);
     let finite = series
         .iter()

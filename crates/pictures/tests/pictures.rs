@@ -88,6 +88,17 @@ fn curves_write_a_png_and_an_empty_canvas_is_an_error() {
     }];
     plot_loss_curves(&path, "LOSS", &series).unwrap();
     assert_eq!(decode(&std::fs::read(&path).unwrap()), (900, 560));
+    // A long legend label widens the picture until it fits (6 pixels a character, after the
+    // 38-pixel swatch), the plot keeping its size.
+    let label = "STEPS 24000 --DROPOUT 0 --MIRROR OFF --POSITION-LOSS 1 --X";
+    let long = vec![CurveSeries {
+        label: label.into(),
+        points: vec![(1.0, 1.0), (2.0, 0.5)],
+    }];
+    plot_loss_curves(&path, "LOSS", &long).unwrap();
+    let (width, height) = decode(&std::fs::read(&path).unwrap());
+    assert_eq!(height, 560);
+    assert!(width as usize >= 660 + 38 + 6 * label.len(), "{width}");
     let empty = Canvas::new(0, 0, [0, 0, 0]);
     let err = empty.write_png(&dir.path().join("empty.png")).unwrap_err();
     assert!(err.to_string().contains("empty.png"), "{err}");
