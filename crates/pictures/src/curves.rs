@@ -31,6 +31,9 @@ const COLORS: [[u8; 3]; 12] = [
     [127, 127, 127],
 ];
 
+/// The most characters of a legend label drawn (the picture is at most 1,250 pixels wide).
+const LEGEND_CHARS: usize = 90;
+
 /// Draws the curves (log-scaled loss axis) with a legend and writes a PNG atomically.
 pub fn plot_loss_curves(path: &Path, title: &str, series: &[CurveSeries]) -> Result<(), Error> {
     plot_curves(path, title, "EPOCH", series)
@@ -43,11 +46,11 @@ pub fn plot_curves(
     x_label: &str,
     series: &[CurveSeries],
 ) -> Result<(), Error> {
-    // The legend's column widens to its longest label (6 pixels a character), the plot keeps its
-    // size.
+    // The legend's column widens to its longest label (6 pixels a character, up to
+    // `LEGEND_CHARS`; longer labels are cut), the plot keeps its size.
     let longest = series
         .iter()
-        .map(|s| s.label.chars().count())
+        .map(|s| s.label.chars().count().min(LEGEND_CHARS))
         .max()
         .unwrap_or(0);
     let right = (38 + 6 * longest + 12).max(240) as f32;
@@ -134,7 +137,8 @@ pub fn plot_curves(
             color,
             1.0,
         );
-        canvas.text(Vec2::new(lx + 26.0, ly), &s.label, 1, [0, 0, 0]);
+        let label: String = s.label.chars().take(LEGEND_CHARS).collect();
+        canvas.text(Vec2::new(lx + 26.0, ly), &label, 1, [0, 0, 0]);
     }
     canvas.write_png(path)?;
     Ok(())

@@ -99,6 +99,14 @@ fn curves_write_a_png_and_an_empty_canvas_is_an_error() {
     let (width, height) = decode(&std::fs::read(&path).unwrap());
     assert_eq!(height, 560);
     assert!(width as usize >= 660 + 38 + 6 * label.len(), "{width}");
+    // ... but not without bound: a label of 100,000 characters is cut.
+    let huge = vec![CurveSeries {
+        label: "X".repeat(100_000),
+        points: vec![(1.0, 1.0), (2.0, 0.5)],
+    }];
+    plot_loss_curves(&path, "LOSS", &huge).unwrap();
+    let (width, _) = decode(&std::fs::read(&path).unwrap());
+    assert!(width <= 1250, "{width}");
     let empty = Canvas::new(0, 0, [0, 0, 0]);
     let err = empty.write_png(&dir.path().join("empty.png")).unwrap_err();
     assert!(err.to_string().contains("empty.png"), "{err}");
