@@ -20,6 +20,8 @@ use std::collections::BTreeMap;
 
 use anyhow::Result;
 use glam::{Quat, Vec3};
+
+use crate::gap::{angle_rad as angle, rotation};
 use motion_data::{Dataset, Split};
 
 const BEFORE: usize = contract::LAST_OBSERVED;
@@ -55,15 +57,28 @@ struct Sums {
     abs_turn: f64,
 }
 
-fn rotation(euler: &[f32], frame: usize, joint: usize, n: usize) -> Quat {
-    let at = (frame * n + joint) * 3;
-    contract::euler_to_quat(&euler[at..at + 3])
-}
+impl Sums {
+    fn new(pairs: usize) -> Self {
+        Self {
+            left: vec![0.0; pairs],
+            right: vec![0.0; pairs],
+            ..Default::default()
+        }
+    }
 
-/// The angle of a rotation, radians, from its vector part (precise for small angles).
-fn angle(q: Quat) -> f64 {
-    let q = q.as_dquat();
-    2.0 * q.xyz().length().atan2(q.w.abs())
+    fn absorb(&mut self, other: &Sums) {
+        self.windows += other.windows;
+        for (a, b) in self.left.iter_mut().zip(&other.left) {
+            *a += b;
+        }
+        for (a, b) in self.right.iter_mut().zip(&other.right) {
+            *a += b;
+        }
+        self.dx += other.dx;
+        self.abs_dx += other.abs_dx;
+        self.turn += other.turn;
+        self.abs_turn += other.abs_turn;
+    }
 }
 
 /// The heading of the hips about the vertical, radians (their forward axis, +z at rest).
@@ -102,11 +117,9 @@ pub fn measure(dataset: &Dataset) -> Result<Vec<AsymmetryRow>> {
             source
         };
         sources.insert(source.clone());
-        let sums = groups.entry((source, split)).or_default();
-        if sums.left.is_empty() {
-            sums.left = vec![0.0; lefts.len()];
-            sums.right = vec![0.0; lefts.len()];
-        }
+        let sums = groups
+            .entry((source, split))
+            .or_insert_with(|| Sums::new(lefts.len()));
         let euler = dataset.window_euler(w);
         let root = dataset.window_root(w);
         sums.windows += 1;
@@ -130,21 +143,9 @@ pub fn measure(dataset: &Dataset) -> Result<Vec<AsymmetryRow>> {
     if sources.len() > 1 {
         let mut all: Vec<((String, &'static str), Sums)> = Vec::new();
         for split in ["train", "test"] {
-            let mut total = Sums {
-                left: vec![0.0; lefts.len()],
-                right: vec![0.0; lefts.len()],
-                ..Default::default()
-            };
+            let mut total = Sums::new(lefts.len());
             for (_, sums) in groups.iter().filter(|((_, s), _)| *s == split) {
-                total.windows += sums.windows;
-                for i in 0..lefts.len() {
-                    total.left[i] += sums.left[i];
-                    total.right[i] += sums.right[i];
-                }
-                total.dx += sums.dx;
-                total.abs_dx += sums.abs_dx;
-                total.turn += sums.turn;
-                total.abs_turn += sums.abs_turn;
+                total.absorb(sums);
             }
             if total.windows > 0 {
                 all.push((("all".to_string(), split), total));
@@ -179,9 +180,9 @@ pub fn measure(dataset: &Dataset) -> Result<Vec<AsymmetryRow>> {
     Ok(rows)
 }
 
-fn cell(value: f64, digits: usize) -> String {
+fn signed(value: f64) -> String {
     if value.is_finite() {
-        format!("{value:+.digits$}")
+        format!("{value:+.2}")
     } else {
         "-".into()
     }
@@ -216,8 +217,8 @@ pub fn markdown(rows: &[AsymmetryRow], command: &str) -> String {
         }
         out.push_str(&format!(
             " {} | {} |\n",
-            cell(r.lateral_bias, 2),
-            cell(r.turning_bias, 2)
+            signed(r.lateral_bias),
+            signed(r.turning_bias)
         ));
     }
     out

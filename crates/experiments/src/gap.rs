@@ -51,7 +51,8 @@ pub struct GapRow {
 const BEFORE: usize = contract::LAST_OBSERVED;
 const AFTER: usize = contract::END_MASKED;
 
-fn rotation(euler: &[f32], frame: usize, joint: usize, n: usize) -> Quat {
+/// The local rotation of `joint` at `frame` of a window's `[frames, n, 3]` Euler angles.
+pub(crate) fn rotation(euler: &[f32], frame: usize, joint: usize, n: usize) -> Quat {
     let e = &euler[(frame * n + joint) * 3..(frame * n + joint) * 3 + 3];
     contract::euler_to_quat(e)
 }
@@ -59,8 +60,13 @@ fn rotation(euler: &[f32], frame: usize, joint: usize, n: usize) -> Quat {
 /// Angle of a rotation, degrees (from the vector part, which stays precise for small angles where
 /// `acos(w)` in f32 does not).
 fn angle_deg(q: Quat) -> f64 {
+    angle_rad(q).to_degrees()
+}
+
+/// [`angle_deg`] in radians.
+pub(crate) fn angle_rad(q: Quat) -> f64 {
     let q = q.as_dquat();
-    (2.0 * q.xyz().length().atan2(q.w.abs())).to_degrees()
+    2.0 * q.xyz().length().atan2(q.w.abs())
 }
 
 /// Measures every window of both datasets (which must list the same windows).
