@@ -43,6 +43,10 @@ pub struct Args {
     /// Train on the other characters and test on this one.
     #[arg(long)]
     holdout_character: Option<String>,
+    /// Leave one source out: train on every other source of the dataset and test on this one's
+    /// test windows (the same windows as `--test-source` on an all-sources run).
+    #[arg(long)]
+    leave_out_source: Option<String>,
     /// Report on the test windows of this source only (a dataset spec's source name, e.g.
     /// `bandai2`); training is unchanged, so with `--reuse` this re-evaluates the same runs.
     #[arg(long)]
@@ -118,6 +122,7 @@ pub fn run(args: Args) -> Result<()> {
         designs: args.designs.clone(),
         radius: args.radius,
         holdout_character: args.holdout_character.clone(),
+        leave_out_source: args.leave_out_source.clone(),
         test_source: args.test_source.clone(),
         test_character: args.test_character.clone(),
         test_windows: args.test_windows.clone(),

@@ -112,6 +112,7 @@ impl Bench {
             dataset: "bench".into(),
             seed: 0,
             morphology_range: None,
+            data_protocol: None,
         };
         let trainer = Trainer::new(config.clone(), TrainConfig::default(), &device)?;
         let trainer_position = Trainer::new(

@@ -61,6 +61,11 @@ pub struct Args {
     /// Only the first N takes (for quick runs).
     #[arg(long)]
     limit_takes: Option<usize>,
+    /// Retargeting protocol: 1 (each bone keeps the source rig's roll, every table made before
+    /// v2) or 2 (the canonical roll: the same world pose gives the same angles from any rig). A
+    /// spec names its own (`protocol = 2`).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=2), conflicts_with = "spec")]
+    protocol: u32,
     /// Also write the summary as the `dataset` section of this Markdown file.
     #[arg(long)]
     results: Option<PathBuf>,
@@ -115,6 +120,22 @@ pub fn write_dataset_dirs(datasets: &[(&motion_data::Dataset, PathBuf)]) -> Resu
             .unwrap_or_else(|| "dataset".into());
         dir.with_file_name(format!("{name}.{suffix}"))
     };
+    // Each target must be a folder or absent: found to be a file only after the first swap, it
+    // would leave a new variant beside an old one.
+    for (_, dir) in datasets {
+        if let Ok(meta) = std::fs::symlink_metadata(dir) {
+            if !meta.is_dir() {
+                bail!(
+                    "{} exists and is not a folder; nothing written (move it away)",
+                    dir.display()
+                );
+            }
+        }
+    }
+    // One build id in every manifest: a reader refuses variants of two builds side by side, as
+    // a kill between the swaps below would leave them.
+    let build =
+        motion_data::Dataset::build_id(&datasets.iter().map(|(d, _)| *d).collect::<Vec<_>>());
     let mut written = Vec::new();
     let result = (|| -> Result<()> {
         for (dataset, dir) in datasets {
@@ -128,7 +149,7 @@ pub fn write_dataset_dirs(datasets: &[(&motion_data::Dataset, PathBuf)]) -> Resu
             std::fs::create_dir_all(&partial)
                 .with_context(|| format!("creating {}", partial.display()))?;
             written.push(partial.clone());
-            dataset.write(&partial)?;
+            dataset.write_as_build(&partial, &build)?;
         }
         Ok(())
     })();
@@ -186,6 +207,7 @@ pub fn build_default(out: &Path, characters: &Path) -> Result<()> {
         mapping: None,
         seed: BuildConfig::default().seed,
         limit_takes: None,
+        protocol: 1,
         results: None,
         spec: None,
         mocap_root: None,
@@ -211,6 +233,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     let config = BuildConfig {
         seed: args.seed,
+        protocol: motion_data::DataProtocol::try_from(args.protocol).map_err(anyhow::Error::msg)?,
         ..BuildConfig::default()
     };
     let bar = ProgressBar::new((takes.len() * characters.len()) as u64);
@@ -274,6 +297,7 @@ fn run_spec(args: &Args, spec_path: &Path) -> Result<()> {
         fps: spec.fps,
         train_stride: spec.train_stride,
         layout: spec.layout,
+        protocol: spec.protocol,
         ..BuildConfig::default()
     };
     let n_jobs: usize = sources.iter().map(|s| s.takes.len()).sum::<usize>() * characters.len();
@@ -343,6 +367,16 @@ fn dir_size(dir: &Path) -> u64 {
         .sum()
 }
 
+/// Nothing for protocol v1 (so its summaries stay as they were), the roll convention for v2.
+fn protocol_note(protocol: motion_data::DataProtocol) -> &'static str {
+    match protocol {
+        motion_data::DataProtocol::V1 => "",
+        motion_data::DataProtocol::V2 => {
+            "; data protocol 2 (canonical roll: the same world pose gives the same angles from any rig; exact rates; mixed validation hash)"
+        }
+    }
+}
+
 fn spec_summary(
     built: &motion_data::Built,
     command: &str,
@@ -353,7 +387,7 @@ fn spec_summary(
     let manifest = &dataset.manifest;
     let mut out = String::new();
     out.push_str(&format!(
-        "## Dataset at scale\n\nMade by `{command}` in {elapsed_s:.1} s (release build, this 2-core machine); {:.0} MB on disk (both variants), layout `{}`, {} fps, windows of {} frames (train stride {}, test stride {}), split seed {} by take within each source.\n\n",
+        "## Dataset at scale\n\nMade by `{command}` in {elapsed_s:.1} s (release build, this 2-core machine); {:.0} MB on disk (both variants), layout `{}`, {} fps, windows of {} frames (train stride {}, test stride {}), split seed {} by take within each source{}.\n\n",
         dir_size(out_dir) as f64 / 1e6,
         match manifest.layout {
             motion_data::Layout::Windows => "windows",
@@ -364,6 +398,7 @@ fn spec_summary(
         manifest.train_stride,
         manifest.test_stride,
         manifest.seed,
+        protocol_note(manifest.protocol),
     ));
     out.push_str("| source | takes (train / test) | frames per character | train windows | test windows | skipped takes |\n|---|---:|---:|---:|---:|---:|\n");
     for report in &built.report.by_source {
@@ -437,7 +472,7 @@ fn summary(built: &motion_data::Built, mocap: &Path, args: &Args, elapsed_s: f32
         elapsed_s
     ));
     out.push_str(&format!(
-        "{} takes ({} train, {} test; split seed {}), {} characters, {} fps, windows of {} frames (train stride {}, test stride {}), Euler order {}.\n\n",
+        "{} takes ({} train, {} test; split seed {}), {} characters, {} fps, windows of {} frames (train stride {}, test stride {}), Euler order {}{}.\n\n",
         manifest.takes.len(),
         manifest.takes.len() - n_test_takes,
         n_test_takes,
@@ -447,7 +482,8 @@ fn summary(built: &motion_data::Built, mocap: &Path, args: &Args, elapsed_s: f32
         manifest.window,
         manifest.train_stride,
         manifest.test_stride,
-        manifest.euler_order
+        manifest.euler_order,
+        protocol_note(manifest.protocol),
     ));
     let test_ids: Vec<&str> = manifest
         .takes
@@ -554,6 +590,7 @@ pub fn export_clip(args: ExportArgs) -> Result<()> {
     let config = BuildConfig {
         seed: manifest.seed,
         fps: manifest.fps,
+        protocol: manifest.protocol,
         ..BuildConfig::default()
     };
     let bvh_path = mocap.join(&take.file);

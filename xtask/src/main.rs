@@ -3,6 +3,7 @@
 mod ablation;
 mod asymmetry;
 mod bench;
+mod channels;
 mod characters;
 mod dataset;
 mod departures;
@@ -45,7 +46,7 @@ enum Command {
     /// Train one encoder (a token design, radius on or off, a seed) on a dataset.
     Train(train::Args),
     /// Run the paper's ablation (three designs, radius off and on, several seeds) and write the tables.
-    Ablation(ablation::Args),
+    Ablation(Box<ablation::Args>),
     /// Single-flag experiments beside their reference run: a generated table and one figure of validation curves.
     Departures(departures::Args),
     /// Time inference and training steps of every token design.
@@ -54,6 +55,9 @@ enum Command {
     CorrectionGap(gap::Args),
     /// How far a dataset's motion leans to one side (left/right joint speeds, root travel, turns): what mirroring removes.
     Asymmetry(asymmetry::Args),
+    /// The stored angles per source (mean and spread of every channel, gimbal-lock and jump
+    /// shares), and how far each source's frames sit from a checkpoint's normalisation.
+    Channels(channels::Args),
     /// Fill in the middle of a 40-frame window of a clip on any character with a trained model.
     Predict(predict::Args),
     /// Play a predict or export-clip GLB in the browser, with the predicted frames and penetration marked.
@@ -82,11 +86,12 @@ fn main() {
         Command::ExportClip(args) => dataset::export_clip(args),
         Command::FigureAdaptation(args) => figures::run(args),
         Command::Train(args) => train::run(args),
-        Command::Ablation(args) => ablation::run(args),
+        Command::Ablation(args) => ablation::run(*args),
         Command::Departures(args) => departures::run(args),
         Command::Bench(args) => bench::run(args),
         Command::CorrectionGap(args) => gap::run(args),
         Command::Asymmetry(args) => asymmetry::run(args),
+        Command::Channels(args) => channels::run(args),
         Command::Predict(args) => predict::run(args),
         Command::View(args) => view::run(args),
     };

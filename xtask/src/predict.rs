@@ -93,7 +93,9 @@ pub fn run(args: Args) -> Result<()> {
         .as_deref()
         .map(|p| load_body(p, args.character_mapping.as_deref()))
         .transpose()?;
-    let clip = load_clip(&args.clip, args.mapping.as_deref(), &body)?;
+    let protocol = predict::protocol_of(&model.config)
+        .with_context(|| format!("checkpoint {}", checkpoint.display()))?;
+    let clip = load_clip(&args.clip, args.mapping.as_deref(), &body, protocol)?;
     let result = predict::in_between(
         &model,
         &body,

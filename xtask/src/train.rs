@@ -5,8 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use experiments::{
-    load_dataset, make_splits, thin_out, BaseChoice, Progress, Protocol, RunSpec, Splits,
-    TrainOptions,
+    load_dataset, thin_out, BaseChoice, Progress, Protocol, RunSpec, Splits, TrainOptions,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 use tokens::{TokenConfig, TokenDesign};
@@ -38,6 +37,9 @@ pub struct Args {
     /// Train on the other characters and test on this one.
     #[arg(long)]
     pub holdout_character: Option<String>,
+    /// Leave one source out: train on every other source of the dataset and test on this one.
+    #[arg(long)]
+    pub leave_out_source: Option<String>,
     /// Continue from `OUT/last`.
     #[arg(long)]
     pub resume: bool,
@@ -279,7 +281,12 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--epochs must be at least 1");
     }
     let dataset = load_dataset(&args.dataset)?;
-    let splits = make_splits(&dataset, args.protocol, args.holdout_character.as_deref())?;
+    let splits = experiments::make_splits_leaving_out(
+        &dataset,
+        args.protocol,
+        args.holdout_character.as_deref(),
+        args.leave_out_source.as_deref(),
+    )?;
     let splits = if args.protocol == Protocol::Scale {
         Splits {
             val: thin_out(&splits.val, args.arch.val_windows),

@@ -136,6 +136,7 @@ pub struct WriteError {
 /// rename, so a reader sees the old file or the new one, never a part; on failure the temporary
 /// file is removed and the old file is untouched.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
+    static TEMP_COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let write_err = |source| WriteError {
         path: path.to_path_buf(),
         source,
@@ -149,12 +150,68 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let temp = dir.join(format!(".{file_name}.{}.tmp", std::process::id()));
-    std::fs::write(&temp, bytes).map_err(write_err)?;
+    // Only a regular file (or a link, which the rename replaces, not its target) is replaced: a
+    // device node, FIFO, socket or folder named as an output is refused, never swapped for a file.
+    if let Ok(meta) = std::fs::symlink_metadata(path) {
+        let kind = meta.file_type();
+        if !(kind.is_file() || kind.is_symlink()) {
+            return Err(write_err(std::io::Error::other(
+                "it exists and is not a regular file (a folder, device, FIFO or socket); not replaced",
+            )));
+        }
+    }
+    let temp = dir.join(format!(
+        ".{file_name}.{}.{}.tmp",
+        std::process::id(),
+        TEMP_COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    if let Err(err) = std::fs::write(&temp, bytes) {
+        let _ = std::fs::remove_file(&temp);
+        return Err(write_err(err));
+    }
     std::fs::rename(&temp, path).map_err(|err| {
         let _ = std::fs::remove_file(&temp);
         write_err(err)
     })
+}
+
+/// Reads a whole input file, which must be a regular file (a link to one is followed) of at most
+/// `max_bytes`: a FIFO, a device (`/dev/zero`), a socket or a folder is refused at once instead of
+/// blocking or filling memory. The FIFO is opened without blocking, then checked, so a named pipe
+/// with no writer cannot hang the reader.
+pub fn read_regular_file(path: &Path, max_bytes: u64) -> std::io::Result<Vec<u8>> {
+    use std::io::Read;
+    let mut options = std::fs::OpenOptions::new();
+    options.read(true);
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        // O_NONBLOCK: opening a FIFO returns at once; a regular file ignores the flag.
+        options.custom_flags(0o4000);
+    }
+    let file = options.open(path)?;
+    let meta = file.metadata()?;
+    if !meta.is_file() {
+        return Err(std::io::Error::other(
+            "not a regular file (a folder, FIFO, device or socket); give a file",
+        ));
+    }
+    if meta.len() > max_bytes {
+        return Err(std::io::Error::other(format!(
+            "{} bytes, more than the {} MiB an input may have",
+            meta.len(),
+            max_bytes >> 20
+        )));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(max_bytes + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(std::io::Error::other(format!(
+            "grew past the {} MiB an input may have while being read",
+            max_bytes >> 20
+        )));
+    }
+    Ok(bytes)
 }
 
 /// A binary glTF (GLB) container of a JSON chunk and a binary chunk: the JSON padded with spaces
@@ -194,6 +251,8 @@ pub mod limits {
     pub const MAX_BUFFER_BYTES: u64 = 1 << 30;
     /// Bytes a compressed file may inflate to.
     pub const MAX_DECOMPRESSED_BYTES: u64 = 512 << 20;
+    /// Bytes of one input file read whole (a motion file, a character, a mapping).
+    pub const MAX_INPUT_BYTES: u64 = 1 << 30;
     /// Largest magnitude of a coordinate or an angle in a motion file (in the file's units; a
     /// kilometre in centimetres is 1e5).
     pub const MAX_ABS_VALUE: f64 = 1e6;
@@ -327,5 +386,29 @@ mod tests {
             .map(|e| e.unwrap().file_name())
             .collect();
         assert_eq!(names, vec![std::ffi::OsString::from("file.txt")]);
+    }
+
+    #[test]
+    fn an_atomic_write_never_replaces_a_fifo_or_a_device_with_a_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("pipe");
+        let made = std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .expect("mkfifo runs");
+        assert!(made.success());
+        let err = write_atomically(&fifo, b"x").unwrap_err();
+        assert!(err.to_string().contains("not a regular file"), "{err}");
+        let kind = std::fs::symlink_metadata(&fifo).unwrap().file_type();
+        use std::os::unix::fs::FileTypeExt;
+        assert!(kind.is_fifo(), "the FIFO was replaced");
+        // A link to a regular file is replaced as a link (its target is left alone).
+        let target = dir.path().join("target.txt");
+        std::fs::write(&target, b"keep").unwrap();
+        let link = dir.path().join("link.txt");
+        std::os::unix::fs::symlink(&target, &link).unwrap();
+        write_atomically(&link, b"new").unwrap();
+        assert_eq!(std::fs::read(&target).unwrap(), b"keep");
+        assert_eq!(std::fs::read(&link).unwrap(), b"new");
     }
 }

@@ -81,6 +81,8 @@ pub fn synthetic_dataset(n_takes: usize, windows_per_take: usize) -> Dataset {
             seed: 0,
             correction: Vec::new(),
             layout: motion_data::Layout::Windows,
+            protocol: motion_data::DataProtocol::V1,
+            build: None,
         },
         euler: Vec::new(),
         root: Vec::new(),

@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use eval::{MeanStd, Metrics, Motion, PositionStats, Summary, SummaryRow};
 use tokens::{TokenConfig, TokenDesign};
 
-use crate::data::{load_dataset, make_splits, samples};
+use crate::data::{load_dataset, samples};
 use crate::run::{best_epoch, finished_run, train_run, Progress, RunSpec};
 use crate::{Protocol, TrainOptions};
 
@@ -33,6 +33,8 @@ pub struct Plan {
     pub radius: Option<bool>,
     /// Train on the other characters and test on this one.
     pub holdout_character: Option<String>,
+    /// Train on every source but this one and test on its test windows (leave one source out).
+    pub leave_out_source: Option<String>,
     /// Report on the test windows of this source only.
     pub test_source: Option<String>,
     /// Report on the test windows of this character only (training is unchanged: with
@@ -140,7 +142,12 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
     } else {
         args.designs.clone()
     };
-    let mut splits = make_splits(&dataset, args.protocol, args.holdout_character.as_deref())?;
+    let mut splits = crate::data::make_splits_leaving_out(
+        &dataset,
+        args.protocol,
+        args.holdout_character.as_deref(),
+        args.leave_out_source.as_deref(),
+    )?;
     if args.protocol == Protocol::Scale {
         splits.val = crate::data::thin_out(&splits.val, args.options.val_windows);
     }
@@ -212,6 +219,11 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
             .as_ref()
             .map(|c| format!("-holdout-{c}"))
             .unwrap_or_default()
+            + &args
+                .leave_out_source
+                .as_ref()
+                .map(|s| format!("-without-{s}"))
+                .unwrap_or_default()
     );
     let out = args
         .out
@@ -415,7 +427,12 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         args.holdout_character
             .as_ref()
             .map(|c| format!(" (held-out character {c})"))
-            .unwrap_or_default(),
+            .unwrap_or_default()
+            + &args
+                .leave_out_source
+                .as_ref()
+                .map(|s| format!(" (source {s} left out of training, its test windows tested)"))
+                .unwrap_or_default(),
         args.test_source
             .as_ref()
             .map(|s| format!(" (test windows of source {s} only)"))

@@ -9,6 +9,7 @@
 
 pub mod ablation;
 pub mod asymmetry;
+pub mod channels;
 mod data;
 pub mod departures;
 pub mod fuzzing;
@@ -20,7 +21,7 @@ mod recipe;
 mod run;
 pub mod view;
 
-pub use data::{load_dataset, make_splits, samples, thin_out, Splits};
+pub use data::{load_dataset, make_splits, make_splits_leaving_out, samples, thin_out, Splits};
 pub use meter::{BodyMeter, HullMeter};
 pub use options::{BaseChoice, Protocol, TrainOptions};
 pub use recipe::RECIPE_FILE;

@@ -42,8 +42,21 @@ pub fn load_body(path: &Path, mapping: Option<&Path>) -> Result<Body> {
     })
 }
 
-/// Reads a clip and retargets it to the character at 30 fps.
-pub fn load_clip(path: &Path, mapping: Option<&Path>, body: &Body) -> Result<Clip> {
+/// The data protocol of a checkpoint's training data (v1 when it records none): a clip to predict
+/// must be retargeted and resampled the same way.
+pub fn protocol_of(config: &model::CheckpointConfig) -> Result<motion_data::DataProtocol> {
+    motion_data::DataProtocol::try_from(config.data_protocol.unwrap_or(1))
+        .map_err(|e| anyhow::anyhow!("the checkpoint's {e}: a newer version wrote it?"))
+}
+
+/// Reads a clip and retargets it to the character at 30 fps under `protocol` (the model's:
+/// [`protocol_of`]).
+pub fn load_clip(
+    path: &Path,
+    mapping: Option<&Path>,
+    body: &Body,
+    protocol: motion_data::DataProtocol,
+) -> Result<Clip> {
     let name = path.to_string_lossy().to_lowercase();
     let (bvh, default_map) = if name.ends_with(".glb") || name.ends_with(".gltf") {
         let (source, clip) = motion_data::read_gltf_animation(path, None)?;
@@ -63,8 +76,9 @@ pub fn load_clip(path: &Path, mapping: Option<&Path>, body: &Body) -> Result<Cli
         Some(m) => JointMap::read(m)?,
         None => default_map,
     };
-    let clip = motion_data::retarget(&bvh, path, &map, &body.character.skeleton)?;
-    Ok(motion_data::resample(&clip, 30.0))
+    let clip =
+        motion_data::retarget_as(&bvh, path, &map, &body.character.skeleton, protocol.roll())?;
+    Ok(protocol.resample(&clip, 30.0))
 }
 
 fn window(clip: &Clip, start: usize) -> Clip {
@@ -188,7 +202,25 @@ pub fn in_between(
         bone_lengths_m: &lengths,
         radii_m: &radii,
     };
+    if let Some(bad) = lengths.iter().chain(&radii).find(|v| !v.is_finite()) {
+        bail!(
+            "the character's bone lengths or proxy radii are not finite ({bad}): its joints or \
+             vertices hold values beyond range; nothing predicted"
+        );
+    }
     let prediction = model.predict(&[sample])?.remove(0);
+    if prediction
+        .euler
+        .iter()
+        .chain(&prediction.root)
+        .any(|v| !v.is_finite())
+    {
+        bail!(
+            "the model's prediction for the window at {start} of {} is not finite (the checkpoint's \
+             weights or the clip's values are out of range); nothing written",
+            clip_path.display()
+        );
+    }
     let predicted = merge(&truth, &prediction.euler, &prediction.root);
     let truth_motion = eval::Motion {
         euler: truth_euler.clone(),

@@ -42,6 +42,10 @@ pub(crate) fn recipe_of(spec: &RunSpec) -> Recipe {
     };
     put("dataset", spec.dataset.manifest.variant.clone());
     put(
+        "data-protocol",
+        spec.dataset.manifest.protocol.number().to_string(),
+    );
+    put(
         "protocol",
         match spec.protocol {
             Protocol::Paper => "paper",

@@ -209,6 +209,8 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
                     .collect();
                 model::MorphologyRange::of(&characters)
             },
+            data_protocol: (!dataset.manifest.protocol.is_v1())
+                .then(|| dataset.manifest.protocol.number()),
         };
         let position_loss = spec.options.position_loss;
         if position_loss != 0.0 && !scale {

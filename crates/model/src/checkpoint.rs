@@ -35,6 +35,10 @@ pub struct CheckpointConfig {
     /// so a prediction can say when a character lies outside what the model has seen.
     #[serde(default)]
     pub morphology_range: Option<MorphologyRange>,
+    /// The data protocol of the training data (motion-data's `DataProtocol`: 2 for the canonical
+    /// roll), absent for v1. A clip must be retargeted the same way to be predicted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data_protocol: Option<u32>,
 }
 
 /// Per-joint ranges of the training characters' morphology (metres).

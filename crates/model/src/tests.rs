@@ -24,6 +24,7 @@ fn checkpoint_config(tokens: TokenConfig, samples: &[Sample]) -> CheckpointConfi
         dataset: "synthetic".into(),
         seed: 0,
         morphology_range: None,
+        data_protocol: None,
     }
 }
 

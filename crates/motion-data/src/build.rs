@@ -11,8 +11,8 @@ use crate::dataset::{
     TakeInfo, EULER_ORDER, WINDOW,
 };
 use crate::retarget::{
-    forward_kinematics, primary_children, resample, retarget, source_positions, to_euler_unwrapped,
-    JointMap,
+    forward_kinematics, primary_children, retarget_as, source_positions, to_euler_unwrapped,
+    DataProtocol, JointMap,
 };
 use crate::{Bvh, Clip, Error};
 
@@ -31,6 +31,8 @@ pub struct BuildConfig {
     pub collision: CollisionConfig,
     /// How the datasets store their motion.
     pub layout: Layout,
+    /// The data protocol (v1: the source rig's roll; v2: the canonical roll, exact rates).
+    pub protocol: DataProtocol,
 }
 
 impl Default for BuildConfig {
@@ -42,6 +44,7 @@ impl Default for BuildConfig {
             seed: 20261214,
             collision: CollisionConfig::default(),
             layout: Layout::Windows,
+            protocol: DataProtocol::V1,
         }
     }
 }
@@ -200,7 +203,13 @@ pub fn process_take(
     hulls: &BodyHulls,
     config: &BuildConfig,
 ) -> Result<(Clip, Clip, CorrectionStats, f32), Error> {
-    let raw = retarget(bvh, bvh_path, map, &character.skeleton)?;
+    let raw = retarget_as(
+        bvh,
+        bvh_path,
+        map,
+        &character.skeleton,
+        config.protocol.roll(),
+    )?;
     let rig = map.resolve(&character.skeleton, bvh, bvh_path)?;
     let primary = primary_children(&character.skeleton);
     let (mut error_sum, mut error_count) = (0.0f64, 0usize);
@@ -222,7 +231,7 @@ pub fn process_take(
             }
         }
     }
-    let plain = resample(&raw, config.fps);
+    let plain = config.protocol.resample(&raw, config.fps);
     let (morph, stats) = hulls.adapt(&plain, &config.collision);
     Ok((
         plain,
@@ -546,6 +555,8 @@ pub fn build_sources(
                 seed: config.seed,
                 correction,
                 layout: config.layout,
+                protocol: config.protocol,
+                build: None,
             },
             euler,
             root,

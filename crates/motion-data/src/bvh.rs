@@ -173,11 +173,13 @@ fn parse_vec3(lines: &Lines<'_>, line: usize, fields: &[&str]) -> Result<DVec3, 
 impl Bvh {
     /// Reads a BVH file; `.gz` files are decompressed on the fly.
     pub fn read(path: &Path) -> Result<Self, Error> {
-        let bytes = std::fs::read(path).map_err(|err| Error::Bvh {
-            path: path.to_path_buf(),
-            line: 0,
-            problem: format!("cannot read: {err}"),
-        })?;
+        let bytes = contract::read_regular_file(path, contract::limits::MAX_INPUT_BYTES).map_err(
+            |err| Error::Bvh {
+                path: path.to_path_buf(),
+                line: 0,
+                problem: format!("cannot read: {err}"),
+            },
+        )?;
         Self::from_bytes(&bytes, path)
     }
 

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::Error;
+use crate::{DataProtocol, Error};
 
 /// Frames per window (`contract::WINDOW`).
 pub use contract::WINDOW;
@@ -122,6 +122,14 @@ pub struct Manifest {
     /// or `sequences` (every take-character sequence's frames once; windows cut when read).
     #[serde(default, skip_serializing_if = "Layout::is_windows")]
     pub layout: Layout,
+    /// The data protocol it was built under (absent in v1 manifests).
+    #[serde(default, skip_serializing_if = "DataProtocol::is_v1")]
+    pub protocol: DataProtocol,
+    /// The build that wrote this folder and its sibling variants (a hash of their content): a
+    /// reader refuses a folder whose sibling (`../plain` beside `../morph`) names another build, as
+    /// an interrupted swap of the folders would leave. Absent in folders written one by one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub build: Option<String>,
 }
 
 /// How a dataset's tensors hold the motion.
@@ -331,6 +339,10 @@ impl Dataset {
 
     /// Writes `dataset.safetensors` and `manifest.json` into `dir` (each atomically).
     pub fn write(&self, dir: &Path) -> Result<(), Error> {
+        self.write_with(dir, &self.manifest)
+    }
+
+    fn write_with(&self, dir: &Path, manifest: &Manifest) -> Result<(), Error> {
         self.validate(dir)?;
         let n = self.n_windows();
         let j = self.n_joints();
@@ -401,7 +413,7 @@ impl Dataset {
                 path: dir.to_path_buf(),
                 problem: format!("cannot serialise tensors: {err}"),
             })?;
-        let manifest = serde_json::to_vec_pretty(&self.manifest).expect("serialisable manifest");
+        let manifest = serde_json::to_vec_pretty(manifest).expect("serialisable manifest");
         makehuman::write_atomically(&dir.join("dataset.safetensors"), &bytes)?;
         makehuman::write_atomically(&dir.join("manifest.json"), &manifest)?;
         Ok(())
@@ -409,6 +421,82 @@ impl Dataset {
 
     /// Reads a dataset folder written by [`Dataset::write`].
     pub fn read(dir: &Path) -> Result<Self, Error> {
+        let dataset = Self::read_alone(dir)?;
+        dataset.check_siblings(dir)?;
+        Ok(dataset)
+    }
+
+    /// The build id of a group of datasets written together: FNV-1a over their manifests and
+    /// motion, so the same build gives the same id and any difference another.
+    pub fn build_id(datasets: &[&Dataset]) -> String {
+        let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |bytes: &[u8]| {
+            for &b in bytes {
+                hash ^= b as u64;
+                hash = hash.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        };
+        for dataset in datasets {
+            let manifest = Manifest {
+                build: None,
+                ..dataset.manifest.clone()
+            };
+            eat(serde_json::to_string(&manifest)
+                .unwrap_or_default()
+                .as_bytes());
+            for v in dataset.euler.iter().chain(&dataset.root) {
+                eat(&v.to_bits().to_le_bytes());
+            }
+        }
+        format!("{hash:016x}")
+    }
+
+    /// Writes the dataset into `dir` as part of the build `build` (see [`Manifest::build`]).
+    pub fn write_as_build(&self, dir: &Path, build: &str) -> Result<(), Error> {
+        let manifest = Manifest {
+            build: Some(build.to_string()),
+            ..self.manifest.clone()
+        };
+        self.write_with(dir, &manifest)
+    }
+
+    /// Refuses a folder whose sibling variant comes from another build.
+    fn check_siblings(&self, dir: &Path) -> Result<(), Error> {
+        let Some(build) = &self.manifest.build else {
+            return Ok(());
+        };
+        let Some(parent) = dir.parent() else {
+            return Ok(());
+        };
+        for variant in ["plain", "morph"] {
+            if variant == self.manifest.variant {
+                continue;
+            }
+            let sibling = parent.join(variant).join("manifest.json");
+            let Ok(text) = std::fs::read_to_string(&sibling) else {
+                continue;
+            };
+            let other: Option<String> = serde_json::from_str::<serde_json::Value>(&text)
+                .ok()
+                .and_then(|v| v.get("build").and_then(|b| b.as_str().map(str::to_string)));
+            if other.as_deref() != Some(build.as_str()) {
+                return Err(Error::Dataset {
+                    path: dir.to_path_buf(),
+                    problem: format!(
+                        "its sibling {} comes from another build ({} against this folder's {build}): \
+                         a build of the dataset was interrupted while swapping its folders; build it \
+                         again with `cargo xtask dataset`",
+                        sibling.parent().unwrap_or(parent).display(),
+                        other.as_deref().unwrap_or("none recorded"),
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads one dataset folder without looking at its siblings.
+    pub fn read_alone(dir: &Path) -> Result<Self, Error> {
         let manifest_path = dir.join("manifest.json");
         let tensors_path = dir.join("dataset.safetensors");
         let hint = "build it with `cargo xtask dataset`";

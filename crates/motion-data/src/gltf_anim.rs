@@ -29,7 +29,8 @@ pub fn read_gltf_animation(
     animation: Option<usize>,
 ) -> Result<(makehuman::Character, Clip), Error> {
     // One read and one check of the file, for the character and its animation.
-    let bytes = std::fs::read(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
+    let bytes = contract::read_regular_file(path, contract::limits::MAX_INPUT_BYTES)
+        .map_err(|e| err(path, format!("cannot read: {e}")))?;
     read_gltf_animation_bytes(path, &bytes, animation)
 }
 

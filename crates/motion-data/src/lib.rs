@@ -29,8 +29,8 @@ pub use gltf_anim::{read_gltf_animation, read_gltf_animation_bytes};
 pub use mirror::{mirror_map, mirror_window, reverse_window};
 pub use retarget::{
     check_position_channels, forward_kinematics, frame_align, from_euler, primary_children,
-    resample, retarget, source_positions, to_euler_unwrapped, JointMap, SourceJoint, SourceRig,
-    BANDAI_MAPPING, CMU_MAPPING, LAFAN1_MAPPING, MIXAMO_MAPPING,
+    resample, retarget, retarget_as, source_positions, to_euler_unwrapped, DataProtocol, JointMap,
+    Roll, SourceJoint, SourceRig, BANDAI_MAPPING, CMU_MAPPING, LAFAN1_MAPPING, MIXAMO_MAPPING,
 };
 pub use spec::{DatasetSpec, SpecSource};
 

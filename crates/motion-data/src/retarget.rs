@@ -133,10 +133,17 @@ impl JointMap {
 
     /// Reads a mapping file.
     pub fn read(path: &Path) -> Result<Self, Error> {
-        let text = std::fs::read_to_string(path).map_err(|err| Error::Mapping {
+        let bytes = contract::read_regular_file(path, contract::limits::MAX_INPUT_BYTES).map_err(
+            |err| Error::Mapping {
+                path: path.to_path_buf(),
+                line: 0,
+                problem: format!("cannot read: {err}"),
+            },
+        )?;
+        let text = String::from_utf8(bytes).map_err(|_| Error::Mapping {
             path: path.to_path_buf(),
             line: 0,
-            problem: format!("cannot read: {err}"),
+            problem: "not UTF-8 text".into(),
         })?;
         Self::parse(&text, path)
     }
@@ -307,6 +314,126 @@ fn lateral_pair(name: &str) -> Option<(&'static str, &'static str)> {
     }
 }
 
+/// How the retargeting sets each bone's roll (its rotation about its own direction), which the
+/// world positions of the joints do not fix.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Roll {
+    /// Protocol v1: each bone keeps the source joint's rotation relative to a common rest pose, so
+    /// its roll is whatever the source rig's bone frames make it (the Bandai-Namco rigs put a
+    /// 90-degree roll into the spine that the chest takes out again).
+    #[default]
+    Source,
+    /// Protocol v2: every joint with a child is placed from the joints' world positions alone: the
+    /// branching joints (hips, chest) as frames of their bone and lateral children, every other
+    /// such joint by the smallest swing from its parent's frame (no roll of its own). The same
+    /// world pose gives the same angles whatever the source rig's bone frames; only the leaves
+    /// (head, hands, toes), which have no child to orient them, keep the source's rotation.
+    Canonical,
+}
+
+impl Roll {
+    /// Whether this is the v1 default (for `skip_serializing_if`).
+    pub fn is_source(&self) -> bool {
+        *self == Roll::Source
+    }
+
+    /// The name used in spec files, manifests and checkpoints.
+    pub fn name(self) -> &'static str {
+        match self {
+            Roll::Source => "source",
+            Roll::Canonical => "canonical",
+        }
+    }
+}
+
+/// The data protocol: how takes become canonical motion. Every table made before v2 was made under
+/// v1 and reproduces under it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(try_from = "u32", into = "u32")]
+pub enum DataProtocol {
+    /// The source rig's roll ([`Roll::Source`]); a take is resampled unless its rate is within
+    /// 1e-6 fps of the output's; the validation takes are the first by FNV-1a of their ids.
+    #[default]
+    V1,
+    /// The canonical roll ([`Roll::Canonical`]); a rate within 0.1% of an integer multiple of the
+    /// output's is taken as exact (every n-th frame, no interpolation: the CMU files' 0.016667 s
+    /// and the Bandai-Namco files' 0.0333333 s); the validation takes are drawn by a mixed hash
+    /// of their ids (FNV-1a's high bits follow shared prefixes, which left bandai2's locomotion
+    /// out of validation).
+    V2,
+}
+
+impl TryFrom<u32> for DataProtocol {
+    type Error = String;
+    fn try_from(number: u32) -> Result<Self, String> {
+        match number {
+            1 => Ok(DataProtocol::V1),
+            2 => Ok(DataProtocol::V2),
+            other => Err(format!(
+                "data protocol {other} is not known (1: the source rig's bone roll; 2: the canonical roll)"
+            )),
+        }
+    }
+}
+
+impl From<DataProtocol> for u32 {
+    fn from(protocol: DataProtocol) -> u32 {
+        protocol.number()
+    }
+}
+
+impl DataProtocol {
+    /// 1 or 2.
+    pub fn number(self) -> u32 {
+        match self {
+            DataProtocol::V1 => 1,
+            DataProtocol::V2 => 2,
+        }
+    }
+
+    /// Whether this is v1 (for `skip_serializing_if`).
+    pub fn is_v1(&self) -> bool {
+        *self == DataProtocol::V1
+    }
+
+    /// The retargeting's roll.
+    pub fn roll(self) -> Roll {
+        match self {
+            DataProtocol::V1 => Roll::Source,
+            DataProtocol::V2 => Roll::Canonical,
+        }
+    }
+
+    /// Resamples a clip to `fps` as this protocol does.
+    pub fn resample(self, clip: &Clip, fps: f32) -> Clip {
+        if self == DataProtocol::V2 {
+            let ratio = clip.fps as f64 / fps as f64;
+            let step = ratio.round();
+            if step >= 1.0 && (ratio - step).abs() < 1e-3 * step {
+                let step = step as usize;
+                return Clip {
+                    fps,
+                    rotations: clip.rotations.iter().step_by(step).cloned().collect(),
+                    root_positions: clip.root_positions.iter().step_by(step).copied().collect(),
+                };
+            }
+        }
+        resample(clip, fps)
+    }
+}
+
+/// Retargets a BVH take onto a canonical skeleton with the v1 roll ([`Roll::Source`]); see
+/// [`retarget_as`].
+pub fn retarget(
+    bvh: &Bvh,
+    bvh_path: &Path,
+    map: &JointMap,
+    skeleton: &Skeleton,
+) -> Result<Clip, Error> {
+    retarget_as(bvh, bvh_path, map, skeleton, Roll::Source)
+}
+
 /// Retargets a BVH take onto a canonical skeleton.
 ///
 /// Each target joint's world rotation is the source joint's world rotation relative to a common
@@ -314,12 +441,15 @@ fn lateral_pair(name: &str) -> Option<(&'static str, &'static str)> {
 /// that the bone points exactly like the source bone. Branching joints (hips, chest) are aligned as
 /// frames (bone direction plus the left-right axis between their lateral children). Leaves keep the
 /// source's twist and swing relative to that common rest. The root trajectory is scaled by the
-/// ratio of leg lengths (thigh plus shin).
-pub fn retarget(
+/// ratio of leg lengths (thigh plus shin). Under [`Roll::Canonical`] a non-branching joint with a
+/// child takes no twist from the source: its world rotation is its parent's, swung so that its
+/// bone points like the source bone.
+pub fn retarget_as(
     bvh: &Bvh,
     bvh_path: &Path,
     map: &JointMap,
     skeleton: &Skeleton,
+    roll: Roll,
 ) -> Result<Clip, Error> {
     let rig = map.resolve(skeleton, bvh, bvh_path)?;
     let joints = skeleton.joints();
@@ -406,7 +536,14 @@ pub fn retarget(
                         source_dir,
                         position(left) - position(right),
                     );
+                } else if source_dir == Vec3::ZERO && roll == Roll::Canonical {
+                    // A zero-length source bone says nothing of its direction: no turn of its own.
+                    rotation = joints[j].parent.map(|p| world[p]).unwrap_or(Quat::IDENTITY);
                 } else if source_dir != Vec3::ZERO {
+                    if roll == Roll::Canonical {
+                        // Parents come first: world[p] is this frame's.
+                        rotation = joints[j].parent.map(|p| world[p]).unwrap_or(Quat::IDENTITY);
+                    }
                     rotation = (Quat::from_rotation_arc(rotation * rest_dir, source_dir)
                         * rotation)
                         .normalize();
@@ -437,6 +574,34 @@ pub fn retarget(
                 map.name,
                 lowest,
                 source_leg / 2.0
+            ),
+        });
+    }
+    // A value that is not finite (a source of zero-length bones, offsets or channels of 1e308)
+    // is refused here, so that no dataset, prediction or export ever carries it.
+    for (frame, (locals, root)) in rotations.iter().zip(&root_positions).enumerate() {
+        let bad = locals
+            .iter()
+            .position(|q| !(q.is_finite() && (q.length() - 1.0).abs() < 1e-3))
+            .map(|j| joints[j].name.as_str())
+            .or((!root.is_finite()).then_some("the root position"));
+        if let Some(what) = bad {
+            return Err(Error::Motion {
+                path: bvh_path.to_path_buf(),
+                problem: format!(
+                    "retargeting gives a value that is not finite at frame {} ({what}): the take's \
+                     offsets or channels are degenerate (all OFFSETs 0, or values beyond range)",
+                    frame + 1
+                ),
+            });
+        }
+    }
+    if !bvh.fps().is_finite() || bvh.fps() <= 0.0 {
+        return Err(Error::Motion {
+            path: bvh_path.to_path_buf(),
+            problem: format!(
+                "the frame time {} s is not a positive number",
+                bvh.frame_time
             ),
         });
     }

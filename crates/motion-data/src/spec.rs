@@ -24,6 +24,10 @@ pub struct DatasetSpec {
     /// Storage of the motion (`sequences` or `windows`).
     #[serde(default = "default_layout")]
     pub layout: Layout,
+    /// Data protocol: 1 (the default; each bone keeps the source rig's roll) or 2 (the canonical
+    /// roll, exact rates: [`crate::DataProtocol`]). Every table made before v2 reproduces under v1.
+    #[serde(default)]
+    pub protocol: crate::DataProtocol,
     /// The sources, in order.
     pub source: Vec<SpecSource>,
 }

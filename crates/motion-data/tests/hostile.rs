@@ -177,3 +177,59 @@ fn a_mapping_without_a_unit_scale_or_with_one_source_for_two_joints_is_refused()
         "{err}"
     );
 }
+
+#[test]
+fn a_fifo_or_a_device_given_as_a_take_is_refused_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("take.bvh");
+    assert!(std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    // No writer ever opens the FIFO: a blocking open would hang here.
+    for path in [fifo.as_path(), Path::new("/dev/zero"), dir.path()] {
+        let message = Bvh::read(path).unwrap_err().to_string();
+        assert!(
+            message.contains("not a regular file") && message.contains(&*path.to_string_lossy()),
+            "{message}"
+        );
+        let message = motion_data::JointMap::read(path).unwrap_err().to_string();
+        assert!(message.contains("not a regular file"), "{message}");
+    }
+}
+
+#[test]
+fn a_take_whose_offsets_are_all_zero_is_refused_by_the_retargeting_not_written_as_nan() {
+    // Every OFFSET of a real take set to 0: the joints collapse onto the root.
+    let take = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/mocap/cmu/002_01.bvh.gz");
+    let mut bvh = Bvh::read(&take).unwrap();
+    for joint in &mut bvh.joints {
+        joint.offset = glam::DVec3::ZERO;
+        joint.end_site = joint.end_site.map(|_| glam::DVec3::ZERO);
+    }
+    bvh.frames.truncate(60);
+    let slim = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/characters/slim.glb");
+    let skeleton = rig_proxy::load_character(&slim, &Default::default())
+        .unwrap()
+        .0
+        .skeleton;
+    for roll in [motion_data::Roll::Source, motion_data::Roll::Canonical] {
+        match motion_data::retarget_as(&bvh, &take, &motion_data::JointMap::cmu(), &skeleton, roll)
+        {
+            Ok(clip) => {
+                // Accepted only if every value is finite.
+                assert!(clip
+                    .rotations
+                    .iter()
+                    .flatten()
+                    .all(|q| q.is_finite() && (q.length() - 1.0).abs() < 1e-3));
+                assert!(clip.root_positions.iter().all(|p| p.is_finite()));
+            }
+            Err(err) => {
+                let message = err.to_string();
+                assert!(message.contains("002_01"), "{message}");
+            }
+        }
+    }
+}

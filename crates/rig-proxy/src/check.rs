@@ -407,7 +407,23 @@ pub(crate) fn buffer_file(gltf_path: &Path, uri: &str) -> Result<PathBuf, String
             "buffer URI '{uri}' does not name a file beside the glTF file (only relative paths without '..')"
         ));
     }
-    let file = gltf_path.parent().unwrap_or(Path::new(".")).join(relative);
+    let folder = gltf_path.parent().unwrap_or(Path::new("."));
+    // Every step below the glTF's folder must be a real folder or file: a symbolic link (to the
+    // file or to a folder on the way) could lead anywhere, /etc/passwd included.
+    let mut step = folder.to_path_buf();
+    for component in relative.components() {
+        step.push(component);
+        if let Ok(meta) = std::fs::symlink_metadata(&step) {
+            if meta.file_type().is_symlink() {
+                return Err(format!(
+                    "buffer URI '{uri}' goes through the symbolic link {}: external buffers must be \
+                     plain files beside the glTF file (copy the file there)",
+                    step.display()
+                ));
+            }
+        }
+    }
+    let file = folder.join(relative);
     match std::fs::metadata(&file) {
         Ok(meta) if meta.is_file() => Ok(file),
         Ok(_) => Err(format!("buffer URI '{uri}' is not a regular file")),

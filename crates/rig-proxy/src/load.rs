@@ -79,7 +79,8 @@ pub fn read_document(path: &Path, bytes: &[u8]) -> Result<gltf::Gltf, Error> {
 /// Loads a skinned character from a glTF file: skeleton (from the skin's joints and inverse bind
 /// matrices), bind-pose mesh and skin weights of every mesh bound to that skin.
 pub fn load_character(path: &Path, config: &LoadConfig) -> Result<(Character, LoadReport), Error> {
-    let bytes = std::fs::read(path).map_err(|e| err(path, format!("cannot read: {e}")))?;
+    let bytes = contract::read_regular_file(path, contract::limits::MAX_INPUT_BYTES)
+        .map_err(|e| err(path, format!("cannot read: {e}")))?;
     let document = read_document(path, &bytes)?;
     load_character_from(path, &document, config)
 }
@@ -107,7 +108,7 @@ pub fn load_character_from(
                 if size > contract::limits::MAX_BUFFER_BYTES {
                     return Err(err(path, format!("its buffer {} has {size} bytes, more than the {} MiB a character may have", bin_path.display(), contract::limits::MAX_BUFFER_BYTES >> 20)));
                 }
-                std::fs::read(&bin_path).map_err(|e| err(path, format!("cannot read its buffer {}: {e}", bin_path.display())))?
+                contract::read_regular_file(&bin_path, contract::limits::MAX_BUFFER_BYTES).map_err(|e| err(path, format!("cannot read its buffer {}: {e}", bin_path.display())))?
             }
         };
         if data.len() < buffer.length() {

@@ -176,6 +176,24 @@ fn a_buffer_outside_the_folder_is_refused_and_a_glb_without_magic_is_named() {
             "{uri}: {message}"
         );
     }
+    // A link beside the glTF, to a file outside or to a folder on the way, is not followed.
+    let outside = tempfile::tempdir().unwrap();
+    let secret = outside.path().join("secret.bin");
+    std::fs::write(&secret, &bin).unwrap();
+    std::os::unix::fs::symlink(&secret, dir.path().join("link.bin")).unwrap();
+    std::os::unix::fs::symlink(outside.path(), dir.path().join("sub")).unwrap();
+    for uri in ["link.bin", "sub/secret.bin"] {
+        json["buffers"][0]["uri"] = json!(uri);
+        std::fs::write(&gltf_path, serde_json::to_vec(&json).unwrap()).unwrap();
+        let message = rig_proxy::load_character(&gltf_path, &Default::default())
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            message.contains("symbolic link") && message.contains("body.gltf"),
+            "{uri}: {message}"
+        );
+    }
     let fake = dir.path().join("fake.glb");
     std::fs::write(&fake, b"{\"asset\":{\"version\":\"2.0\"}}").unwrap();
     let message = rig_proxy::load_character(&fake, &Default::default())

@@ -31,5 +31,6 @@ pub fn config(tokens: TokenConfig, dataset: &str) -> CheckpointConfig {
         dataset: dataset.into(),
         seed: 0,
         morphology_range: None,
+        data_protocol: None,
     }
 }
