@@ -1,9 +1,9 @@
 //! `cargo xtask predict`: in-betweening on a user's own character and clip
 //! (`experiments::predict`), written as glTF, BVH and a picture strip.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use contract::WINDOW;
 use experiments::predict::{self, load_body, load_clip};
 use glam::Vec3;
@@ -17,6 +17,9 @@ pub struct Args {
     /// The character: any skinned glTF the proxies command accepts.
     #[arg(long)]
     pub character: PathBuf,
+    /// Which skin of the character to use, when its file has several (0, 1, ...).
+    #[arg(long)]
+    pub skin: Option<usize>,
     /// Joint mapping TOML from canonical joints to the character's joint names (when they are not
     /// the canonical ones).
     #[arg(long)]
@@ -55,13 +58,62 @@ pub struct Args {
 /// The model shipped with the project (see its README for data, license and metrics).
 pub const SHIPPED_MODEL: &str = "models/one-radius";
 
+/// The environment variable that names the model `predict` uses without `--checkpoint`.
+pub const MODEL_VARIABLE: &str = "INBETWEEN_MODEL";
+
+/// The shipped model, found from any working directory: `$INBETWEEN_MODEL`, else
+/// `models/one-radius` under the working directory, beside the binary or two folders above it
+/// (`target/release/xtask` in a checkout), else in the source tree the binary was built from.
+pub fn shipped_model() -> Result<PathBuf> {
+    if let Some(path) = std::env::var_os(MODEL_VARIABLE) {
+        let path = PathBuf::from(path);
+        if predict::checkpoint_dir(&path)
+            .join(model::CONFIG_FILE)
+            .is_file()
+        {
+            return Ok(path);
+        }
+        bail!(
+            "${MODEL_VARIABLE} names {}, which holds no checkpoint ({} missing)",
+            path.display(),
+            model::CONFIG_FILE
+        );
+    }
+    let mut places = vec![PathBuf::from(SHIPPED_MODEL)];
+    if let Some(dir) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        places.push(dir.join(SHIPPED_MODEL));
+        places.push(dir.join("../..").join(SHIPPED_MODEL));
+    }
+    places.push(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("..")
+            .join(SHIPPED_MODEL),
+    );
+    for place in &places {
+        if place.join(model::CONFIG_FILE).is_file() {
+            return Ok(place.clone());
+        }
+    }
+    bail!(
+        "the shipped model is in none of: {} (set ${MODEL_VARIABLE} to its folder, or give --checkpoint)",
+        places
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    )
+}
+
 /// Runs `cargo xtask predict`.
 pub fn run(args: Args) -> Result<()> {
     args.precision.apply();
-    let given = args
-        .checkpoint
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(SHIPPED_MODEL));
+    let given = match &args.checkpoint {
+        Some(path) => path.clone(),
+        None => shipped_model()?,
+    };
     let mut inputs = vec![args.character.as_path(), args.clip.as_path()];
     inputs.extend(args.radius_from.as_deref());
     inputs.extend(args.mapping.as_deref());
@@ -86,12 +138,16 @@ pub fn run(args: Args) -> Result<()> {
             given.display()
         )
     })?;
-    let body = load_body(&args.character, args.character_mapping.as_deref())?;
+    let body = load_body(
+        &args.character,
+        args.character_mapping.as_deref(),
+        args.skin,
+    )?;
     predict::check_model_fits(&model, &body, &checkpoint)?;
     let radius_body = args
         .radius_from
         .as_deref()
-        .map(|p| load_body(p, args.character_mapping.as_deref()))
+        .map(|p| load_body(p, args.character_mapping.as_deref(), None))
         .transpose()?;
     let protocol = predict::protocol_of(&model.config)
         .with_context(|| format!("checkpoint {}", checkpoint.display()))?;
@@ -208,10 +264,10 @@ pub fn run(args: Args) -> Result<()> {
     for warning in &result.warnings {
         println!("note: {warning}");
     }
-    for (label, m) in [
-        ("prediction", &result.metrics),
-        ("baseline", &result.baseline_metrics),
-    ] {
+    let mut rows = vec![("prediction", &result.metrics)];
+    rows.extend(result.base_metrics.as_ref().map(|m| ("its base", m)));
+    rows.push(("baseline", &result.baseline_metrics));
+    for (label, m) in rows {
         println!(
             "{label:>10}: paper loss {:.4}, rotation {:.2} deg, position {:.2} cm, penetration {:.1} mm",
             m.paper_loss,
@@ -219,6 +275,14 @@ pub fn run(args: Args) -> Result<()> {
             m.position_error_cm,
             m.penetration_mm.unwrap_or(0.0)
         );
+    }
+    if let Some(base) = &result.base_metrics {
+        if base.position_error_cm > 0.0 {
+            println!(
+                "the model's own gain: {:.1}% below its base (the curve it corrects, no correction) on joint positions; the baseline is SLERP",
+                100.0 * (1.0 - result.metrics.position_error_cm / base.position_error_cm)
+            );
+        }
     }
     // The swap test's measure: how far the upper arms are raised from hanging straight down.
     let [truth, predicted, baseline] = result.arm_elevation_deg;

@@ -480,3 +480,51 @@ fn predict_refuses_a_start_past_the_end_and_an_output_that_is_an_input() {
     assert_eq!(std::fs::read(&copy).unwrap(), before);
     assert!(!out.exists());
 }
+
+#[test]
+fn predict_prints_the_models_own_base_and_its_gain_over_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let result = predict(&tmp.path().join("base.glb"), &[]);
+    ok(&result);
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    let position = |label: &str| -> f64 {
+        let line = stdout
+            .lines()
+            .find(|l| l.trim_start().starts_with(&format!("{label}:")))
+            .unwrap_or_else(|| panic!("no '{label}:' line in {stdout}"));
+        let at = line.find("position ").unwrap() + "position ".len();
+        line[at..]
+            .split_whitespace()
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    let (model, base, slerp) = (
+        position("prediction"),
+        position("its base"),
+        position("baseline"),
+    );
+    // The cubic base is not SLERP, and the gain printed is the model's over its base.
+    assert!((base - slerp).abs() > 1e-3, "{stdout}");
+    let gain = format!("{:.1}% below its base", 100.0 * (1.0 - model / base));
+    let printed_gain = stdout
+        .lines()
+        .find(|l| l.starts_with("the model's own gain"))
+        .unwrap_or_else(|| panic!("no gain line in {stdout}"));
+    // The printed positions are rounded to 0.01 cm: allow the last digit of the percentage.
+    let value = |text: &str| -> f64 {
+        text.split('%')
+            .next()
+            .unwrap()
+            .split_whitespace()
+            .last()
+            .unwrap()
+            .parse()
+            .unwrap()
+    };
+    assert!(
+        (value(printed_gain) - value(&gain)).abs() < 0.5,
+        "{printed_gain} against {gain}"
+    );
+}

@@ -38,6 +38,9 @@ pub struct SourceChannels {
     pub near_gimbal: f64,
     /// Share of joint-frames with a jump.
     pub jumps: f64,
+    /// Mean magnitude of the second difference of every channel (degrees per frame squared): how
+    /// sharply the motion changes, which no smooth curve through the observed frames follows.
+    pub acceleration_deg: f64,
     /// Mean |z| under the checkpoint's normalisation (None without one).
     pub mean_abs_z: Option<f64>,
     /// Share of values beyond [`FAR_Z`] (None without a checkpoint).
@@ -54,6 +57,8 @@ struct Sums {
     jumps: f64,
     joint_frames: f64,
     joint_steps: f64,
+    accel: f64,
+    accel_count: f64,
     abs_z: f64,
     far: f64,
     values: f64,
@@ -70,6 +75,8 @@ impl Sums {
             jumps: 0.0,
             joint_frames: 0.0,
             joint_steps: 0.0,
+            accel: 0.0,
+            accel_count: 0.0,
             abs_z: 0.0,
             far: 0.0,
             values: 0.0,
@@ -89,6 +96,8 @@ impl Sums {
         self.jumps += other.jumps;
         self.joint_frames += other.joint_frames;
         self.joint_steps += other.joint_steps;
+        self.accel += other.accel;
+        self.accel_count += other.accel_count;
         self.abs_z += other.abs_z;
         self.far += other.far;
         self.values += other.values;
@@ -116,6 +125,7 @@ impl Sums {
             std_deg: triples(&std),
             near_gimbal: self.gimbal / self.joint_frames.max(1.0),
             jumps: self.jumps / self.joint_steps.max(1.0),
+            acceleration_deg: self.accel / self.accel_count.max(1.0),
             mean_abs_z: normalised.then(|| self.abs_z / self.values.max(1.0)),
             far: normalised.then(|| self.far / self.values.max(1.0)),
         }
@@ -198,6 +208,14 @@ pub fn measure(
                             s.jumps += jump as u8 as f64;
                             s.joint_steps += 1.0;
                         }
+                        if frame > 1 {
+                            let (b1, b2) = (at - n_joints * 3, at - 2 * n_joints * 3);
+                            for c in 0..3 {
+                                let second = euler[at + c] - 2.0 * euler[b1 + c] + euler[b2 + c];
+                                s.accel += second.to_degrees().abs() as f64;
+                                s.accel_count += 1.0;
+                            }
+                        }
                     }
                 }
                 if let Some(norm) = normalisation {
@@ -249,16 +267,17 @@ fn pct(v: f64) -> String {
 /// The tables: one row per source, then per joint the mean and spread of every channel per source.
 pub fn markdown(rows: &[SourceChannels], joint_names: &[String], command: &str) -> String {
     let mut out = format!(
-        "Made by `{command}`. Over every frame of every window (40 frames), per source: joint-frames whose middle Euler angle (x of YXZ) lies within {GIMBAL_DEG:.0} deg of +-90, joint-frames with a channel jumping more than {JUMP_DEG:.0} deg in one frame, and under the checkpoint's normalisation (when given) the mean |z| of the frame values and the share beyond {FAR_Z:.0} standard deviations.\n\n"
+        "Made by `{command}`. Over every frame of every window (40 frames), per source: joint-frames whose middle Euler angle (x of YXZ) lies within {GIMBAL_DEG:.0} deg of +-90, joint-frames with a channel jumping more than {JUMP_DEG:.0} deg in one frame, the mean magnitude of every channel's second difference (angular acceleration), and under the checkpoint's normalisation (when given) the mean |z| of the frame values and the share beyond {FAR_Z:.0} standard deviations.\n\n"
     );
-    out.push_str("| source | windows | near the gimbal lock | jumps > 30 deg/frame | mean abs z | beyond 5 sd |\n|---|---:|---:|---:|---:|---:|\n");
+    out.push_str("| source | windows | near the gimbal lock | jumps > 30 deg/frame | angular acceleration (deg/frame^2) | mean abs z | beyond 5 sd |\n|---|---:|---:|---:|---:|---:|---:|\n");
     for r in rows {
         out.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {:.3} | {} | {} |\n",
             r.source,
             r.windows,
             pct(r.near_gimbal),
             pct(r.jumps),
+            r.acceleration_deg,
             r.mean_abs_z.map_or("".into(), |z| format!("{z:.2}")),
             r.far.map_or("".into(), pct),
         ));

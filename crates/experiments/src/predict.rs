@@ -28,9 +28,10 @@ impl Body {
 }
 
 /// Loads any skinned glTF character, reduces it to the canonical skeleton (through `mapping` when its
-/// joints have other names) and fits its proxies.
-pub fn load_body(path: &Path, mapping: Option<&Path>) -> Result<Body> {
-    let (character, _) = rig_proxy::load_character(path, &Default::default())?;
+/// joints have other names) and fits its proxies; `skin` picks one of a file's several skins.
+pub fn load_body(path: &Path, mapping: Option<&Path>, skin: Option<usize>) -> Result<Body> {
+    let config = rig_proxy::LoadConfig { skin };
+    let (character, _) = rig_proxy::load_character(path, &config)?;
     let map = mapping.map(JointMap::read).transpose()?;
     let character = motion_data::canonicalize_character(&character, map.as_ref())
         .with_context(|| format!("character {}", path.display()))?;
@@ -139,6 +140,9 @@ pub struct InBetween {
     pub metrics: eval::Metrics,
     /// The baseline's measures against the truth.
     pub baseline_metrics: eval::Metrics,
+    /// The measures of the model's own base curve, the prediction with no correction (None for
+    /// a model without a base): what the encoder adds is the difference to [`InBetween::metrics`].
+    pub base_metrics: Option<eval::Metrics>,
     /// Mean upper-arm elevation over the gap (degrees from hanging down): truth, prediction,
     /// baseline.
     pub arm_elevation_deg: [f64; 3],
@@ -254,6 +258,18 @@ pub fn in_between(
     };
     let metrics = measure(&predicted_motion)?;
     let baseline_metrics = measure(&baseline_motion)?;
+    let base_metrics = match model.config.model.base {
+        model::Base::None => None,
+        model::Base::Cubic {
+            angle_share,
+            root_share,
+        } => Some(measure(&eval::cubic_baseline(
+            &truth_motion,
+            n_joints,
+            angle_share,
+            root_share,
+        ))?),
+    };
     let names = skeleton.names();
     let names: Vec<&str> = names.iter().map(String::as_str).collect();
     let elevation =
@@ -271,6 +287,7 @@ pub fn in_between(
         radii,
         metrics,
         baseline_metrics,
+        base_metrics,
         arm_elevation_deg,
         warnings,
     })

@@ -13,8 +13,9 @@ fn root() -> &'static Path {
 fn bf16_predictions_of_the_shipped_model_stay_within_a_hundredth_of_a_radian_of_fp32() {
     let model =
         model::Model::load(&root().join("models/one-radius"), &candle_core::Device::Cpu).unwrap();
-    let body = experiments::predict::load_body(&root().join("fixtures/characters/heavy.glb"), None)
-        .unwrap();
+    let body =
+        experiments::predict::load_body(&root().join("fixtures/characters/heavy.glb"), None, None)
+            .unwrap();
     // 64 real windows (a batch large enough for the products to leave the batch-1 kernel), from
     // two embedded CMU takes retargeted to heavy.
     let mut windows = Vec::new();
