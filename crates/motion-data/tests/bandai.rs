@@ -28,13 +28,8 @@ fn bandai() -> JointMap {
     JointMap::parse(BANDAI_MAPPING, Path::new("bandai.toml")).unwrap()
 }
 
-fn character(name: &str) -> makehuman::Character {
-    let path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../fixtures/characters/{name}.glb"));
-    rig_proxy::load_character(&path, &Default::default())
-        .unwrap()
-        .0
-}
+mod common;
+use common::character;
 
 fn height_of(bvh: &Bvh, pose: &Pose, joint: &str) -> f64 {
     pose.positions[bvh.find(joint).unwrap()].y / 100.0

@@ -20,13 +20,8 @@ fn mocap_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/mocap/cmu")
 }
 
-fn character(name: &str) -> makehuman::Character {
-    let path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../fixtures/characters/{name}.glb"));
-    rig_proxy::load_character(&path, &Default::default())
-        .unwrap()
-        .0
-}
+mod common;
+use common::character;
 
 fn angle_deg(a: Quat, b: Quat) -> f32 {
     (a.inverse() * b)

@@ -12,13 +12,8 @@ fn take(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../fixtures/mocap/cmu/{name}.bvh.gz"))
 }
 
-fn character(name: &str) -> makehuman::Character {
-    let path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../fixtures/characters/{name}.glb"));
-    rig_proxy::load_character(&path, &Default::default())
-        .unwrap()
-        .0
-}
+mod common;
+use common::character;
 
 /// Angle between two rotations, degrees (from the sine of the half angle, which keeps its
 /// precision near zero, where the cosine's is lost).

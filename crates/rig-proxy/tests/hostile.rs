@@ -164,13 +164,17 @@ fn a_buffer_outside_the_folder_is_refused_and_a_glb_without_magic_is_named() {
     std::fs::write(&gltf_path, serde_json::to_vec(&json).unwrap()).unwrap();
     assert!(rig_proxy::load_character(&gltf_path, &Default::default()).is_ok());
     // ... one that reaches for a device or a parent folder does not.
-    for uri in ["/dev/zero", "../body.bin", "file:///etc/passwd"] {
+    // The load's error with the buffer at `uri`.
+    let with_uri = |json: &mut Value, uri: &str| {
         json["buffers"][0]["uri"] = json!(uri);
-        std::fs::write(&gltf_path, serde_json::to_vec(&json).unwrap()).unwrap();
-        let message = rig_proxy::load_character(&gltf_path, &Default::default())
+        std::fs::write(&gltf_path, serde_json::to_vec(json).unwrap()).unwrap();
+        rig_proxy::load_character(&gltf_path, &Default::default())
             .err()
             .map(|e| e.to_string())
-            .unwrap_or_default();
+            .unwrap_or_default()
+    };
+    for uri in ["/dev/zero", "../body.bin", "file:///etc/passwd"] {
+        let message = with_uri(&mut json, uri);
         assert!(
             message.contains("does not name a file beside"),
             "{uri}: {message}"
@@ -183,12 +187,7 @@ fn a_buffer_outside_the_folder_is_refused_and_a_glb_without_magic_is_named() {
     std::os::unix::fs::symlink(&secret, dir.path().join("link.bin")).unwrap();
     std::os::unix::fs::symlink(outside.path(), dir.path().join("sub")).unwrap();
     for uri in ["link.bin", "sub/secret.bin"] {
-        json["buffers"][0]["uri"] = json!(uri);
-        std::fs::write(&gltf_path, serde_json::to_vec(&json).unwrap()).unwrap();
-        let message = rig_proxy::load_character(&gltf_path, &Default::default())
-            .err()
-            .map(|e| e.to_string())
-            .unwrap_or_default();
+        let message = with_uri(&mut json, uri);
         assert!(
             message.contains("symbolic link") && message.contains("body.gltf"),
             "{uri}: {message}"
