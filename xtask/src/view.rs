@@ -198,7 +198,11 @@ impl Site {
     }
 
     fn file(&self, path: &Path, content_type: &'static str) -> Reply {
-        match fs::read(path) {
+        if !path.exists() {
+            return text(404, format!("{} does not exist", path.display()));
+        }
+        // A regular file only: a FIFO given as the GLB would block every client.
+        match contract::read_regular_file(path, contract::limits::MAX_INPUT_BYTES) {
             Ok(body) => Reply {
                 status: 200,
                 content_type,
@@ -210,6 +214,18 @@ impl Site {
             Err(err) => text(500, format!("reading {}: {err}", path.display())),
         }
     }
+}
+
+/// Whether a request's `Host` header names this viewer (`127.0.0.1`, `localhost` or `[::1]` on its
+/// port): a page on another site that rebinds its DNS name to 127.0.0.1 sends its own name, and
+/// gets nothing.
+pub fn allowed_host(host: Option<&str>, port: u16) -> bool {
+    let Some(host) = host else {
+        return false;
+    };
+    ["127.0.0.1", "localhost", "[::1]"]
+        .iter()
+        .any(|name| host.eq_ignore_ascii_case(&format!("{name}:{port}")))
 }
 
 /// Runs `cargo xtask view`.
@@ -249,7 +265,22 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     for request in server.incoming_requests() {
-        let reply = site.answer(request.method().as_str(), request.url());
+        let host = request
+            .headers()
+            .iter()
+            .find(|h| h.field.equiv("Host"))
+            .map(|h| h.value.as_str().to_string());
+        let reply = if allowed_host(host.as_deref(), port) {
+            site.answer(request.method().as_str(), request.url())
+        } else {
+            text(
+                421,
+                format!(
+                    "this viewer answers requests to 127.0.0.1:{port} or localhost:{port} only, not to {}",
+                    host.as_deref().unwrap_or("a request without Host")
+                ),
+            )
+        };
         let header = tiny_http::Header::from_bytes("Content-Type", reply.content_type)
             .expect("a valid header");
         let response = tiny_http::Response::from_data(reply.body)
@@ -311,6 +342,32 @@ mod tests {
         }
         assert_eq!(site.answer("POST", "/").status, 405);
         assert_eq!(site.answer("PUT", "/clip.glb").status, 405);
+    }
+
+    #[test]
+    fn only_requests_to_the_viewers_own_host_are_answered_and_a_fifo_is_not_read() {
+        assert!(allowed_host(Some("127.0.0.1:8080"), 8080));
+        assert!(allowed_host(Some("LOCALHOST:8080"), 8080));
+        assert!(allowed_host(Some("[::1]:8080"), 8080));
+        for host in [
+            Some("127.0.0.1:8081"),
+            Some("evil.example:8080"),
+            Some("127.0.0.1"),
+            Some("127.0.0.1:8080.evil.example"),
+            None,
+        ] {
+            assert!(!allowed_host(host, 8080), "{host:?}");
+        }
+        let (dir, site) = site();
+        let fifo = dir.path().join("a.view.json");
+        assert!(Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success());
+        let reply = site.answer("GET", "/clip.view.json");
+        assert_eq!(reply.status, 500);
+        assert!(String::from_utf8_lossy(&reply.body).contains("not a regular file"));
     }
 
     #[test]
