@@ -214,9 +214,15 @@ try {
       if (Math.abs(before.png.data[i] - withProxies.png.data[i]) + Math.abs(before.png.data[i + 2] - withProxies.png.data[i + 2]) > 30) changed += 1;
     assert.ok(changed > 5000, `proxies drawn: ${changed} pixels changed`);
     await page.click('#proxies');
-    await nextFrames(page);
-    const after = await shot(page);
-    const back = before.png.data.every((v, i) => Math.abs(v - after.png.data[i]) < 8);
+    // Two animation frames are usually enough for the software renderer to draw the change; on a
+    // loaded machine a frame may come late (a first CI run failed here, its rerun passed), so the
+    // picture gets up to five chances to come back.
+    let back = false;
+    for (let attempt = 0; attempt < 5 && !back; attempt += 1) {
+      await nextFrames(page);
+      const after = await shot(page);
+      back = before.png.data.every((v, i) => Math.abs(v - after.png.data[i]) < 8);
+    }
     assert.ok(back, 'toggling the proxies off restores the picture');
 
     assert.deepEqual(errors, [], 'no console errors');
