@@ -147,7 +147,7 @@ pub fn measure(
             );
         }
     }
-    let mut sources: Vec<String> = dataset
+    let sources: Vec<String> = dataset
         .manifest
         .takes
         .iter()
@@ -161,7 +161,6 @@ pub fn measure(
         .collect::<std::collections::BTreeSet<_>>()
         .into_iter()
         .collect();
-    sources.sort();
     let index: BTreeMap<&str, usize> = sources
         .iter()
         .enumerate()

@@ -332,21 +332,6 @@ pub enum Roll {
     Canonical,
 }
 
-impl Roll {
-    /// Whether this is the v1 default (for `skip_serializing_if`).
-    pub fn is_source(&self) -> bool {
-        *self == Roll::Source
-    }
-
-    /// The name used in spec files, manifests and checkpoints.
-    pub fn name(self) -> &'static str {
-        match self {
-            Roll::Source => "source",
-            Roll::Canonical => "canonical",
-        }
-    }
-}
-
 /// The data protocol: how takes become canonical motion. Every table made before v2 was made under
 /// v1 and reproduces under it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
