@@ -42,6 +42,11 @@ pub struct Args {
     /// Attempts per file (a cut-off transfer is resumed on the next one).
     #[arg(long, default_value_t = 3)]
     pub attempts: usize,
+    /// Seconds a file's transfer may take once the server answers, and (up to 30) that the
+    /// server may take to answer: a server that stalls or trickles is cut off, and the file
+    /// resumed on the next attempt.
+    #[arg(long, default_value_t = 120, value_parser = clap::value_parser!(u64).range(1..=3600))]
+    pub timeout: u64,
 }
 
 /// One public set: where its files are and their checksums.
@@ -118,6 +123,10 @@ enum Attempt {
     Cut(String),
 }
 
+/// The most bytes one take may have (the largest listed take is a few MB): a server sending more
+/// is not sending a take of the list, and the download stops there instead of filling the disk.
+const MAX_TAKE_BYTES: u64 = 64 << 20;
+
 /// Appends the rest of `url` to `partial` (from its current length, by a range request).
 fn download_rest(agent: &ureq::Agent, url: &str, partial: &Path) -> Result<Attempt> {
     let have = std::fs::metadata(partial).map(|m| m.len()).unwrap_or(0);
@@ -147,12 +156,24 @@ fn download_rest(agent: &ureq::Agent, url: &str, partial: &Path) -> Result<Attem
         .with_context(|| format!("opening {}", partial.display()))?;
     let mut reader = response.into_body().into_reader();
     let mut buffer = vec![0u8; 1 << 16];
+    let mut total = if append { have } else { 0 };
     loop {
         match reader.read(&mut buffer) {
             Ok(0) => break,
-            Ok(n) => file
-                .write_all(&buffer[..n])
-                .with_context(|| format!("writing {}", partial.display()))?,
+            Ok(n) => {
+                total += n as u64;
+                if total > MAX_TAKE_BYTES {
+                    drop(file);
+                    let _ = std::fs::remove_file(partial);
+                    bail!(
+                        "the server sent more than {} MiB for one take (no listed take is near \
+                         that); stopped, and the partial file was removed",
+                        MAX_TAKE_BYTES >> 20
+                    );
+                }
+                file.write_all(&buffer[..n])
+                    .with_context(|| format!("writing {}", partial.display()))?
+            }
             Err(err) => {
                 file.flush()?;
                 return Ok(Attempt::Cut(format!("transfer cut off: {err}")));
@@ -169,9 +190,11 @@ fn stored_matches(path: &Path, expected: &str) -> bool {
         return false;
     };
     let mut bytes = Vec::new();
-    if flate2::read::GzDecoder::new(file)
+    if flate2::read::MultiGzDecoder::new(file)
+        .take(MAX_TAKE_BYTES + 1)
         .read_to_end(&mut bytes)
         .is_err()
+        || bytes.len() as u64 > MAX_TAKE_BYTES
     {
         return false;
     }
@@ -261,7 +284,9 @@ pub fn run(args: Args) -> Result<()> {
     let agent: ureq::Agent = ureq::Agent::config_builder()
         .http_status_as_error(false)
         .timeout_connect(Some(Duration::from_secs(20)))
-        .timeout_recv_body(Some(Duration::from_secs(120)))
+        .timeout_send_request(Some(Duration::from_secs(args.timeout.min(30))))
+        .timeout_recv_response(Some(Duration::from_secs(args.timeout.min(30))))
+        .timeout_recv_body(Some(Duration::from_secs(args.timeout)))
         .user_agent(concat!(
             "morphology-aware-inbetweening/",
             env!("CARGO_PKG_VERSION")

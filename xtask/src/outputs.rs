@@ -23,9 +23,51 @@ pub fn refuse_overwriting_inputs(outputs: &[(&str, &Path)], inputs: &[&Path]) ->
     Ok(())
 }
 
+/// Refuses to run when two outputs (flag, path) name one file (through any spelling): the
+/// second would replace the first.
+pub fn refuse_shared_outputs(outputs: &[(&str, &Path)]) -> Result<()> {
+    let comparable = |p: &Path| {
+        let dir = p
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        std::fs::canonicalize(dir)
+            .unwrap_or_else(|_| dir.to_path_buf())
+            .join(p.file_name().unwrap_or_default())
+    };
+    for (i, (flag, path)) in outputs.iter().enumerate() {
+        if let Some((other, _)) = outputs[..i]
+            .iter()
+            .find(|(_, earlier)| comparable(earlier) == comparable(path))
+        {
+            anyhow::bail!(
+                "{flag} {} is also {other}: two outputs cannot share a file",
+                path.display()
+            );
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn two_outputs_naming_one_file_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let (glb, other) = (dir.path().join("p.glb"), dir.path().join("./p.glb"));
+        let err = refuse_shared_outputs(&[("--out", &glb), ("--bvh", &other)])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("--bvh") && err.contains("is also --out"),
+            "{err}"
+        );
+        assert!(
+            refuse_shared_outputs(&[("--out", &glb), ("--bvh", &dir.path().join("p.bvh"))]).is_ok()
+        );
+    }
 
     #[test]
     fn an_output_that_is_an_input_is_refused_through_any_path() {

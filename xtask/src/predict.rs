@@ -130,6 +130,7 @@ pub fn run(args: Args) -> Result<()> {
     ];
     outputs.extend(args.bvh.as_deref().map(|p| ("--bvh", p)));
     outputs.extend(args.png.as_deref().map(|p| ("--png", p)));
+    crate::outputs::refuse_shared_outputs(&outputs)?;
     crate::outputs::refuse_overwriting_inputs(&outputs, &inputs)?;
     let checkpoint = predict::checkpoint_dir(&given);
     let model = model::Model::load(&checkpoint, &candle_core::Device::Cpu).with_context(|| {
@@ -239,14 +240,18 @@ pub fn run(args: Args) -> Result<()> {
         .map(|canvas| canvas.png_bytes())
         .transpose()
         .context("encoding the picture strip")?;
-    makehuman::write_scene_glb(&args.out, &instances, "in-betweening")?;
-    makehuman::write_atomically(&sidecar, &view_bytes)?;
-    if let (Some(path), Some(bvh)) = (&args.bvh, &bvh_out) {
-        bvh.write(path)?;
+    let glb_bytes = makehuman::glb_bytes(&instances, "in-betweening")?;
+    let bvh_text = bvh_out.as_ref().map(|bvh| bvh.to_text());
+    // One set: every file is written or none is replaced, and two runs writing the same paths at
+    // once leave one run's set.
+    let mut files: Vec<(&Path, &[u8])> = vec![(&args.out, &glb_bytes), (&sidecar, &view_bytes)];
+    if let (Some(path), Some(text)) = (&args.bvh, &bvh_text) {
+        files.push((path, text.as_bytes()));
     }
     if let (Some(path), Some(bytes)) = (&args.png, &png_bytes) {
-        makehuman::write_atomically(path, bytes)?;
+        files.push((path, bytes));
     }
+    contract::write_set_atomically(&files)?;
 
     println!(
         "{} on {}: frames {}..{} of {} (30 fps), predicted 10..30 with {}{}",

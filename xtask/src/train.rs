@@ -43,6 +43,10 @@ pub struct Args {
     /// Continue from `OUT/last`.
     #[arg(long)]
     pub resume: bool,
+    /// Start afresh in an `OUT` that already holds a trained run, replacing its checkpoints
+    /// (without it such a folder is refused, so that no run's `best/` is lost by mistake).
+    #[arg(long, conflicts_with = "resume")]
+    pub overwrite: bool,
     #[command(flatten)]
     pub arch: ArchArgs,
 }
@@ -71,7 +75,7 @@ pub struct ArchArgs {
     #[arg(long, default_value_t = TrainOptions::default().patience)]
     pub patience: usize,
     /// Adam learning rate.
-    #[arg(long, default_value_t = TrainOptions::default().learning_rate)]
+    #[arg(long, default_value_t = TrainOptions::default().learning_rate, value_parser = parse_learning_rate)]
     pub learning_rate: f64,
     /// What the encoder corrects: none, linear (straight lines between frames 9 and 30) or
     /// cubic (the root's cubic Hermite curve through the observed velocities, half of it for the
@@ -85,7 +89,7 @@ pub struct ArchArgs {
     #[arg(long, default_value = on_off(TrainOptions::default().reverse), value_parser = parse_on_off, action = clap::ArgAction::Set)]
     pub reverse: bool,
     /// Dropout probability (attention weights, residual branches, feed-forward).
-    #[arg(long, default_value_t = TrainOptions::default().dropout)]
+    #[arg(long, default_value_t = TrainOptions::default().dropout, value_parser = parse_dropout)]
     pub dropout: f32,
     /// Scale protocol: the step budget (Adam steps in all, counting resumed ones).
     #[arg(long, default_value_t = TrainOptions::default().steps)]
@@ -97,7 +101,7 @@ pub struct ArchArgs {
     #[arg(long, default_value_t = TrainOptions::default().eval_every)]
     pub eval_every: usize,
     /// Scale protocol: the learning rate at the end of the cosine decay, as a share of the peak.
-    #[arg(long, default_value_t = TrainOptions::default().final_lr_ratio)]
+    #[arg(long, default_value_t = TrainOptions::default().final_lr_ratio, value_parser = parse_ratio)]
     pub final_lr_ratio: f64,
     /// Scale protocol: stop after this step as if interrupted (the run continues with --resume;
     /// a way to split one budget over several sittings).
@@ -121,6 +125,12 @@ pub struct ArchArgs {
     /// girth that does not grow with overall size (which the lengths already carry).
     #[arg(long, value_enum, default_value_t = RadiusInputArg::Absolute)]
     pub radius_input: RadiusInputArg,
+    /// A departure from the paper: the encoder sees each window's observed frames relative to
+    /// the mean of the gap's two ends (frames 9 and 30), channel by channel, so that a constant
+    /// offset of a channel (another source rig's conventions, the heading) leaves its correction
+    /// unchanged; the base curve still uses the absolute values.
+    #[arg(long)]
+    pub relative_input: bool,
 }
 
 /// `--radius-input` of train and ablation.
@@ -139,6 +149,33 @@ impl RadiusInputArg {
             RadiusInputArg::Absolute => tokens::RadiusInput::Absolute,
             RadiusInputArg::OverLength => tokens::RadiusInput::OverLength,
         }
+    }
+}
+
+fn parse_learning_rate(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(r) if r.is_finite() && r > 0.0 && r <= 1.0 => Ok(r),
+        _ => Err(format!(
+            "'{text}' is not a learning rate (a number above 0, at most 1)"
+        )),
+    }
+}
+
+fn parse_dropout(text: &str) -> Result<f32, String> {
+    match text.parse::<f32>() {
+        Ok(p) if (0.0..1.0).contains(&p) => Ok(p),
+        _ => Err(format!(
+            "'{text}' is not a dropout probability (0 or more, below 1)"
+        )),
+    }
+}
+
+fn parse_ratio(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(r) if (0.0..=1.0).contains(&r) => Ok(r),
+        _ => Err(format!(
+            "'{text}' is not a share of the peak learning rate (0 to 1)"
+        )),
     }
 }
 
@@ -205,6 +242,7 @@ impl ArchArgs {
             precision: self.precision.precision(),
             position_loss: self.position_loss,
             radius_input: self.radius_input.input(),
+            relative_input: self.relative_input,
         }
     }
 }
@@ -279,6 +317,18 @@ pub fn run(args: Args) -> Result<()> {
     }
     if args.protocol != Protocol::Scale && args.epochs == 0 {
         bail!("--epochs must be at least 1");
+    }
+    let held = ["best", "last"]
+        .iter()
+        .map(|name| args.out.join(name).join(model::CONFIG_FILE))
+        .find(|config| config.exists());
+    if let (Some(config), false, false) = (held, args.resume, args.overwrite) {
+        bail!(
+            "{} already holds a trained run ({}): continue it with --resume, replace it with \
+             --overwrite, or choose another --out",
+            args.out.display(),
+            config.parent().unwrap_or(&args.out).display()
+        );
     }
     let dataset = load_dataset(&args.dataset)?;
     let splits = experiments::make_splits_leaving_out(

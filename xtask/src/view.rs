@@ -96,15 +96,7 @@ pub struct Site {
     sidecar: PathBuf,
 }
 
-/// One answer.
-pub struct Reply {
-    /// HTTP status.
-    pub status: u16,
-    /// Content type.
-    pub content_type: &'static str,
-    /// Body.
-    pub body: Vec<u8>,
-}
+pub use experiments::http::Reply;
 
 fn content_type(name: &str) -> &'static str {
     match name.rsplit('.').next().unwrap_or("") {
@@ -117,13 +109,7 @@ fn content_type(name: &str) -> &'static str {
     }
 }
 
-fn text(status: u16, message: String) -> Reply {
-    Reply {
-        status,
-        content_type: "text/plain; charset=utf-8",
-        body: message.into_bytes(),
-    }
-}
+use experiments::http::text;
 
 impl Site {
     /// Reads the built viewer in `dist` (plain files directly inside it; `index.html` required).
@@ -241,13 +227,12 @@ pub fn run(args: Args) -> Result<()> {
             args.file.display()
         );
     }
-    let server = tiny_http::Server::http(("127.0.0.1", args.port))
-        .map_err(|err| anyhow::anyhow!("listening on 127.0.0.1:{}: {err}", args.port))?;
-    let port = server
-        .server_addr()
-        .to_ip()
-        .map(|a| a.port())
-        .context("the server has no IP address")?;
+    let listener = std::net::TcpListener::bind(("127.0.0.1", args.port))
+        .with_context(|| format!("listening on 127.0.0.1:{}", args.port))?;
+    let port = listener
+        .local_addr()
+        .context("the server has no address")?
+        .port();
     let url = format!("http://127.0.0.1:{port}/");
     println!(
         "viewer: {url} (playing {}; Ctrl-C to stop)",
@@ -264,32 +249,20 @@ pub fn run(args: Args) -> Result<()> {
             eprintln!("note: could not start {opener}; open {url} in a browser");
         }
     }
-    for request in server.incoming_requests() {
-        let host = request
-            .headers()
-            .iter()
-            .find(|h| h.field.equiv("Host"))
-            .map(|h| h.value.as_str().to_string());
-        let reply = if allowed_host(host.as_deref(), port) {
-            site.answer(request.method().as_str(), request.url())
+    experiments::http::serve(listener, move |request| {
+        if allowed_host(request.host.as_deref(), port) {
+            site.answer(&request.method, &request.url)
         } else {
             text(
                 421,
                 format!(
                     "this viewer answers requests to 127.0.0.1:{port} or localhost:{port} only, not to {}",
-                    host.as_deref().unwrap_or("a request without Host")
+                    request.host.as_deref().unwrap_or("a request without Host")
                 ),
             )
-        };
-        let header = tiny_http::Header::from_bytes("Content-Type", reply.content_type)
-            .expect("a valid header");
-        let response = tiny_http::Response::from_data(reply.body)
-            .with_status_code(reply.status)
-            .with_header(header);
-        if let Err(err) = request.respond(response) {
-            eprintln!("note: a response was not sent ({err})");
         }
-    }
+    })
+    .context("serving the viewer")?;
     Ok(())
 }
 

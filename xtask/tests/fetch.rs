@@ -22,6 +22,10 @@ enum Behaviour {
     Corrupted,
     CutOnce,
     Missing,
+    /// Headers promising the file, then nothing.
+    Stall,
+    /// Headers promising 3 GB, then bytes without end.
+    Endless,
 }
 
 /// Serves `/<set>/<name>` from `files` until the test ends; returns its base URL and the log of
@@ -93,6 +97,25 @@ fn serve(files: BTreeMap<String, (Vec<u8>, Behaviour)>) -> (String, RequestLog) 
                     rest.len()
                 )
             };
+            if *behaviour == Behaviour::Stall {
+                let _ = stream.write_all(head.as_bytes());
+                let _ = stream.flush();
+                std::thread::spawn(move || {
+                    std::thread::sleep(std::time::Duration::from_secs(60));
+                    drop(stream);
+                });
+                continue;
+            }
+            if *behaviour == Behaviour::Endless {
+                std::thread::spawn(move || {
+                    let _ = stream.write_all(
+                        b"HTTP/1.1 200 OK\r\nContent-Length: 3000000000\r\nConnection: close\r\n\r\n",
+                    );
+                    let chunk = vec![b'x'; 1 << 16];
+                    while stream.write_all(&chunk).is_ok() {}
+                });
+                continue;
+            }
             let _ = stream.write_all(head.as_bytes());
             if *behaviour == Behaviour::CutOnce && from == 0 && cut_done.insert(name.clone()) {
                 // Promise the whole file, send a third of it, hang up.
@@ -234,4 +257,81 @@ fn fetch_with_the_committed_checksums_on_files_from_shared() {
     let names: [String; 4] = [0, 1, 2, 3].map(|k| first[k].clone());
     let bytes: [Vec<u8>; 4] = [0, 1, 2, 3].map(|k| gunzip(&dir.join(format!("{}.gz", first[k]))));
     check_four(names, bytes, None);
+}
+
+#[test]
+fn a_stalled_or_endless_server_is_cut_off_naming_the_file_and_leaving_nothing() {
+    let dir = root().join("fixtures/mocap/cmu");
+    let takes = ["002_01", "002_02"];
+    let names: Vec<String> = takes.iter().map(|t| format!("{t}.bvh")).collect();
+    let bytes: Vec<Vec<u8>> = takes
+        .iter()
+        .map(|t| gunzip(&dir.join(format!("{t}.bvh.gz"))))
+        .collect();
+    let files: BTreeMap<String, (Vec<u8>, Behaviour)> = [
+        (names[0].clone(), (bytes[0].clone(), Behaviour::Stall)),
+        (names[1].clone(), (bytes[1].clone(), Behaviour::Endless)),
+    ]
+    .into_iter()
+    .collect();
+    let (base, _) = serve(files);
+    let scratch = tempfile::tempdir().unwrap();
+    let list = scratch.path().join("list.sha256");
+    let text: String = names
+        .iter()
+        .zip(&bytes)
+        .map(|(n, b)| {
+            let hash: String = Sha256::digest(b)
+                .iter()
+                .map(|x| format!("{x:02x}"))
+                .collect();
+            format!("{hash}  {n}\n")
+        })
+        .collect();
+    std::fs::write(&list, text).unwrap();
+    let out = scratch.path().join("out");
+    let started = std::time::Instant::now();
+    let output = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .args(["fetch-mocap", "--out"])
+        .arg(&out)
+        .args([
+            "--sets",
+            "bandai1",
+            "--base-url",
+            &base,
+            "--attempts",
+            "1",
+            "--timeout",
+            "2",
+            "--list",
+        ])
+        .arg(&list)
+        .current_dir(root())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(
+        started.elapsed().as_secs() < 50,
+        "took {:?}",
+        started.elapsed()
+    );
+    let set = out.join("bandai1");
+    // The stalled file: cut off after the timeout, named, resumable.
+    assert!(
+        stderr.contains(&names[0]) && stderr.contains("incomplete after 1 attempt"),
+        "{stderr}"
+    );
+    // The endless one: stopped at the bound, named, nothing left of it.
+    assert!(
+        stderr.contains(&names[1]) && stderr.contains("more than 64 MiB"),
+        "{stderr}"
+    );
+    assert!(!set.join(format!("{}.partial", names[1])).exists());
+    let leftovers: Vec<String> = std::fs::read_dir(&set)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp") || n.ends_with(".gz"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
 }

@@ -479,6 +479,48 @@ fn predict_refuses_a_start_past_the_end_and_an_output_that_is_an_input() {
     );
     assert_eq!(std::fs::read(&copy).unwrap(), before);
     assert!(!out.exists());
+    // Two outputs naming one file (--out p.glb --bvh ./p.glb): refused, nothing written.
+    let output = xtask(&[
+        "predict",
+        "--character",
+        character.to_str().unwrap(),
+        "--clip",
+        clip.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--bvh",
+        dir.path().join(".").join("pred.glb").to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("two outputs cannot share a file"),
+        "{stderr}"
+    );
+    assert!(!out.exists());
+}
+
+#[test]
+fn train_refuses_to_start_afresh_over_a_trained_run() {
+    let run = trained_run().join("run");
+    let best = run.join("best").join("model.safetensors");
+    let before = std::fs::read(&best).unwrap();
+    let output = xtask(&[
+        "train",
+        "--dataset",
+        &s(&trained_run().join("data").join("morph")),
+        "--epochs",
+        "1",
+        "--out",
+        &s(&run),
+    ]);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("already holds a trained run") && stderr.contains("--overwrite"),
+        "{stderr}"
+    );
+    assert_eq!(std::fs::read(&best).unwrap(), before);
 }
 
 #[test]
@@ -527,4 +569,19 @@ fn predict_prints_the_models_own_base_and_its_gain_over_it() {
         (value(printed_gain) - value(&gain)).abs() < 0.5,
         "{printed_gain} against {gain}"
     );
+}
+
+#[test]
+fn training_options_out_of_range_are_refused_naming_the_flag() {
+    for (flag, value) in [
+        ("--final-lr-ratio", "NaN"),
+        ("--learning-rate", "-1"),
+        ("--dropout", "1.5"),
+    ] {
+        let given = format!("{flag}={value}");
+        let output = xtask(&["train", "--dataset", "nowhere", "--out", "nowhere", &given]);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(!output.status.success(), "{flag} {value}: {stderr}");
+        assert!(stderr.contains(flag) && stderr.contains(value), "{stderr}");
+    }
 }

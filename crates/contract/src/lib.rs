@@ -136,15 +136,105 @@ pub struct WriteError {
 /// rename, so a reader sees the old file or the new one, never a part; on failure the temporary
 /// file is removed and the old file is untouched.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
+    let temp = write_temporary(path, bytes)?;
+    replace_with(path, &temp)
+}
+
+/// Writes several files as one set: every file to a temporary beside its target first, then,
+/// under an advisory lock beside the first target, every rename. A failure before the renames
+/// (a target that is a folder or a device, a full disk) leaves every old file as it was and no
+/// temporary behind; two processes writing the same set at once each replace the whole set, so
+/// the files never come from two runs. Two entries naming one file (through any path) are refused.
+pub fn write_set_atomically(files: &[(&Path, &[u8])]) -> Result<(), WriteError> {
+    let mut seen: Vec<(PathBuf, &Path)> = Vec::new();
+    for (path, _) in files {
+        let key = comparable(path);
+        if let Some((_, first)) = seen.iter().find(|(k, _)| *k == key) {
+            return Err(WriteError {
+                path: path.to_path_buf(),
+                source: std::io::Error::other(format!(
+                    "it is also {} of the same outputs: two outputs cannot share a file",
+                    first.display()
+                )),
+            });
+        }
+        seen.push((key, path));
+    }
+    let mut temps: Vec<PathBuf> = Vec::with_capacity(files.len());
+    for (path, bytes) in files {
+        match write_temporary(path, bytes) {
+            Ok(temp) => temps.push(temp),
+            Err(err) => {
+                for temp in &temps {
+                    let _ = std::fs::remove_file(temp);
+                }
+                return Err(err);
+            }
+        }
+    }
+    let _lock = match files.first() {
+        Some((first, _)) => lock_beside(first).inspect_err(|_| {
+            for temp in &temps {
+                let _ = std::fs::remove_file(temp);
+            }
+        })?,
+        None => return Ok(()),
+    };
+    for (index, ((path, _), temp)) in files.iter().zip(&temps).enumerate() {
+        if let Err(err) = replace_with(path, temp) {
+            for temp in &temps[index + 1..] {
+                let _ = std::fs::remove_file(temp);
+            }
+            return Err(err);
+        }
+    }
+    Ok(())
+}
+
+/// A path's folder made absolute (links resolved) with its file name: two spellings of one output
+/// compare equal.
+fn comparable(path: &Path) -> PathBuf {
+    let dir = folder_of(path);
+    let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
+    dir.join(path.file_name().unwrap_or_default())
+}
+
+fn folder_of(path: &Path) -> &Path {
+    path.parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+}
+
+/// An exclusive advisory lock on `.NAME.lock` beside `path`, held until the file is dropped.
+fn lock_beside(path: &Path) -> Result<std::fs::File, WriteError> {
+    let lock_err = |source| WriteError {
+        path: path.to_path_buf(),
+        source,
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let lock_path = folder_of(path).join(format!(".{name}.lock"));
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .map_err(lock_err)?;
+    file.lock().map_err(lock_err)?;
+    Ok(file)
+}
+
+/// Checks that `path` may be replaced and writes `bytes` to a fresh temporary file beside it
+/// (the folder created if needed); returns the temporary's path. On failure nothing is left.
+fn write_temporary(path: &Path, bytes: &[u8]) -> Result<PathBuf, WriteError> {
     static TEMP_COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let write_err = |source| WriteError {
         path: path.to_path_buf(),
         source,
     };
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
+    let dir = folder_of(path);
     std::fs::create_dir_all(dir).map_err(write_err)?;
     let file_name = path
         .file_name()
@@ -169,9 +259,17 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), WriteError> {
         let _ = std::fs::remove_file(&temp);
         return Err(write_err(err));
     }
-    std::fs::rename(&temp, path).map_err(|err| {
-        let _ = std::fs::remove_file(&temp);
-        write_err(err)
+    Ok(temp)
+}
+
+/// Renames the temporary `temp` over `path` (removing the temporary if that fails).
+fn replace_with(path: &Path, temp: &Path) -> Result<(), WriteError> {
+    std::fs::rename(temp, path).map_err(|err| {
+        let _ = std::fs::remove_file(temp);
+        WriteError {
+            path: path.to_path_buf(),
+            source: err,
+        }
     })
 }
 
@@ -410,5 +508,60 @@ mod tests {
         write_atomically(&link, b"new").unwrap();
         assert_eq!(std::fs::read(&target).unwrap(), b"keep");
         assert_eq!(std::fs::read(&link).unwrap(), b"new");
+    }
+
+    #[test]
+    fn a_set_of_outputs_is_written_whole_or_not_at_all() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("p.glb"), dir.path().join("p.json"));
+        write_set_atomically(&[(&a, b"glb one"), (&b, b"json one")]).unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), b"glb one");
+        // One output is a folder: nothing is replaced and no temporary is left.
+        let folder = dir.path().join("folder");
+        std::fs::create_dir(&folder).unwrap();
+        let err = write_set_atomically(&[(&a, b"glb two"), (&b, b"json two"), (&folder, b"x")])
+            .unwrap_err();
+        assert!(err.to_string().contains("folder"), "{err}");
+        assert_eq!(std::fs::read(&a).unwrap(), b"glb one");
+        assert_eq!(std::fs::read(&b).unwrap(), b"json one");
+        // Two outputs naming one file, through another spelling: refused before anything is written.
+        let same = dir.path().join(".").join("p.glb");
+        let err = write_set_atomically(&[(&a, b"glb three"), (&same, b"bvh three")]).unwrap_err();
+        assert!(
+            err.to_string().contains("two outputs cannot share a file"),
+            "{err}"
+        );
+        assert_eq!(std::fs::read(&a).unwrap(), b"glb one");
+        let mut names: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| !n.ends_with(".lock"))
+            .collect();
+        names.sort();
+        assert_eq!(names, ["folder", "p.glb", "p.json"]);
+    }
+
+    #[test]
+    fn sets_written_at_once_by_several_writers_never_mix() {
+        let dir = tempfile::tempdir().unwrap();
+        let paths: Vec<PathBuf> = (0..3).map(|i| dir.path().join(format!("out{i}"))).collect();
+        let writers: Vec<_> = (0..8u8)
+            .map(|writer| {
+                let paths = paths.clone();
+                std::thread::spawn(move || {
+                    for round in 0..20u8 {
+                        let bytes = [writer, round];
+                        let files: Vec<(&Path, &[u8])> =
+                            paths.iter().map(|p| (p.as_path(), &bytes[..])).collect();
+                        write_set_atomically(&files).unwrap();
+                    }
+                })
+            })
+            .collect();
+        for writer in writers {
+            writer.join().unwrap();
+        }
+        let contents: Vec<Vec<u8>> = paths.iter().map(|p| std::fs::read(p).unwrap()).collect();
+        assert!(contents.iter().all(|c| *c == contents[0]), "{contents:?}");
     }
 }

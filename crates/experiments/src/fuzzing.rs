@@ -14,7 +14,7 @@ use std::sync::OnceLock;
 use candle_core::{Device, Tensor};
 
 /// The fuzz targets, by name (a folder of `fuzz/corpus/` each).
-pub const TARGETS: [&str; 8] = [
+pub const TARGETS: [&str; 9] = [
     "bvh_text",
     "bvh_gzip",
     "glb_character",
@@ -23,6 +23,7 @@ pub const TARGETS: [&str; 8] = [
     "character_spec_toml",
     "dataset_spec_toml",
     "checkpoint_config",
+    "http_head",
 ];
 
 /// Runs one target on `data`: `None` when `target` is not one of [`TARGETS`], else whether the
@@ -37,6 +38,7 @@ pub fn run(target: &str, data: &[u8]) -> Option<bool> {
         "character_spec_toml" => character_spec_toml(data),
         "dataset_spec_toml" => dataset_spec_toml(data),
         "checkpoint_config" => checkpoint_config(data),
+        "http_head" => http_head(data),
         _ => return None,
     })
 }
@@ -220,13 +222,29 @@ fn checkpoint_config(data: &[u8]) -> bool {
     ) else {
         return true;
     };
-    let _ = predict_one_window(&model);
+    if let Ok(predicted) = predict_one_window(&model) {
+        assert!(
+            predicted
+                .iter()
+                .all(|p| p.euler.iter().chain(&p.root).all(|v| v.is_finite())),
+            "a prediction that is not finite came back as a result"
+        );
+    }
     true
+}
+
+/// The bytes a client sends the viewer: read as the server reads a connection (bounded), then
+/// parsed.
+fn http_head(data: &[u8]) -> bool {
+    let mut stream = std::io::Cursor::new(data);
+    crate::http::read_head(&mut stream)
+        .and_then(|head| crate::http::parse_head(&head))
+        .is_ok()
 }
 
 /// Predicts one plain window (every angle 0.1 rad, root at the origin, bones 0.2 m long and
 /// 0.05 m wide) for each of `model`'s joints: what a model that loads must survive.
-pub fn predict_one_window(model: &model::Model) -> Result<(), model::Error> {
+pub fn predict_one_window(model: &model::Model) -> Result<Vec<model::Prediction>, model::Error> {
     let n = model.config.joint_names.len();
     let euler = vec![0.1f32; contract::WINDOW * n * 3];
     let root = vec![0.0f32; contract::WINDOW * 3];
@@ -238,5 +256,5 @@ pub fn predict_one_window(model: &model::Model) -> Result<(), model::Error> {
         bone_lengths_m: &lengths,
         radii_m: &radii,
     };
-    model.predict(&[sample]).map(|_| ())
+    model.predict(&[sample])
 }

@@ -14,6 +14,7 @@ mod data;
 pub mod departures;
 pub mod fuzzing;
 pub mod gap;
+pub mod http;
 mod meter;
 mod options;
 pub mod predict;

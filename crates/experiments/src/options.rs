@@ -88,6 +88,9 @@ pub struct TrainOptions {
     /// What the radius inputs measure: the paper's radius, or the radius over the bone's length
     /// (a departure; it reaches the checkpoint's normalisation, so predict uses it too).
     pub radius_input: tokens::RadiusInput,
+    /// The encoder sees the observed frames relative to the mean of the gap's two ends
+    /// ([`model::Config::relative_input`]; a departure).
+    pub relative_input: bool,
 }
 
 impl Default for TrainOptions {
@@ -122,6 +125,7 @@ impl Default for TrainOptions {
             precision: model::Precision::Fp32,
             position_loss: 0.0,
             radius_input: tokens::RadiusInput::Absolute,
+            relative_input: false,
         }
     }
 }

@@ -72,6 +72,7 @@ pub(crate) fn recipe_of(spec: &RunSpec) -> Recipe {
     put("precision", o.precision.name().into());
     put("position-loss", o.position_loss.to_string());
     put("radius-input", o.radius_input.name().into());
+    put("relative-input", on_off(o.relative_input));
     if spec.protocol == Protocol::Scale {
         put("steps", o.steps.to_string());
         put("warmup", o.warmup.to_string());
@@ -105,6 +106,7 @@ fn recorded_by_checkpoint(dir: &Path) -> Result<Recipe> {
         recipe.insert("heads".into(), m.n_heads.to_string());
         recipe.insert("d-ff".into(), m.d_ff.to_string());
         recipe.insert("dropout".into(), m.dropout.to_string());
+        recipe.insert("relative-input".into(), on_off(m.relative_input));
         for choice in [BaseChoice::None, BaseChoice::Linear, BaseChoice::Cubic] {
             if choice.base() == m.base {
                 recipe.insert("base".into(), base_name(choice).into());

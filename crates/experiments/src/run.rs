@@ -182,6 +182,7 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
                 d_ff: spec.options.d_ff,
                 dropout: spec.options.dropout,
                 base: spec.options.base.base(),
+                relative_input: spec.options.relative_input,
                 ..Config::paper(spec.tokens, dataset.n_joints())
             },
             normalisation,

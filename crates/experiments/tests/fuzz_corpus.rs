@@ -142,6 +142,11 @@ fn seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
             "seed-one-radius.json",
             read("models/one-radius/config.json"),
         ),
+        (
+            "http_head",
+            "seed-get.txt",
+            b"GET /clip.glb?v=1 HTTP/1.1\r\nHost: 127.0.0.1:8080\r\nUser-Agent: Mozilla/5.0\r\nAccept: */*\r\n\r\n".to_vec(),
+        ),
     ]
 }
 

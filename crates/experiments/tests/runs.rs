@@ -34,6 +34,7 @@ fn tiny_arch() -> TrainOptions {
         precision: model::Precision::Fp32,
         position_loss: 0.0,
         radius_input: tokens::RadiusInput::Absolute,
+        relative_input: false,
     }
 }
 

@@ -177,6 +177,9 @@ pub struct Model {
     device: Device,
 }
 
+/// The largest weight magnitude a checkpoint may hold (trained weights stay below 100).
+const MAX_WEIGHT: f32 = 1e6;
+
 impl Model {
     /// Loads a checkpoint folder (`model.safetensors` + `config.json`) onto `device`.
     pub fn load(dir: &Path, device: &Device) -> Result<Model, Error> {
@@ -194,19 +197,60 @@ impl Model {
         device: &Device,
         weights: &Path,
     ) -> Result<Model, Error> {
-        // A damaged weight file predicts NaN everywhere: refuse it where it is read.
+        let refuse = |problem: String| Error::Checkpoint {
+            path: weights.to_path_buf(),
+            problem,
+        };
+        // Every weight the config's model has, and no other: a weight the model would not read
+        // (a third layer under `n_layers: 2`) means the file and config.json disagree.
+        let expected = {
+            let varmap = candle_nn::VarMap::new();
+            let vb = VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &Device::Cpu);
+            Encoder::new(&config.model, vb)
+                .map_err(|err| refuse(format!("config.json describes no model: {err}")))?;
+            let data = varmap
+                .data()
+                .lock()
+                .expect("a fresh VarMap is not poisoned");
+            data.iter()
+                .map(|(name, var)| (name.clone(), var.dims().to_vec()))
+                .collect::<BTreeMap<String, Vec<usize>>>()
+        };
+        if let Some(name) = tensors.keys().find(|name| !expected.contains_key(*name)) {
+            return Err(refuse(format!(
+                "weight '{name}' is not part of the model config.json describes ({} layers, {}):                  the file and the config disagree",
+                config.model.n_layers,
+                config.model.tokens.name()
+            )));
+        }
+        for (name, tensor) in &tensors {
+            if tensor.dtype() != candle_core::DType::F32 {
+                return Err(refuse(format!(
+                    "weight '{name}' is stored as {:?}; the model's weights are F32",
+                    tensor.dtype()
+                )));
+            }
+            if let Some(dims) = expected.get(name).filter(|dims| *dims != tensor.dims()) {
+                return Err(refuse(format!(
+                    "weight '{name}' has shape {:?}; config.json's model needs {dims:?}",
+                    tensor.dims()
+                )));
+            }
+        }
+        // A damaged weight file predicts NaN everywhere: refuse it where it is read. Trained
+        // weights stay far below 1e6; beyond it the products overflow.
         for (name, tensor) in &tensors {
             let finite = tensor
                 .flatten_all()
                 .and_then(|t| t.to_dtype(candle_core::DType::F32))
                 .and_then(|t| t.to_vec1::<f32>())
-                .map(|v| v.iter().all(|x| x.is_finite()))
+                .map(|v| v.iter().all(|x| x.is_finite() && x.abs() <= MAX_WEIGHT))
                 .unwrap_or(false);
             if !finite {
-                return Err(Error::Checkpoint {
-                    path: weights.to_path_buf(),
-                    problem: format!("weight '{name}' holds values that are not finite numbers"),
-                });
+                return Err(refuse(format!(
+                    "weight '{name}' holds values that are not finite numbers or beyond \
+                     {MAX_WEIGHT:e} in magnitude"
+                )));
             }
         }
         let vb = VarBuilder::from_tensors(
@@ -291,6 +335,9 @@ pub(crate) fn predict(
                 euler[e.clone()].copy_from_slice(&sample.euler[e]);
                 root[frame * 3..frame * 3 + 3]
                     .copy_from_slice(&sample.root[frame * 3..frame * 3 + 3]);
+            }
+            if !euler.iter().chain(&root).all(|v| v.is_finite()) {
+                return Err(Error::NotFinite { window: out.len() });
             }
             out.push(Prediction { euler, root });
         }

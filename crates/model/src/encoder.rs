@@ -41,6 +41,12 @@ pub struct Config {
     /// observed frames around the gap, or nothing).
     #[serde(default = "Base::linear")]
     pub base: Base,
+    /// The encoder sees each window's observed frames relative to the mean of the gap's two
+    /// ends (frames 9 and 30), channel by channel (a departure, `--relative-input`): a constant
+    /// offset of a channel over the window (a source rig's rest conventions, the heading) leaves
+    /// the encoder's correction unchanged. The base curve still uses the absolute values.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub relative_input: bool,
 }
 
 /// The interpolation of the observed frames that the encoder corrects: its output on a masked
@@ -197,6 +203,7 @@ impl Config {
             dropout: default_dropout(),
             layer_norm_eps: default_eps(),
             base: Base::cubic_default(),
+            relative_input: false,
         }
     }
 
@@ -689,6 +696,10 @@ impl Encoder {
         let Some(adds) = &self.frozen_adds else {
             return Ok(None);
         };
+        if self.cfg.relative_input {
+            // The frozen schedule takes the tokens as given; the general path makes them relative.
+            return Ok(None);
+        }
         if !batch.frames.device().is_cpu() || batch.frames.dtype() != candle_core::DType::F32 {
             return Ok(None);
         }
@@ -866,9 +877,16 @@ impl Encoder {
         let (b, _, frame_width) = batch.frames.dims3()?;
         let d = self.cfg.d_model;
         let frame_add = self.frame_add()?;
+        let relative;
+        let input = if self.cfg.relative_input {
+            relative = relative_frames(&batch.frames, self.cfg.n_outputs())?;
+            &relative
+        } else {
+            &batch.frames
+        };
         let frames = self
             .frame_in
-            .forward(&batch.frames.reshape((b * WINDOW, frame_width))?)?
+            .forward(&input.reshape((b * WINDOW, frame_width))?)?
             .reshape((b, WINDOW, d))?
             .broadcast_add(&frame_add)?;
         let tokens = match (&batch.morph, &self.morph_in, &self.morph_position_embedding) {
@@ -967,6 +985,27 @@ impl Encoder {
             .iter()
             .try_fold(terms[0].clone(), |sum, term| sum + term)
     }
+}
+
+/// Frame tokens `[B, 40, W]` whose first `n_values` channels are, on the observed frames, relative
+/// to the mean of frames 9 and 30 of the same window and channel (masked frames stay 0; the
+/// channels after `n_values`, Time-Bone's morphology, stay as they are).
+pub fn relative_frames(frames: &Tensor, n_values: usize) -> Result<Tensor> {
+    let (_, window, width) = frames.dims3()?;
+    let values = frames.narrow(2, 0, n_values)?;
+    let ends = ((values.narrow(1, tokens::LAST_OBSERVED, 1)?
+        + values.narrow(1, tokens::END_MASKED, 1)?)?
+        * 0.5)?;
+    let observed: Vec<f32> = (0..window)
+        .map(|f| if tokens::is_masked(f) { 0.0 } else { 1.0 })
+        .collect();
+    let observed =
+        Tensor::from_vec(observed, (1, window, 1), frames.device())?.to_dtype(frames.dtype())?;
+    let values = values.broadcast_sub(&ends.broadcast_mul(&observed)?)?;
+    if width == n_values {
+        return Ok(values);
+    }
+    Tensor::cat(&[values, frames.narrow(2, n_values, width - n_values)?], 2)
 }
 
 /// The loss weights `[40, D]`: per channel `1 / (1 + depth)` times the channel's standard

@@ -80,6 +80,12 @@ pub enum Error {
     /// Writing failed.
     #[error(transparent)]
     Write(#[from] contract::WriteError),
+    /// The model computed a value that is not a finite number (nothing is written from it).
+    #[error("the model's prediction of window {window} is not finite (the checkpoint's weights or the window's values are out of range)")]
+    NotFinite {
+        /// The window's index among those predicted.
+        window: usize,
+    },
 }
 
 #[cfg(test)]

@@ -1,7 +1,8 @@
-use candle_core::Device;
+use candle_core::{Device, Tensor};
 use tokens::{Normalisation, Sample, TokenConfig, TokenDesign, WINDOW};
 
 use super::*;
+use crate::checkpoint::write_tensors;
 
 const J: usize = 4;
 
@@ -659,4 +660,120 @@ fn the_position_term_is_the_mean_joint_distance_and_shards_agree() {
         (whole - sharded).abs() < 1e-6 * whole,
         "{whole} vs {sharded}"
     );
+}
+
+#[test]
+fn with_relative_input_a_constant_offset_moves_the_prediction_by_itself() {
+    let data = owned(4);
+    let stats = samples(&data);
+    // Joint 2's second channel turned by 0.7 rad in every frame of every window.
+    let channel = 2 * 3 + 1;
+    let mut turned = owned(4);
+    for o in &mut turned {
+        for f in 0..WINDOW {
+            o.euler[f * J * 3 + channel] += 0.7;
+        }
+    }
+    let a = samples(&data);
+    let b = samples(&turned);
+    for tokens in TokenConfig::all() {
+        for relative in [true, false] {
+            let mut config = checkpoint_config(tokens, &stats);
+            config.model.relative_input = relative;
+            let model = model_of(config, false);
+            let (pa, pb) = (model.predict(&a).unwrap(), model.predict(&b).unwrap());
+            let mut worst = 0.0f32;
+            for (x, y) in pa.iter().zip(&pb) {
+                for f in tokens::FIRST_MASKED..tokens::END_MASKED {
+                    for c in 0..J * 3 {
+                        let offset = if c == channel { 0.7 } else { 0.0 };
+                        let i = f * J * 3 + c;
+                        worst = worst.max((y.euler[i] - x.euler[i] - offset).abs());
+                    }
+                }
+            }
+            if relative {
+                assert!(worst < 1e-4, "{tokens:?}: off by {worst}");
+            } else {
+                assert!(
+                    worst > 1e-3,
+                    "{tokens:?}: without it the correction moves too"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_checkpoint_whose_weights_do_not_fit_its_config_is_refused_by_name() {
+    let data = owned(2);
+    let samples = samples(&data);
+    let tokens = TokenConfig {
+        design: TokenDesign::One,
+        radius: true,
+    };
+    let mut config = checkpoint_config(tokens, &samples);
+    config.model.n_layers = 2;
+    let train = TrainConfig {
+        batch_size: 4,
+        ..TrainConfig::default()
+    };
+    let trainer = Trainer::new(config, train, &Device::Cpu).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    trainer.save(dir.path()).unwrap();
+    assert!(Model::load(dir.path(), &Device::Cpu).is_ok());
+    let weights_path = dir.path().join(WEIGHTS_FILE);
+    let original = read_tensors(&weights_path, &Device::Cpu).unwrap();
+    let refused = |expected: &str| {
+        let err = Model::load(dir.path(), &Device::Cpu)
+            .err()
+            .expect("a damaged checkpoint loaded")
+            .to_string();
+        assert!(
+            err.contains("model.safetensors") && err.contains(expected),
+            "'{expected}' not in: {err}"
+        );
+    };
+
+    // config.json says one layer; the file holds two.
+    let config_path = dir.path().join(CONFIG_FILE);
+    let text = std::fs::read_to_string(&config_path).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    json["model"]["n_layers"] = 1.into();
+    std::fs::write(&config_path, serde_json::to_string(&json).unwrap()).unwrap();
+    refused("weight 'layers.1.");
+    std::fs::write(&config_path, &text).unwrap();
+
+    // The head's weights stored as integers, or one of them at 3e38.
+    let mut tensors = original.clone();
+    let head = tensors["head.weight"].clone();
+    tensors.insert(
+        "head.weight".into(),
+        head.to_dtype(candle_core::DType::U32).unwrap(),
+    );
+    candle_core::safetensors::save(
+        &tensors
+            .into_iter()
+            .collect::<std::collections::HashMap<_, _>>(),
+        &weights_path,
+    )
+    .unwrap();
+    refused("stored as U32");
+    let mut values = head.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    values[0] = 3e38;
+    let mut tensors = original.clone();
+    tensors.insert(
+        "head.weight".into(),
+        Tensor::from_vec(values, head.dims(), &Device::Cpu).unwrap(),
+    );
+    write_tensors(&weights_path, &tensors).unwrap();
+    refused("beyond 1e6 in magnitude");
+    // A weight of another shape.
+    let mut tensors = original;
+    tensors.insert(
+        "head.bias".into(),
+        Tensor::zeros(7, candle_core::DType::F32, &Device::Cpu).unwrap(),
+    );
+    write_tensors(&weights_path, &tensors).unwrap();
+    refused("weight 'head.bias' has shape [7]");
 }

@@ -189,7 +189,8 @@ impl Bvh {
         let text = if path.extension().is_some_and(|e| e == "gz") {
             let limit = contract::limits::MAX_DECOMPRESSED_BYTES;
             let mut inflated = Vec::new();
-            flate2::read::GzDecoder::new(bytes)
+            // Every member of a multi-member gzip file (as `gzip -d` reads it).
+            flate2::read::MultiGzDecoder::new(bytes)
                 .take(limit + 1)
                 .read_to_end(&mut inflated)
                 .map_err(|err| Error::Bvh {
@@ -221,6 +222,13 @@ impl Bvh {
 
     /// Parses BVH text; `path` names the source in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Self, Error> {
+        // A byte-order mark and CR-only or CR LF line ends read like plain LF text.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+        let text = if text.contains('\r') {
+            std::borrow::Cow::Owned(text.replace("\r\n", "\n").replace('\r', "\n"))
+        } else {
+            std::borrow::Cow::Borrowed(text)
+        };
         let mut lines = Lines {
             path,
             lines: text
@@ -249,6 +257,11 @@ impl Bvh {
                             line,
                             "ROOT must be the outermost joint and JOINT must be inside one",
                         ));
+                    }
+                    if stack.last() == Some(&None) {
+                        return Err(
+                            lines.err(line, "a JOINT inside an End Site (which has no children)")
+                        );
                     }
                     let parent = stack.last().copied().flatten();
                     let (brace_line, brace) = lines.next("'{'")?;

@@ -7,7 +7,13 @@ use glam::{Mat4, Quat, Vec3};
 use crate::{Clip, Error};
 
 /// One animated property: node, path (`rotation`, `translation`, `scale`), times, values.
-type Track = (usize, String, Vec<f32>, Vec<[f32; 4]>);
+type Track = (
+    usize,
+    String,
+    gltf::animation::Interpolation,
+    Vec<f32>,
+    Vec<[f32; 4]>,
+);
 
 fn err(path: &Path, problem: impl Into<String>) -> Error {
     Error::Motion {
@@ -85,7 +91,9 @@ pub fn read_gltf_animation_bytes(
         .collect();
     let mut times: Vec<f32> = Vec::new();
     let mut tracks: Vec<Track> = Vec::new();
+    let mut total_keys = 0usize;
     for channel in anim.channels() {
+        let interpolation = channel.sampler().interpolation();
         let reader = channel.reader(buffer_data);
         let input: Vec<f32> = reader
             .read_inputs()
@@ -107,15 +115,36 @@ pub fn read_gltf_animation_bytes(
             }
             _ => continue,
         };
-        // Keys: finite, increasing times, one value each, finite values, no zero rotation.
+        // Keys: finite, increasing times, one value each (three for a cubic spline: in-tangent,
+        // value, out-tangent), finite values, no zero rotation; at most as many as a take may
+        // have frames.
         let channel_name = format!("animation {chosen}, the {kind} channel of node {node}");
-        if input.is_empty() || values.len() < input.len() {
+        let per_key = match interpolation {
+            gltf::animation::Interpolation::CubicSpline => 3,
+            _ => 1,
+        };
+        if input.is_empty() || values.len() != per_key * input.len() {
             return Err(err(
                 path,
                 format!(
-                    "{channel_name} has {} key times and {} values",
+                    "{channel_name} has {} key times and {} values ({per_key} per key under {:?} \
+                     interpolation)",
                     input.len(),
-                    values.len()
+                    values.len(),
+                    interpolation
+                ),
+            ));
+        }
+        total_keys += input.len();
+        if input.len() > contract::limits::MAX_FRAMES
+            || total_keys > 4 * contract::limits::MAX_FRAMES
+        {
+            return Err(err(
+                path,
+                format!(
+                    "animation {chosen} has more than {} keys in one channel or {} in all",
+                    contract::limits::MAX_FRAMES,
+                    4 * contract::limits::MAX_FRAMES
                 ),
             ));
         }
@@ -132,21 +161,30 @@ pub fn read_gltf_animation_bytes(
                 ),
             ));
         }
-        if values.iter().flatten().any(|v| !v.is_finite())
+        if values
+            .iter()
+            .flatten()
+            .any(|v| !v.is_finite() || v.abs() as f64 > contract::limits::MAX_ABS_VALUE)
             || (kind == "rotation"
                 && values
                     .iter()
+                    .skip(per_key / 2)
+                    .step_by(per_key)
                     .any(|q| Quat::from_array(*q).length_squared() < 1e-12))
         {
             return Err(err(
                 path,
-                format!("{channel_name} has a value that is not finite (or a zero rotation)"),
+                format!(
+                    "{channel_name} has a value that is not finite or beyond {:e} (or a zero \
+                     rotation)",
+                    contract::limits::MAX_ABS_VALUE
+                ),
             ));
         }
         if times.is_empty() {
             times = input.clone();
         }
-        tracks.push((node, kind.to_string(), input, values));
+        tracks.push((node, kind.to_string(), interpolation, input, values));
     }
     if times.is_empty() {
         return Err(err(
@@ -154,17 +192,47 @@ pub fn read_gltf_animation_bytes(
             format!("animation {chosen} has no usable channels"),
         ));
     }
-    let sample = |input: &[f32], values: &[[f32; 4]], t: f32, rotation: bool| -> [f32; 4] {
+    // The glTF sampler's own interpolation: STEP holds a key, LINEAR blends (slerp for
+    // rotations), CUBICSPLINE is the Hermite curve of its values and tangents.
+    let sample = |interpolation: gltf::animation::Interpolation,
+                  input: &[f32],
+                  values: &[[f32; 4]],
+                  t: f32,
+                  rotation: bool|
+     -> [f32; 4] {
+        let n = input.len();
         let k = input
             .partition_point(|&x| x <= t)
             .saturating_sub(1)
-            .min(values.len() - 1);
-        let k1 = (k + 1).min(values.len() - 1);
-        let span = input.get(k1).copied().unwrap_or(0.0) - input[k];
+            .min(n - 1);
+        let k1 = (k + 1).min(n - 1);
+        let span = input[k1] - input[k];
         let u = if span > 0.0 {
             ((t - input[k]) / span).clamp(0.0, 1.0)
         } else {
             0.0
+        };
+        use gltf::animation::Interpolation;
+        if interpolation == Interpolation::CubicSpline {
+            let v = |i: usize| glam::Vec4::from_array(values[i]);
+            let (p0, m0, m1, p1) = (
+                v(3 * k + 1),
+                v(3 * k + 2) * span,
+                v(3 * k1) * span,
+                v(3 * k1 + 1),
+            );
+            let [h00, h10, h01, h11] = contract::hermite_basis(u);
+            let p = p0 * h00 + m0 * h10 + p1 * h01 + m1 * h11;
+            return if rotation {
+                Quat::from_vec4(p).normalize().to_array()
+            } else {
+                p.to_array()
+            };
+        }
+        let u = if interpolation == Interpolation::Step {
+            0.0
+        } else {
+            u
         };
         if rotation {
             Quat::from_array(values[k])
@@ -211,17 +279,76 @@ pub fn read_gltf_animation_bytes(
         .map(|&s| Quat::from_mat4(&inverse_binds[s].inverse()).normalize())
         .collect();
 
-    let fps = if times.len() > 1 {
-        (times.len() - 1) as f32 / (times[times.len() - 1] - times[0]).max(1e-6)
+    // Frames at the first channel's mean key rate, evenly spaced over the span of every channel's
+    // keys (keys need not be evenly spaced, nor shared by the channels).
+    let first = tracks.iter().map(|t| t.3[0]).fold(f32::INFINITY, f32::min);
+    let last = tracks
+        .iter()
+        .map(|t| t.3[t.3.len() - 1])
+        .fold(f32::NEG_INFINITY, f32::max);
+    let duration = (last - first) as f64;
+    if times.len() < 2 || duration <= 0.0 {
+        return Err(err(
+            path,
+            format!(
+                "animation {chosen}'s keys span no time (one key time, or all equal): there is no \
+                 motion to play"
+            ),
+        ));
+    }
+    let key_span = (times[times.len() - 1] - times[0]) as f64;
+    let fps = if key_span > 0.0 {
+        (times.len() - 1) as f64 / key_span
     } else {
         30.0
     };
-    let mut rotations = Vec::with_capacity(times.len());
-    let mut root_positions = Vec::with_capacity(times.len());
-    for &t in &times {
+    if !contract::limits::FPS_RANGE.contains(&fps) {
+        return Err(err(
+            path,
+            format!(
+                "animation {chosen}'s keys come at {fps:.3} per second; a take runs at {} to {} \
+                 frames per second",
+                contract::limits::FPS_RANGE.start(),
+                contract::limits::FPS_RANGE.end()
+            ),
+        ));
+    }
+    // Evenly spaced keys over the whole span (what this project and most exporters write) are
+    // the frames themselves; otherwise frames are sampled evenly at their mean rate.
+    let step = key_span / (times.len() - 1) as f64;
+    let regular = times[0] == first
+        && times[times.len() - 1] == last
+        && times
+            .windows(2)
+            .all(|w| ((w[1] - w[0]) as f64 - step).abs() <= 0.01 * step);
+    let n_frames = if regular {
+        times.len()
+    } else {
+        (duration * fps).round() as usize + 1
+    };
+    if n_frames > contract::limits::MAX_FRAMES {
+        return Err(err(
+            path,
+            format!(
+                "animation {chosen} would be {n_frames} frames at {fps:.1} fps, more than {}",
+                contract::limits::MAX_FRAMES
+            ),
+        ));
+    }
+    let fps = fps as f32;
+    let mut rotations = Vec::with_capacity(n_frames);
+    let mut root_positions = Vec::with_capacity(n_frames);
+    let frame_times: Vec<f32> = if regular {
+        times.clone()
+    } else {
+        (0..n_frames)
+            .map(|frame| first + frame as f32 / fps)
+            .collect()
+    };
+    for &t in &frame_times {
         let mut trs = base.clone();
-        for (node, kind, input, values) in &tracks {
-            let v = sample(input, values, t, kind == "rotation");
+        for (node, kind, interpolation, input, values) in &tracks {
+            let v = sample(*interpolation, input, values, t, kind == "rotation");
             match kind.as_str() {
                 "rotation" => trs[*node].1 = Quat::from_array(v).normalize(),
                 "translation" => trs[*node].0 = Vec3::new(v[0], v[1], v[2]),

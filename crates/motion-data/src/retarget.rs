@@ -118,6 +118,24 @@ impl JointMap {
                 ),
             ));
         }
+        // A key that is not a canonical joint (a typo) would be ignored: name it.
+        if let Some(unknown) = map
+            .joints
+            .keys()
+            .find(|key| !makehuman::CANONICAL_JOINTS.iter().any(|(n, _)| n == key))
+        {
+            return Err(map.error(
+                unknown,
+                format!(
+                    "'{unknown}' is not a canonical joint (they are: {})",
+                    makehuman::CANONICAL_JOINTS
+                        .iter()
+                        .map(|(n, _)| *n)
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            ));
+        }
         // Two canonical joints driven by one source joint would move as one.
         let mut seen: std::collections::BTreeMap<&str, &str> = Default::default();
         for (canonical, source) in &map.joints {
@@ -221,6 +239,20 @@ impl JointMap {
                         ),
                     )
                 })?;
+                // Two source joints of that name: which one is meant is unknown.
+                if bvh.joints[idx + 1..]
+                    .iter()
+                    .any(|other| other.name == *source)
+                {
+                    return Err(Error::Motion {
+                        path: bvh_path.to_path_buf(),
+                        problem: format!(
+                            "two joints are named '{source}', which the mapping's '{}' names; \
+                             rename one in the file",
+                            joint.name
+                        ),
+                    });
+                }
                 sources.push(SourceJoint::Mapped(idx));
                 continue;
             }

@@ -70,8 +70,10 @@ fn spec_error(path: &Path, problem: impl Into<String>) -> Error {
 impl DatasetSpec {
     /// Reads a spec file, with errors naming it.
     pub fn read(path: &Path) -> Result<Self, Error> {
-        let text = std::fs::read_to_string(path)
+        let bytes = contract::read_regular_file(path, contract::limits::MAX_INPUT_BYTES)
             .map_err(|e| spec_error(path, format!("cannot read the dataset spec: {e}")))?;
+        let text = String::from_utf8(bytes)
+            .map_err(|_| spec_error(path, "the dataset spec is not UTF-8 text"))?;
         Self::parse(&text, path)
     }
 
@@ -89,13 +91,20 @@ impl DatasetSpec {
             return Err(spec_error(path, "dataset spec: two sources share a name"));
         }
         if spec.train_stride == 0
-            || !spec.fps.is_finite()
-            || spec.fps <= 0.0
+            || !contract::limits::FPS_RANGE.contains(&(spec.fps as f64))
             || !(0.0..1.0).contains(&spec.test_fraction)
         {
             return Err(spec_error(
                 path,
-                "dataset spec: train_stride must be positive, fps positive and test_fraction in [0, 1)",
+                format!(
+                    "dataset spec: train_stride must be positive, fps within {} to {} (the \
+                     model's windows are at 30) and test_fraction in [0, 1); it has {}, {} and {}",
+                    contract::limits::FPS_RANGE.start(),
+                    contract::limits::FPS_RANGE.end(),
+                    spec.train_stride,
+                    spec.fps,
+                    spec.test_fraction
+                ),
             ));
         }
         Ok(spec)

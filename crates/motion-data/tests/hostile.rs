@@ -233,3 +233,96 @@ fn a_take_whose_offsets_are_all_zero_is_refused_by_the_retargeting_not_written_a
         }
     }
 }
+
+#[test]
+fn a_byte_order_mark_cr_line_ends_and_a_multi_member_gzip_read_as_the_plain_file() {
+    let plain = bvh("0 0 0", "Frames: 2", "0.0333333", &[ROW, "0 91 0 0 0 0"]);
+    let expected = Bvh::parse(&plain, Path::new("plain.bvh")).unwrap();
+    for (label, text) in [
+        ("BOM", format!("\u{feff}{plain}")),
+        ("CR", plain.replace('\n', "\r")),
+        ("CR LF", plain.replace('\n', "\r\n")),
+    ] {
+        let parsed = Bvh::parse(&text, Path::new("other.bvh"))
+            .unwrap_or_else(|err| panic!("{label}: {err}"));
+        assert_eq!(parsed.frames, expected.frames, "{label}");
+        assert_eq!(parsed.joints.len(), expected.joints.len(), "{label}");
+    }
+    // A CR-only file's errors still name the right line.
+    let broken = plain
+        .replace("OFFSET 0 0 0", "OFFSET 0 x 0")
+        .replace('\n', "\r");
+    refused(&broken, &["hostile.bvh:4:"]);
+    // The text cut in two, each half its own gzip member (as `cat a.gz b.gz` makes).
+    let (first, second) = plain.split_at(plain.len() / 2);
+    let mut bytes = Vec::new();
+    for part in [first, second] {
+        let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+        encoder.write_all(part.as_bytes()).unwrap();
+        bytes.extend(encoder.finish().unwrap());
+    }
+    let parsed = Bvh::from_bytes(&bytes, Path::new("two.bvh.gz")).unwrap();
+    assert_eq!(parsed.frames, expected.frames);
+}
+
+#[test]
+fn a_joint_inside_an_end_site_is_refused_and_a_mapped_name_held_twice_is_named() {
+    let inside = "HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Zrotation Xrotation Yrotation\n End Site\n {\n  OFFSET 0 1 0\n  JOINT Lost\n  {\n   OFFSET 0 1 0\n   CHANNELS 3 Zrotation Xrotation Yrotation\n  }\n }\n}\nMOTION\nFrames: 1\nFrame Time: 0.0333333\n0 0 0 0 0 0\n";
+    refused(inside, &["hostile.bvh:9:", "inside an End Site"]);
+    // A real take whose right forearm is renamed to the left one's name.
+    let take = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/mocap/cmu/005_01.bvh.gz");
+    let mut bvh = Bvh::read(&take).unwrap();
+    bvh.frames.truncate(40);
+    let map = motion_data::JointMap::cmu();
+    let slim = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/characters/slim.glb");
+    let skeleton = rig_proxy::load_character(&slim, &Default::default())
+        .unwrap()
+        .0
+        .skeleton;
+    assert!(motion_data::retarget(&bvh, &take, &map, &skeleton).is_ok());
+    let right = bvh.find(&map.joints["forearm_r"]).unwrap();
+    bvh.joints[right].name = map.joints["forearm_l"].clone();
+    let err = motion_data::retarget(&bvh, &take, &map, &skeleton)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("005_01") && err.contains("two joints are named 'CC_Base_L_Forearm'"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_mapping_key_that_is_not_a_canonical_joint_is_named() {
+    let good =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("mappings/cmu.toml"))
+            .unwrap();
+    let typo = good.replace("forearm_l =", "forarm_l =");
+    assert_ne!(typo, good);
+    let err = motion_data::JointMap::parse(&typo, Path::new("typo.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("typo.toml") && err.contains("'forarm_l' is not a canonical joint"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_dataset_spec_with_a_rate_no_take_can_have_is_refused_naming_it() {
+    let spec = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets/all-v2.toml"),
+    )
+    .unwrap();
+    assert!(motion_data::DatasetSpec::parse(&spec, Path::new("spec.toml")).is_ok());
+    for fps in ["100000.0", "0.001", "nan"] {
+        let text = spec.replace("fps = 30.0", &format!("fps = {fps}"));
+        assert_ne!(text, spec);
+        let err = motion_data::DatasetSpec::parse(&text, Path::new("spec.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("spec.toml") && err.contains("fps within 1 to 1000"),
+            "{err}"
+        );
+    }
+}

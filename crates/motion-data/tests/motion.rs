@@ -352,6 +352,21 @@ fn split_is_by_take_and_the_build_is_deterministic() {
     }
     let read = Dataset::read(&dir.path().join("a")).unwrap();
     assert_eq!(read, a.morph);
+    // Variants of one build read; a variant beside one of another build (a swap cut short) is
+    // refused, naming its sibling.
+    let build = dir.path().join("build");
+    let id = Dataset::build_id(&[&a.plain, &a.morph]);
+    a.plain.write_as_build(&build.join("plain"), &id).unwrap();
+    a.morph.write_as_build(&build.join("morph"), &id).unwrap();
+    assert!(Dataset::read(&build.join("morph")).is_ok());
+    a.plain
+        .write_as_build(&build.join("plain"), "0123456789abcdef")
+        .unwrap();
+    let err = Dataset::read(&build.join("morph")).unwrap_err().to_string();
+    assert!(
+        err.contains("comes from another build") && err.contains("plain"),
+        "{err}"
+    );
     for dataset in [&a.plain, &a.morph] {
         // Every window of a take is on its take's side, for every character, and test windows
         // of one take and character never overlap.
@@ -491,5 +506,209 @@ fn mirrored_windows_pose_the_mirror_image_of_the_body() {
     assert!(
         moved > 0.05,
         "the mirror image should differ from the motion"
+    );
+}
+
+/// The GLB of the first 40 frames of take 005_02 on heavy, as JSON and binary chunk, and the clip.
+fn exported_clip() -> (serde_json::Value, Vec<u8>, Clip) {
+    let heavy = character("heavy");
+    let take = list_takes(&mocap_dir())
+        .unwrap()
+        .into_iter()
+        .find(|t| t.id == "005_02")
+        .unwrap();
+    let bvh = Bvh::read(&take.path).unwrap();
+    let mut clip = resample(
+        &retarget(&bvh, &take.path, &JointMap::cmu(), &heavy.skeleton).unwrap(),
+        30.0,
+    );
+    clip.rotations.truncate(40);
+    clip.root_positions.truncate(40);
+    let instance = makehuman::Instance {
+        character: &heavy,
+        label: "heavy".into(),
+        offset: Vec3::ZERO,
+        animation: Some(&clip),
+    };
+    let bytes = makehuman::glb_bytes(&[instance], "005_02").unwrap();
+    let glb = gltf::Glb::from_slice(&bytes).unwrap();
+    (
+        serde_json::from_slice(&glb.json).unwrap(),
+        glb.bin.unwrap().into_owned(),
+        clip,
+    )
+}
+
+fn read_back(json: &serde_json::Value, bin: &[u8]) -> Result<Clip, motion_data::Error> {
+    let bytes = contract::glb_container(&serde_json::to_vec(json).unwrap(), bin);
+    read_gltf_animation_bytes(Path::new("edited.glb"), &bytes, None).map(|(_, clip)| clip)
+}
+
+/// The f32 values of accessor `index` (tightly packed, as this project writes them).
+fn accessor_floats(json: &serde_json::Value, bin: &[u8], index: usize) -> Vec<f32> {
+    let accessor = &json["accessors"][index];
+    let view = &json["bufferViews"][accessor["bufferView"].as_u64().unwrap() as usize];
+    let start = view["byteOffset"].as_u64().unwrap_or(0) as usize
+        + accessor["byteOffset"].as_u64().unwrap_or(0) as usize;
+    let width = match accessor["type"].as_str().unwrap() {
+        "SCALAR" => 1,
+        "VEC3" => 3,
+        "VEC4" => 4,
+        other => panic!("{other}"),
+    };
+    let n = accessor["count"].as_u64().unwrap() as usize * width;
+    bin[start..start + 4 * n]
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+        .collect()
+}
+
+/// Appends `values` to the binary chunk as a new view and accessor of `kind`; returns its index.
+fn push_accessor(
+    json: &mut serde_json::Value,
+    bin: &mut Vec<u8>,
+    values: &[f32],
+    kind: &str,
+) -> usize {
+    while !bin.len().is_multiple_of(4) {
+        bin.push(0);
+    }
+    let width = if kind == "VEC4" {
+        4
+    } else if kind == "VEC3" {
+        3
+    } else {
+        1
+    };
+    let offset = bin.len();
+    bin.extend(values.iter().flat_map(|v| v.to_le_bytes()));
+    let views = json["bufferViews"].as_array_mut().unwrap();
+    views.push(
+        serde_json::json!({"buffer": 0, "byteOffset": offset, "byteLength": 4 * values.len()}),
+    );
+    let view = views.len() - 1;
+    let accessors = json["accessors"].as_array_mut().unwrap();
+    accessors.push(serde_json::json!({
+        "bufferView": view, "componentType": 5126, "count": values.len() / width, "type": kind
+    }));
+    let index = accessors.len() - 1;
+    json["buffers"][0]["byteLength"] = serde_json::json!(bin.len());
+    index
+}
+
+#[test]
+fn a_gltf_clips_cubic_spline_and_step_samplers_are_read_as_gltf_defines_them() {
+    let (json, bin, clip) = exported_clip();
+    let worst = |other: &Clip| -> f32 {
+        (0..40)
+            .flat_map(|f| (0..clip.rotations[f].len()).map(move |j| (f, j)))
+            .map(|(f, j)| angle_deg(clip.rotations[f][j], other.rotations[f][j]))
+            .fold(0.0, f32::max)
+    };
+    assert!(worst(&read_back(&json, &bin).unwrap()) < 1e-3);
+    // Every sampler as CUBICSPLINE with zero tangents: the keys are the values, not the tangents.
+    let (mut cubic, mut cubic_bin) = (json.clone(), bin.clone());
+    let samplers = json["animations"][0]["samplers"].as_array().unwrap().len();
+    for s in 0..samplers {
+        let output = json["animations"][0]["samplers"][s]["output"]
+            .as_u64()
+            .unwrap() as usize;
+        let kind = json["accessors"][output]["type"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        let width = if kind == "VEC4" { 4 } else { 3 };
+        let values = accessor_floats(&json, &bin, output);
+        let mut triplets = Vec::with_capacity(3 * values.len());
+        for key in values.chunks_exact(width) {
+            triplets.extend(std::iter::repeat_n(0.0, width));
+            triplets.extend_from_slice(key);
+            triplets.extend(std::iter::repeat_n(0.0, width));
+        }
+        let index = push_accessor(&mut cubic, &mut cubic_bin, &triplets, &kind);
+        cubic["animations"][0]["samplers"][s]["output"] = serde_json::json!(index);
+        cubic["animations"][0]["samplers"][s]["interpolation"] = serde_json::json!("CUBICSPLINE");
+    }
+    let from_cubic = read_back(&cubic, &cubic_bin).unwrap();
+    assert_eq!(from_cubic.n_frames(), 40);
+    assert!(worst(&from_cubic) < 1e-3, "{}", worst(&from_cubic));
+    // The first sampler as it is (40 keys: 30 fps); every other one STEP with a key at every
+    // other frame: on the frames between, each of those joints holds the key before.
+    let (mut step, mut step_bin) = (json.clone(), bin.clone());
+    let first_output = json["animations"][0]["samplers"][0]["output"]
+        .as_u64()
+        .unwrap() as usize;
+    let n_keys = json["accessors"][first_output]["count"].as_u64().unwrap() as usize;
+    assert_eq!(n_keys, 40);
+    for s in 1..samplers {
+        let sampler = &json["animations"][0]["samplers"][s];
+        let (input, output) = (
+            sampler["input"].as_u64().unwrap() as usize,
+            sampler["output"].as_u64().unwrap() as usize,
+        );
+        let kind = json["accessors"][output]["type"]
+            .as_str()
+            .unwrap()
+            .to_string();
+        let width = if kind == "VEC4" { 4 } else { 3 };
+        let times: Vec<f32> = accessor_floats(&json, &bin, input)
+            .into_iter()
+            .step_by(2)
+            .collect();
+        let values: Vec<f32> = accessor_floats(&json, &bin, output)
+            .chunks_exact(width)
+            .step_by(2)
+            .flatten()
+            .copied()
+            .collect();
+        let times_index = push_accessor(&mut step, &mut step_bin, &times, "SCALAR");
+        step["accessors"][times_index]["min"] = serde_json::json!([times[0]]);
+        step["accessors"][times_index]["max"] = serde_json::json!([times[times.len() - 1]]);
+        let values_index = push_accessor(&mut step, &mut step_bin, &values, &kind);
+        step["animations"][0]["samplers"][s]["input"] = serde_json::json!(times_index);
+        step["animations"][0]["samplers"][s]["output"] = serde_json::json!(values_index);
+        step["animations"][0]["samplers"][s]["interpolation"] = serde_json::json!("STEP");
+    }
+    // The joints whose rotation the first sampler drives keep every frame.
+    let heavy = character("heavy");
+    let kept: Vec<usize> = json["animations"][0]["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["sampler"] == 0 && c["target"]["path"] == "rotation")
+        .filter_map(|c| {
+            let node = c["target"]["node"].as_u64().unwrap() as usize;
+            heavy.skeleton.find(json["nodes"][node]["name"].as_str()?)
+        })
+        .collect();
+    let from_step = read_back(&step, &step_bin).unwrap();
+    assert_eq!(from_step.n_frames(), 40);
+    let mut held = 0;
+    for f in 0..40 {
+        for j in (0..clip.rotations[0].len()).filter(|j| !kept.contains(j)) {
+            let d = angle_deg(clip.rotations[f - f % 2][j], from_step.rotations[f][j]);
+            assert!(d < 1e-3, "frame {f} joint {j}: {d}");
+            held += usize::from(
+                f % 2 == 1 && angle_deg(clip.rotations[f][j], clip.rotations[f - 1][j]) > 0.01,
+            );
+        }
+    }
+    assert!(held > 100, "the take moves between frames: {held}");
+    // Every key at one time: refused, not read as a clip of one frame per key.
+    let (mut equal, mut equal_bin) = (json.clone(), bin.clone());
+    for s in 0..samplers {
+        let input = json["animations"][0]["samplers"][s]["input"]
+            .as_u64()
+            .unwrap() as usize;
+        let index = push_accessor(&mut equal, &mut equal_bin, &vec![0.5; n_keys], "SCALAR");
+        equal["accessors"][index]["min"] = serde_json::json!([0.5]);
+        equal["accessors"][index]["max"] = serde_json::json!([0.5]);
+        let _ = input;
+        equal["animations"][0]["samplers"][s]["input"] = serde_json::json!(index);
+    }
+    let message = read_back(&equal, &equal_bin).unwrap_err().to_string();
+    assert!(
+        message.contains("edited.glb") && message.contains("span no time"),
+        "{message}"
     );
 }

@@ -382,6 +382,20 @@ pub fn load_character_from(
                     "JOINTS_0/WEIGHTS_0 and POSITION have different counts",
                 ));
             }
+            if let Some((j1, w1)) = &extra_sets {
+                if j1.len() != positions.len() || w1.len() != positions.len() {
+                    return Err(err(
+                        path,
+                        format!(
+                            "mesh '{}': JOINTS_1/WEIGHTS_1 have {} and {} entries, POSITION {}",
+                            node_mesh.name().unwrap_or("unnamed"),
+                            j1.len(),
+                            w1.len(),
+                            positions.len()
+                        ),
+                    ));
+                }
+            }
             let base = mesh.positions.len() as u32;
             for (vertex, position) in positions.iter().enumerate() {
                 if !position.is_finite() {

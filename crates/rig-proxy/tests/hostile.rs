@@ -256,3 +256,23 @@ fn joints_under_a_long_chain_of_plain_nodes_keep_their_joint_parent() {
     assert_eq!(a.radii(), b.radii());
     assert_eq!(a.bone_lengths(), b.bone_lengths());
 }
+
+#[test]
+fn a_second_influence_set_shorter_than_the_positions_is_named() {
+    // JOINTS_1 / WEIGHTS_1: the first ten entries of the first set's accessors.
+    refused_with(
+        |j| {
+            let attributes = j["meshes"][0]["primitives"][0]["attributes"].clone();
+            for (set, name) in [("JOINTS_0", "JOINTS_1"), ("WEIGHTS_0", "WEIGHTS_1")] {
+                let source = attributes[set].as_u64().unwrap() as usize;
+                let mut short = j["accessors"][source].clone();
+                short["count"] = json!(10);
+                let accessors = j["accessors"].as_array_mut().unwrap();
+                accessors.push(short);
+                let index = accessors.len() - 1;
+                j["meshes"][0]["primitives"][0]["attributes"][name] = json!(index);
+            }
+        },
+        "JOINTS_1/WEIGHTS_1 have 10 and 10 entries",
+    );
+}
