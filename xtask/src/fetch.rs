@@ -278,6 +278,11 @@ pub fn run(args: Args) -> Result<()> {
             })
             .collect::<Result<_>>()?
     };
+    if let Some(base) = &args.base_url {
+        if !(base.starts_with("http://") || base.starts_with("https://")) {
+            bail!("--base-url {base}: only http:// and https:// are fetched from (for files on disk, serve the folder or copy the takes)");
+        }
+    }
     if args.list.is_some() && chosen.len() != 1 {
         bail!("--list replaces one set's checksums: choose that set with --sets");
     }

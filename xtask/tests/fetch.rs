@@ -335,3 +335,19 @@ fn a_stalled_or_endless_server_is_cut_off_naming_the_file_and_leaving_nothing() 
         .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
 }
+
+#[test]
+fn a_base_url_that_is_not_http_is_refused_before_any_request() {
+    let out = tempfile::tempdir().unwrap();
+    let output = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .args(["fetch-mocap", "--out"])
+        .arg(out.path())
+        .args(["--base-url", "file:///etc"])
+        .current_dir(root())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(stderr.contains("only http:// and https://"), "{stderr}");
+    assert_eq!(std::fs::read_dir(out.path()).unwrap().count(), 0);
+}

@@ -430,3 +430,59 @@ pub(crate) fn buffer_file(gltf_path: &Path, uri: &str) -> Result<PathBuf, String
         Err(e) => Err(format!("cannot read its buffer {}: {e}", file.display())),
     }
 }
+
+/// Refuses a sparse accessor whose indices do not fit it: each index below the accessor's count
+/// and strictly increasing (as glTF requires), the indices inside their buffer view. A reader
+/// would otherwise drop or misplace the values silently.
+pub(crate) fn sparse_problems(document: &gltf::Document, buffers: &[Vec<u8>]) -> Option<String> {
+    use gltf::accessor::sparse::IndexType;
+    for accessor in document.accessors() {
+        let Some(sparse) = accessor.sparse() else {
+            continue;
+        };
+        let a = accessor.index();
+        if sparse.count() > accessor.count() {
+            return Some(format!(
+                "sparse accessor {a} replaces {} values of its {}",
+                sparse.count(),
+                accessor.count()
+            ));
+        }
+        let indices = sparse.indices();
+        let view = indices.view();
+        let width = match indices.index_type() {
+            IndexType::U8 => 1,
+            IndexType::U16 => 2,
+            IndexType::U32 => 4,
+        };
+        let Some(data) = buffers.get(view.buffer().index()) else {
+            return Some(format!(
+                "sparse accessor {a}: its indices' buffer is missing"
+            ));
+        };
+        let start = view.offset().saturating_add(indices.offset());
+        let end = start.saturating_add(width * sparse.count());
+        if end > view.offset().saturating_add(view.length()) || end > data.len() {
+            return Some(format!(
+                "sparse accessor {a}: its {} indices run past their bufferView",
+                sparse.count()
+            ));
+        }
+        let mut previous: Option<u64> = None;
+        for chunk in data[start..end].chunks_exact(width) {
+            let index = chunk
+                .iter()
+                .rev()
+                .fold(0u64, |value, &byte| (value << 8) | byte as u64);
+            if index >= accessor.count() as u64 || previous.is_some_and(|p| index <= p) {
+                return Some(format!(
+                    "sparse accessor {a} has the index {index}: indices must increase and stay \
+                     below its count {}",
+                    accessor.count()
+                ));
+            }
+            previous = Some(index);
+        }
+    }
+    None
+}

@@ -124,6 +124,9 @@ pub fn load_character_from(
         }
         buffers.push(data);
     }
+    if let Some(problem) = crate::check::sparse_problems(document, &buffers) {
+        return Err(err(path, problem));
+    }
 
     let skins: Vec<gltf::Skin> = document.skins().collect();
     let skin = match (skins.len(), config.skin) {
@@ -299,6 +302,27 @@ pub fn load_character_from(
                 format!(
                     "joint '{}' has a non-finite or singular inverse bind matrix",
                     names[skin_idx]
+                ),
+            ));
+        }
+        // A bind matrix that scales its axes unequally shears the joint's frame: the rest pose
+        // it describes is not a rigid skeleton, and what it would give is not a motion.
+        let scales = [
+            bind.x_axis.truncate().length(),
+            bind.y_axis.truncate().length(),
+            bind.z_axis.truncate().length(),
+        ];
+        let (low, high) = (
+            scales.iter().copied().fold(f32::INFINITY, f32::min),
+            scales.iter().copied().fold(0.0, f32::max),
+        );
+        if !(low > 0.0 && high <= 1.01 * low) {
+            return Err(err(
+                path,
+                format!(
+                    "joint '{}' has a bind matrix that scales its axes unequally ({:.3}, {:.3}, \
+                     {:.3}); only rigid bind poses (with one uniform scale) are supported",
+                    names[skin_idx], scales[0], scales[1], scales[2]
                 ),
             ));
         }

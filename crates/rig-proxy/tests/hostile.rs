@@ -276,3 +276,48 @@ fn a_second_influence_set_shorter_than_the_positions_is_named() {
         "JOINTS_1/WEIGHTS_1 have 10 and 10 entries",
     );
 }
+
+#[test]
+fn a_sparse_accessor_whose_index_is_past_its_count_is_named() {
+    // POSITION made sparse: one index read from the positions' own bytes (a float's bits as a
+    // u32, far past the vertex count).
+    refused_with(
+        |j| {
+            let positions = position_accessor(j);
+            let view = j["accessors"][positions]["bufferView"].clone();
+            j["accessors"][positions]["sparse"] = json!({
+                "count": 1,
+                "indices": {"bufferView": view, "componentType": 5125},
+                "values": {"bufferView": view}
+            });
+        },
+        "sparse accessor",
+    );
+}
+
+#[test]
+fn a_bind_matrix_that_scales_its_axes_unequally_is_named() {
+    let (json, mut bin) = parts();
+    let ibm = json["skins"][0]["inverseBindMatrices"].as_u64().unwrap() as usize;
+    let accessor = &json["accessors"][ibm];
+    let view = &json["bufferViews"][accessor["bufferView"].as_u64().unwrap() as usize];
+    let start = view["byteOffset"].as_u64().unwrap_or(0) as usize
+        + accessor["byteOffset"].as_u64().unwrap_or(0) as usize;
+    // The first matrix's x column doubled (column-major: floats 0..3).
+    for k in 0..3 {
+        let at = start + 4 * k;
+        let value = f32::from_le_bytes(bin[at..at + 4].try_into().unwrap()) * 2.0;
+        bin[at..at + 4].copy_from_slice(&value.to_le_bytes());
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("sheared.glb");
+    std::fs::write(&path, glb(&json, &bin)).unwrap();
+    let err = rig_proxy::load_character(&path, &Default::default())
+        .err()
+        .expect("a sheared bind pose loaded")
+        .to_string();
+    assert!(
+        err.contains("sheared.glb") && err.contains("scales its axes unequally"),
+        "{err}"
+    );
+}
