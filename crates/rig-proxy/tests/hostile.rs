@@ -312,10 +312,10 @@ fn a_bind_matrix_that_scales_its_axes_unequally_is_named() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("sheared.glb");
     std::fs::write(&path, glb(&json, &bin)).unwrap();
-    let err = rig_proxy::load_character(&path, &Default::default())
-        .err()
-        .expect("a sheared bind pose loaded")
-        .to_string();
+    let err = match rig_proxy::load_character(&path, &Default::default()) {
+        Ok(_) => panic!("a sheared bind pose loaded"),
+        Err(err) => err.to_string(),
+    };
     assert!(
         err.contains("sheared.glb") && err.contains("scales its axes unequally"),
         "{err}"
