@@ -21,6 +21,9 @@ pub struct Args {
     /// Name of the section (`channels-<name>`).
     #[arg(long, default_value = "dataset")]
     section: String,
+    /// Only the takes whose description or file name contains this (ignoring case), e.g. `walk`.
+    #[arg(long)]
+    takes_matching: Option<String>,
 }
 
 /// Runs `cargo xtask channels`.
@@ -42,8 +45,15 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(c) = &args.checkpoint {
         command.push_str(&format!(" --checkpoint {}", c.display()));
     }
-    let rows = experiments::channels::measure(&dataset, normalisation.as_ref())
-        .with_context(|| format!("measuring {}", args.dataset.display()))?;
+    if let Some(m) = &args.takes_matching {
+        command.push_str(&format!(" --takes-matching {m}"));
+    }
+    let rows = experiments::channels::measure_matching(
+        &dataset,
+        normalisation.as_ref(),
+        args.takes_matching.as_deref(),
+    )
+    .with_context(|| format!("measuring {}", args.dataset.display()))?;
     let names: Vec<String> = dataset
         .manifest
         .joints

@@ -20,6 +20,8 @@ use rayon::prelude::*;
 const GIMBAL_DEG: f32 = 10.0;
 /// A jump: a channel changing by more than this many degrees between consecutive frames.
 const JUMP_DEG: f32 = 30.0;
+/// The frequency above which a window's changes count as quick (Hz).
+pub const HIGH_HZ: f64 = 5.0;
 /// Beyond this many standard deviations of the normalisation.
 const FAR_Z: f32 = 5.0;
 
@@ -41,6 +43,10 @@ pub struct SourceChannels {
     /// Mean magnitude of the second difference of every channel (degrees per frame squared): how
     /// sharply the motion changes, which no smooth curve through the observed frames follows.
     pub acceleration_deg: f64,
+    /// Root mean square of every channel's part above [`HIGH_HZ`] over a window (degrees; the
+    /// channel detrended by the line through its first and last frame, then a discrete Fourier
+    /// transform over the 40 frames): quick changes, whether motion or noise.
+    pub high_frequency_deg: f64,
     /// Mean |z| under the checkpoint's normalisation (None without one).
     pub mean_abs_z: Option<f64>,
     /// Share of values beyond [`FAR_Z`] (None without a checkpoint).
@@ -59,6 +65,8 @@ struct Sums {
     joint_steps: f64,
     accel: f64,
     accel_count: f64,
+    high: f64,
+    high_count: f64,
     abs_z: f64,
     far: f64,
     values: f64,
@@ -77,6 +85,8 @@ impl Sums {
             joint_steps: 0.0,
             accel: 0.0,
             accel_count: 0.0,
+            high: 0.0,
+            high_count: 0.0,
             abs_z: 0.0,
             far: 0.0,
             values: 0.0,
@@ -98,6 +108,8 @@ impl Sums {
         self.joint_steps += other.joint_steps;
         self.accel += other.accel;
         self.accel_count += other.accel_count;
+        self.high += other.high;
+        self.high_count += other.high_count;
         self.abs_z += other.abs_z;
         self.far += other.far;
         self.values += other.values;
@@ -126,6 +138,7 @@ impl Sums {
             near_gimbal: self.gimbal / self.joint_frames.max(1.0),
             jumps: self.jumps / self.joint_steps.max(1.0),
             acceleration_deg: self.accel / self.accel_count.max(1.0),
+            high_frequency_deg: self.high / self.high_count.max(1.0),
             mean_abs_z: normalised.then(|| self.abs_z / self.values.max(1.0)),
             far: normalised.then(|| self.far / self.values.max(1.0)),
         }
@@ -138,6 +151,27 @@ pub fn measure(
     dataset: &Dataset,
     normalisation: Option<&tokens::Normalisation>,
 ) -> Result<Vec<SourceChannels>> {
+    measure_matching(dataset, normalisation, None)
+}
+
+/// [`measure`] over the windows of the takes whose description or file name contains `matching`
+/// (ignoring case), every window when `None`.
+pub fn measure_matching(
+    dataset: &Dataset,
+    normalisation: Option<&tokens::Normalisation>,
+    matching: Option<&str>,
+) -> Result<Vec<SourceChannels>> {
+    let matching = matching.map(str::to_lowercase);
+    let kept: Vec<bool> = dataset
+        .manifest
+        .takes
+        .iter()
+        .map(|t| {
+            matching.as_deref().is_none_or(|m| {
+                t.description.to_lowercase().contains(m) || t.file.to_lowercase().contains(m)
+            })
+        })
+        .collect();
     let n_joints = dataset.n_joints();
     if let Some(norm) = normalisation {
         if norm.n_joints() != n_joints {
@@ -175,6 +209,19 @@ pub fn measure(
         };
         index[name]
     };
+    // Fourier bins of a window above HIGH_HZ at the dataset's rate: (cos, sin) per frame.
+    let n = contract::WINDOW;
+    let fps = dataset.manifest.fps as f64;
+    let bins: Vec<(Vec<f64>, Vec<f64>)> = (1..=n / 2)
+        .filter(|&k| k as f64 * fps / n as f64 > HIGH_HZ)
+        .map(|k| {
+            let phase = |t: usize| 2.0 * std::f64::consts::PI * (k * t) as f64 / n as f64;
+            (
+                (0..n).map(|t| phase(t).cos()).collect(),
+                (0..n).map(|t| phase(t).sin()).collect(),
+            )
+        })
+        .collect();
     let empty = vec![Sums::new(n_joints); sources.len()];
     let no_morphology = vec![0.0f32; n_joints];
     let sums = (0..dataset.n_windows())
@@ -182,6 +229,9 @@ pub fn measure(
         .fold(
             || empty.clone(),
             |mut acc, w| {
+                if !kept[dataset.take[w] as usize] {
+                    return acc;
+                }
                 let (euler, root) = dataset.wrapped_window(w);
                 let s = &mut acc[source_of(w)];
                 s.windows += 1;
@@ -216,6 +266,26 @@ pub fn measure(
                             }
                         }
                     }
+                }
+                let mut channel = vec![0.0f64; n];
+                for c in 0..n_joints * 3 {
+                    for (t, x) in channel.iter_mut().enumerate() {
+                        *x = euler[t * n_joints * 3 + c].to_degrees() as f64;
+                    }
+                    let (first, last) = (channel[0], channel[n - 1]);
+                    for (t, x) in channel.iter_mut().enumerate() {
+                        *x -= first + (last - first) * t as f64 / (n - 1) as f64;
+                    }
+                    let energy: f64 = bins
+                        .iter()
+                        .map(|(cos, sin)| {
+                            let re: f64 = channel.iter().zip(cos).map(|(x, c)| x * c).sum();
+                            let im: f64 = channel.iter().zip(sin).map(|(x, s)| x * s).sum();
+                            re * re + im * im
+                        })
+                        .sum();
+                    s.high += (2.0 * energy).sqrt() / n as f64;
+                    s.high_count += 1.0;
                 }
                 if let Some(norm) = normalisation {
                     let sample = tokens::Sample {
@@ -266,17 +336,18 @@ fn pct(v: f64) -> String {
 /// The tables: one row per source, then per joint the mean and spread of every channel per source.
 pub fn markdown(rows: &[SourceChannels], joint_names: &[String], command: &str) -> String {
     let mut out = format!(
-        "Made by `{command}`. Over every frame of every window (40 frames), per source: joint-frames whose middle Euler angle (x of YXZ) lies within {GIMBAL_DEG:.0} deg of +-90, joint-frames with a channel jumping more than {JUMP_DEG:.0} deg in one frame, the mean magnitude of every channel's second difference (angular acceleration), and under the checkpoint's normalisation (when given) the mean |z| of the frame values and the share beyond {FAR_Z:.0} standard deviations.\n\n"
+        "Made by `{command}`. Over every frame of every window (40 frames), per source: joint-frames whose middle Euler angle (x of YXZ) lies within {GIMBAL_DEG:.0} deg of +-90, joint-frames with a channel jumping more than {JUMP_DEG:.0} deg in one frame, the mean magnitude of every channel's second difference (angular acceleration), the root mean square of every channel's part above {HIGH_HZ:.0} Hz over a window (detrended by the line through its ends; quick changes, motion or noise), and under the checkpoint's normalisation (when given) the mean |z| of the frame values and the share beyond {FAR_Z:.0} standard deviations.\n\n"
     );
-    out.push_str("| source | windows | near the gimbal lock | jumps > 30 deg/frame | angular acceleration (deg/frame^2) | mean abs z | beyond 5 sd |\n|---|---:|---:|---:|---:|---:|---:|\n");
+    out.push_str("| source | windows | near the gimbal lock | jumps > 30 deg/frame | angular acceleration (deg/frame^2) | above 5 Hz (deg rms) | mean abs z | beyond 5 sd |\n|---|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in rows {
         out.push_str(&format!(
-            "| {} | {} | {} | {} | {:.3} | {} | {} |\n",
+            "| {} | {} | {} | {} | {:.3} | {:.3} | {} | {} |\n",
             r.source,
             r.windows,
             pct(r.near_gimbal),
             pct(r.jumps),
             r.acceleration_deg,
+            r.high_frequency_deg,
             r.mean_abs_z.map_or("".into(), |z| format!("{z:.2}")),
             r.far.map_or("".into(), pct),
         ));
@@ -341,6 +412,27 @@ mod tests {
             "{:?} {:?}",
             after[0].mean_abs_z,
             before[0].mean_abs_z
+        );
+        // A 9 Hz sine of 6 degrees on one channel: its root mean square, 6 / sqrt(2), spread
+        // over every channel's mean.
+        let mut quick = d.clone();
+        for (i, v) in quick.euler.iter_mut().enumerate() {
+            if (i / 3) % j == 1 && i % 3 == 2 {
+                let row = (i / (3 * j)) as f32;
+                *v += 6f32.to_radians() * (2.0 * std::f32::consts::PI * 12.0 * row / 40.0).sin();
+            }
+        }
+        let none = measure_matching(&quick, None, Some("no take is named so")).unwrap();
+        assert_eq!(none[0].windows, 0);
+        let every = measure_matching(&quick, None, Some("")).unwrap();
+        assert_eq!(every[0].windows, quick.n_windows());
+        let with_sine = measure(&quick, None).unwrap();
+        let added = with_sine[0].high_frequency_deg - before[0].high_frequency_deg;
+        let expected = 6.0 / 2f64.sqrt() / (3 * j) as f64;
+        assert!(
+            (added - expected).abs() < 0.1 * expected,
+            "{added} against {expected} (before {})",
+            before[0].high_frequency_deg
         );
         let names: Vec<String> = d.manifest.joints.iter().map(|j| j.name.clone()).collect();
         let md = markdown(&after, &names, "cmd");
