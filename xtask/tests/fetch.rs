@@ -138,6 +138,22 @@ fn gunzip(path: &Path) -> Vec<u8> {
     bytes
 }
 
+/// Writes a checksum list (`<sha256>  <name>` per line) of these files.
+fn write_list(list: &Path, names: &[String], bytes: &[Vec<u8>]) {
+    let text: String = names
+        .iter()
+        .zip(bytes)
+        .map(|(n, b)| {
+            let hash: String = Sha256::digest(b)
+                .iter()
+                .map(|x| format!("{x:02x}"))
+                .collect();
+            format!("{hash}  {n}\n")
+        })
+        .collect();
+    std::fs::write(list, text).unwrap();
+}
+
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
@@ -229,18 +245,7 @@ fn fetch_checks_resumes_and_names_bad_files_on_a_local_server() {
     let bytes: [Vec<u8>; 4] = takes.map(|t| gunzip(&dir.join(format!("{t}.bvh.gz"))));
     let scratch = tempfile::tempdir().unwrap();
     let list = scratch.path().join("list.sha256");
-    let text: String = names
-        .iter()
-        .zip(&bytes)
-        .map(|(n, b)| {
-            let hash: String = Sha256::digest(b)
-                .iter()
-                .map(|x| format!("{x:02x}"))
-                .collect();
-            format!("{hash}  {n}\n")
-        })
-        .collect();
-    std::fs::write(&list, text).unwrap();
+    write_list(&list, &names, &bytes);
     check_four(names, bytes, Some(&list));
 }
 
@@ -277,18 +282,7 @@ fn a_stalled_or_endless_server_is_cut_off_naming_the_file_and_leaving_nothing() 
     let (base, _) = serve(files);
     let scratch = tempfile::tempdir().unwrap();
     let list = scratch.path().join("list.sha256");
-    let text: String = names
-        .iter()
-        .zip(&bytes)
-        .map(|(n, b)| {
-            let hash: String = Sha256::digest(b)
-                .iter()
-                .map(|x| format!("{x:02x}"))
-                .collect();
-            format!("{hash}  {n}\n")
-        })
-        .collect();
-    std::fs::write(&list, text).unwrap();
+    write_list(&list, &names, &bytes);
     let out = scratch.path().join("out");
     let started = std::time::Instant::now();
     let output = Command::new(env!("CARGO_BIN_EXE_xtask"))

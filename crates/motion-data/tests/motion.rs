@@ -102,8 +102,8 @@ fn first_take_round_trips_through_bvh_export() {
     );
 }
 
-#[test]
-fn canonical_clip_round_trips_through_bvh_and_gltf() {
+/// The first 40 frames of take 005_02 retargeted to heavy at 30 fps, and heavy.
+fn heavy_005_02() -> (makehuman::Character, Clip) {
     let heavy = character("heavy");
     let take = list_takes(&mocap_dir())
         .unwrap()
@@ -117,6 +117,12 @@ fn canonical_clip_round_trips_through_bvh_and_gltf() {
     );
     clip.rotations.truncate(40);
     clip.root_positions.truncate(40);
+    (heavy, clip)
+}
+
+#[test]
+fn canonical_clip_round_trips_through_bvh_and_gltf() {
+    let (heavy, clip) = heavy_005_02();
     let ends: Vec<Vec3> = rig_proxy::fit_proxies(&heavy)
         .joints
         .iter()
@@ -511,19 +517,7 @@ fn mirrored_windows_pose_the_mirror_image_of_the_body() {
 
 /// The GLB of the first 40 frames of take 005_02 on heavy, as JSON and binary chunk, and the clip.
 fn exported_clip() -> (serde_json::Value, Vec<u8>, Clip) {
-    let heavy = character("heavy");
-    let take = list_takes(&mocap_dir())
-        .unwrap()
-        .into_iter()
-        .find(|t| t.id == "005_02")
-        .unwrap();
-    let bvh = Bvh::read(&take.path).unwrap();
-    let mut clip = resample(
-        &retarget(&bvh, &take.path, &JointMap::cmu(), &heavy.skeleton).unwrap(),
-        30.0,
-    );
-    clip.rotations.truncate(40);
-    clip.root_positions.truncate(40);
+    let (heavy, clip) = heavy_005_02();
     let instance = makehuman::Instance {
         character: &heavy,
         label: "heavy".into(),
