@@ -94,8 +94,8 @@ pub fn make_splits_leaving_out(
         .collect();
     // Known bias, kept for now: FNV-1a's high bits follow the shared prefixes of similar names,
     // so at scale this picks no locomotion take of bandai2's for validation (see DECISIONS.md,
-    // seventh session). Mixing the hash would change the split of the scale runs already trained
-    // and evaluated; it waits for the next full set of runs.
+    // "2026-12-16: motion at scale, training by steps"). Mixing the hash would change the split
+    // of the scale runs already trained and evaluated; it waits for the next full set of runs.
     // Data protocol v2 mixes the hash (SplitMix64's finaliser), whose high bits then depend on
     // every byte of the id.
     let key = |t: usize| {

@@ -1,6 +1,6 @@
 //! Replays the fuzz corpora and crash files (`fuzz/corpus/TARGET/`, `fuzz/artifacts/TARGET/`)
 //! through the fuzz targets' own entry points (`experiments::fuzzing`), on stable Rust, so CI
-//! checks every input a fuzzing session kept without running the fuzzer. Also checks that the
+//! checks every input a fuzzer run kept without running the fuzzer. Also checks that the
 //! seed files are what the fixtures give today (`WRITE_FUZZ_SEEDS=1` rewrites them).
 
 use std::io::Write;
