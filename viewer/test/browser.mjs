@@ -215,10 +215,11 @@ try {
     assert.ok(changed > 5000, `proxies drawn: ${changed} pixels changed`);
     await page.click('#proxies');
     // Two animation frames are usually enough for the software renderer to draw the change; on a
-    // loaded machine a frame may come late (a first CI run failed here, its rerun passed), so the
-    // picture gets up to five chances to come back.
+    // loaded machine a frame may come late (a first CI run failed here, its rerun passed; with two
+    // trainings beside it, five chances were still too few once), so the picture gets up to twenty
+    // chances to come back.
     let back = false;
-    for (let attempt = 0; attempt < 5 && !back; attempt += 1) {
+    for (let attempt = 0; attempt < 20 && !back; attempt += 1) {
       await nextFrames(page);
       const after = await shot(page);
       back = before.png.data.every((v, i) => Math.abs(v - after.png.data[i]) < 8);
