@@ -26,19 +26,10 @@ pub fn refuse_overwriting_inputs(outputs: &[(&str, &Path)], inputs: &[&Path]) ->
 /// Refuses to run when two outputs (flag, path) name one file (through any spelling): the
 /// second would replace the first.
 pub fn refuse_shared_outputs(outputs: &[(&str, &Path)]) -> Result<()> {
-    let comparable = |p: &Path| {
-        let dir = p
-            .parent()
-            .filter(|d| !d.as_os_str().is_empty())
-            .unwrap_or(Path::new("."));
-        std::fs::canonicalize(dir)
-            .unwrap_or_else(|_| dir.to_path_buf())
-            .join(p.file_name().unwrap_or_default())
-    };
     for (i, (flag, path)) in outputs.iter().enumerate() {
         if let Some((other, _)) = outputs[..i]
             .iter()
-            .find(|(_, earlier)| comparable(earlier) == comparable(path))
+            .find(|(_, earlier)| contract::comparable(earlier) == contract::comparable(path))
         {
             anyhow::bail!(
                 "{flag} {} is also {other}: two outputs cannot share a file",

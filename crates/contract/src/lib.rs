@@ -192,8 +192,8 @@ pub fn write_set_atomically(files: &[(&Path, &[u8])]) -> Result<(), WriteError> 
 }
 
 /// A path's folder made absolute (links resolved) with its file name: two spellings of one output
-/// compare equal.
-fn comparable(path: &Path) -> PathBuf {
+/// compare equal, whether or not the file exists yet.
+pub fn comparable(path: &Path) -> PathBuf {
     let dir = folder_of(path);
     let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
     dir.join(path.file_name().unwrap_or_default())
