@@ -10,6 +10,7 @@ mod departures;
 mod fetch;
 mod figures;
 mod gap;
+mod mapping;
 mod outputs;
 mod predict;
 mod proxies;
@@ -60,6 +61,8 @@ enum Command {
     Channels(channels::Args),
     /// Fill in the middle of a 40-frame window of a clip on any character with a trained model.
     Predict(predict::Args),
+    /// Guess the joint mapping of a character (glTF) or a clip (BVH) and print it as an editable TOML.
+    Mapping(mapping::Args),
     /// Play a predict or export-clip GLB in the browser, with the predicted frames and penetration marked.
     View(view::Args),
 }
@@ -93,6 +96,7 @@ fn main() {
         Command::Asymmetry(args) => asymmetry::run(args),
         Command::Channels(args) => channels::run(args),
         Command::Predict(args) => predict::run(args),
+        Command::Mapping(args) => mapping::run(args),
         Command::View(args) => view::run(args),
     };
     if let Err(err) = result {

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use contract::WINDOW;
-use experiments::predict::{self, load_body, load_clip};
+use experiments::predict::{self, load_body, load_clip_guessing};
 use glam::Vec3;
 
 #[derive(clap::Args)]
@@ -20,15 +20,16 @@ pub struct Args {
     /// Which skin of the character to use, when its file has several (0, 1, ...).
     #[arg(long)]
     pub skin: Option<usize>,
-    /// Joint mapping TOML from canonical joints to the character's joint names (when they are not
-    /// the canonical ones).
+    /// Joint mapping TOML from canonical joints to the character's joint names (default: guessed
+    /// from the names and the shape of its skeleton; `cargo xtask mapping` prints the guess).
     #[arg(long)]
     pub character_mapping: Option<PathBuf>,
     /// The motion: BVH (`.bvh`, `.bvh.gz`) or an animated glTF (`.glb`, `.gltf`).
     #[arg(long)]
     pub clip: PathBuf,
-    /// Joint mapping TOML from canonical joints to the clip's joint names (default: CMU names for
-    /// BVH, canonical names for glTF).
+    /// Joint mapping TOML from canonical joints to the clip's joint names (default: the shipped
+    /// CMU mapping for files with its names, else guessed from the names and the shape of the
+    /// skeleton, units and up axis included; `cargo xtask mapping` prints the guess).
     #[arg(long)]
     pub mapping: Option<PathBuf>,
     /// First frame of the 40-frame window, at 30 fps after resampling.
@@ -152,7 +153,14 @@ pub fn run(args: Args) -> Result<()> {
         .transpose()?;
     let protocol = predict::protocol_of(&model.config)
         .with_context(|| format!("checkpoint {}", checkpoint.display()))?;
-    let clip = load_clip(&args.clip, args.mapping.as_deref(), &body, protocol)?;
+    if let Some((_, line)) = &body.guessed {
+        println!("{line}");
+    }
+    let (clip, clip_guess) =
+        load_clip_guessing(&args.clip, args.mapping.as_deref(), &body, protocol)?;
+    if let Some((_, line)) = &clip_guess {
+        println!("{line}");
+    }
     let result = predict::in_between(
         &model,
         &body,

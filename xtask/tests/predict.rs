@@ -585,3 +585,47 @@ fn training_options_out_of_range_are_refused_naming_the_flag() {
         assert!(stderr.contains(flag) && stderr.contains(value), "{stderr}");
     }
 }
+
+/// A public character whose joints follow no naming convention (CesiumMan: numbered joints, Z-up,
+/// no clavicles) is mapped by its shape with no mapping file, from outside the repository, and
+/// the guess prints as a mapping that reads back.
+#[test]
+fn a_public_character_with_no_convention_s_names_is_mapped_and_predicted() {
+    let outside = std::env::temp_dir().join(format!("automap-{}", std::process::id()));
+    std::fs::create_dir_all(&outside).unwrap();
+    let character = root().join("fixtures/public/CesiumMan.glb");
+    let clip = mocap().join("002_01.bvh.gz");
+    let out = outside.join("cesium.glb");
+    let run = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .current_dir(&outside)
+        .env("INBETWEEN_MODEL", root().join("models/one-radius"))
+        .args(["predict", "--character"])
+        .arg(&character)
+        .arg("--clip")
+        .arg(&clip)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    ok(&run);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        stdout.contains("joints mapped by shape, up axis z"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("no spine1, clavicle_l, clavicle_r"),
+        "{stdout}"
+    );
+    assert!(out.is_file());
+    let mapping = xtask(&["mapping", character.to_str().unwrap()]);
+    ok(&mapping);
+    let text = String::from_utf8_lossy(&mapping.stdout).to_string();
+    let map = motion_data::JointMap::parse(&text, Path::new("guessed.toml")).unwrap();
+    assert_eq!(map.up, motion_data::Up::PosZ);
+    assert_eq!(map.joints["head"], "Skeleton_neck_joint_2");
+    assert_eq!(map.joints["hand_l"], "Skeleton_arm_joint_L__2_");
+    assert_eq!(map.joints["foot_r"], "leg_joint_R_3");
+    assert_eq!(map.joints["toe_r"], "leg_joint_R_5");
+    std::fs::remove_dir_all(&outside).ok();
+}

@@ -15,6 +15,9 @@ pub struct Body {
     pub character: makehuman::Character,
     /// Its bone lengths and proxy radii.
     pub morphology: rig_proxy::Morphology,
+    /// The joint mapping guessed for it, when its joints have other names and none was given,
+    /// with a line saying what was found.
+    pub guessed: Option<(JointMap, String)>,
     /// Its collision hulls, built on first use (the measures and the viewer's sidecar share them).
     hulls: std::sync::OnceLock<motion_data::BodyHulls>,
 }
@@ -27,18 +30,175 @@ impl Body {
     }
 }
 
+/// Whether a path names a glTF file (`.glb`, `.gltf`, or `.vrm`, which is a GLB).
+pub fn is_gltf(path: &Path) -> bool {
+    let name = path.to_string_lossy().to_lowercase();
+    [".glb", ".gltf", ".vrm"].iter().any(|e| name.ends_with(e))
+}
+
+/// The character turned by `turn` and scaled by `scale` (its joints and its mesh).
+fn turned(
+    character: &makehuman::Character,
+    turn: glam::Quat,
+    scale: f32,
+) -> Result<makehuman::Character> {
+    let joints: Vec<makehuman::Joint> = character
+        .skeleton
+        .joints()
+        .iter()
+        .map(|j| makehuman::Joint {
+            rest_position: turn * j.rest_position * scale,
+            ..j.clone()
+        })
+        .collect();
+    let mut mesh = character.mesh.clone();
+    for p in mesh.positions.iter_mut() {
+        *p = turn * *p * scale;
+    }
+    for n in mesh.normals.iter_mut() {
+        *n = turn * *n;
+    }
+    Ok(makehuman::Character {
+        name: character.name.clone(),
+        skeleton: makehuman::Skeleton::new(joints)?,
+        mesh,
+    })
+}
+
+/// Whether every canonical joint name is a joint of the skeleton.
+fn has_canonical_names(names: &[String]) -> bool {
+    makehuman::CANONICAL_JOINTS
+        .iter()
+        .all(|(c, _)| names.iter().any(|n| n == c))
+}
+
+/// One line on a guessed mapping: how it was found, the up axis, the height, what the rig lacks.
+fn guess_line(what: &str, path: &Path, guess: &motion_data::Guess, units_per_metre: f64) -> String {
+    let missing = if guess.missing.is_empty() {
+        String::new()
+    } else {
+        format!(
+            "; it has no {} (placed from their neighbours)",
+            guess.missing.join(", ")
+        )
+    };
+    format!(
+        "{what} {}: joints mapped by {}, up axis {}, {:.2} m tall{missing}",
+        path.display(),
+        guess.found_by,
+        guess.up.name(),
+        guess.height as f64 / units_per_metre,
+    )
+}
+
+/// The mapping guessed for a character's own skeleton (metres, glTF's).
+pub fn guess_character_mapping(
+    character: &makehuman::Character,
+    path: &Path,
+) -> Result<(JointMap, String)> {
+    let guess =
+        motion_data::guess(&motion_data::RigTree::of_character(character)).map_err(|e| {
+            anyhow::anyhow!(
+            "character {}: no joint mapping could be guessed: {e}. Its joints are: {}. Write one \
+             (see `cargo xtask mapping`) and pass it with --character-mapping",
+            path.display(),
+            character.skeleton.names().join(", ")
+        )
+        })?;
+    let line = guess_line("character", path, &guess, 1.0);
+    Ok((JointMap::from_guess("guessed", &guess, 1.0), line))
+}
+
+/// Source units per metre from a figure's height in them (its head joint above its lowest foot
+/// joint): metres, centimetres, inches or millimetres, whichever makes it 1.2 to 2.4 m; when none
+/// does (the CMU conversions' units of about 5.6 cm), those that make it 1.6 m. Only the printed
+/// height depends on it: the root's path is scaled by the legs' lengths.
+pub fn units_from_height(height: f32) -> f64 {
+    let h = height as f64;
+    [1.0, 100.0, 39.37, 1000.0]
+        .into_iter()
+        .find(|u| (1.2..=2.4).contains(&(h / u)))
+        .unwrap_or(h / 1.6)
+}
+
+/// The mapping guessed for a BVH take's skeleton, with its units from its height.
+pub fn guess_clip_mapping(bvh: &Bvh, path: &Path) -> Result<(JointMap, String)> {
+    let guess = motion_data::guess(&motion_data::RigTree::of_bvh(bvh)).map_err(|e| {
+        anyhow::anyhow!(
+            "clip {}: no joint mapping could be guessed: {e}. Its joints are: {}. Write one (see \
+             `cargo xtask mapping`) and pass it with --mapping",
+            path.display(),
+            bvh.joints
+                .iter()
+                .map(|j| j.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    })?;
+    let units = units_from_height(guess.height);
+    let line = guess_line("clip", path, &guess, units);
+    Ok((JointMap::from_guess("guessed", &guess, units), line))
+}
+
 /// Loads any skinned glTF character, reduces it to the canonical skeleton (through `mapping` when its
-/// joints have other names) and fits its proxies; `skin` picks one of a file's several skins.
+/// joints have other names; guessed when none is given) and fits its proxies; `skin` picks one of
+/// a file's several skins.
 pub fn load_body(path: &Path, mapping: Option<&Path>, skin: Option<usize>) -> Result<Body> {
     let config = rig_proxy::LoadConfig { skin };
     let (character, _) = rig_proxy::load_character(path, &config)?;
-    let map = mapping.map(JointMap::read).transpose()?;
+    let mut guessed = None;
+    let map = match mapping {
+        Some(m) => Some(JointMap::read(m)?),
+        None if has_canonical_names(&character.skeleton.names()) => None,
+        None => {
+            let (map, line) = guess_character_mapping(&character, path)?;
+            guessed = Some((map.clone(), line));
+            Some(map)
+        }
+    };
+    // A skeleton whose rest pose stands along another axis (a Z-up export whose node turns it
+    // upright) is turned to +Y, glTF's up and the model's.
+    let character = match &map {
+        Some(m) if m.up != motion_data::Up::PosY => turned(&character, m.up.to_y_up(), 1.0)?,
+        _ => character,
+    };
+    // A figure in centimetres, inches or millimetres (a node's scale left out) is brought to metres
+    // when one of them makes it 1.2 to 2.4 m tall; any other size is kept and said.
+    let character = match guessed.as_mut() {
+        Some((_, line)) => {
+            let (low, high) = character
+                .mesh
+                .positions
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
+                    (lo.min(p.y), hi.max(p.y))
+                });
+            let height = high - low;
+            let units = units_from_height(height);
+            if [100.0, 39.37, 1000.0].contains(&units) {
+                line.push_str(&format!(
+                    "; read as {} ({:.2} m tall)",
+                    match units as i64 {
+                        100 => "centimetres",
+                        39 => "inches",
+                        _ => "millimetres",
+                    },
+                    height as f64 / units
+                ));
+                turned(&character, glam::Quat::IDENTITY, (1.0 / units) as f32)?
+            } else {
+                character
+            }
+        }
+        None => character,
+    };
     let character = motion_data::canonicalize_character(&character, map.as_ref())
         .with_context(|| format!("character {}", path.display()))?;
     let morphology = rig_proxy::fit_proxies(&character);
     Ok(Body {
         character,
         morphology,
+        guessed,
         hulls: std::sync::OnceLock::new(),
     })
 }
@@ -58,28 +218,86 @@ pub fn load_clip(
     body: &Body,
     protocol: motion_data::DataProtocol,
 ) -> Result<Clip> {
-    let name = path.to_string_lossy().to_lowercase();
-    let (bvh, default_map) = if name.ends_with(".glb") || name.ends_with(".gltf") {
+    Ok(load_clip_guessing(path, mapping, body, protocol)?.0)
+}
+
+/// [`load_clip`], with the mapping guessed for the clip (and a line on it) when none was given
+/// and the file is not one of the shipped conventions.
+pub fn load_clip_guessing(
+    path: &Path,
+    mapping: Option<&Path>,
+    body: &Body,
+    protocol: motion_data::DataProtocol,
+) -> Result<(Clip, Option<(JointMap, String)>)> {
+    let mut guessed = None;
+    let bvh = if is_gltf(path) {
         let (source, clip) = motion_data::read_gltf_animation(path, None)?;
         let ends: Vec<Vec3> = rig_proxy::fit_proxies(&source)
             .joints
             .iter()
             .map(|p| Vec3::from(p.end))
             .collect();
-        (
-            Bvh::from_clip(&source.skeleton, &clip, &ends),
-            JointMap::canonical(),
-        )
+        if mapping.is_none() && !has_canonical_names(&source.skeleton.names()) {
+            // Bvh::from_clip writes centimetres.
+            let (map, line) = guess_character_mapping(&source, path)?;
+            guessed = Some((
+                JointMap {
+                    units_per_metre: 100.0,
+                    ..map
+                },
+                line,
+            ));
+        }
+        Bvh::from_clip(&source.skeleton, &clip, &ends)
     } else {
-        (Bvh::read(path)?, JointMap::cmu())
+        Bvh::read(path)?
     };
     let map = match mapping {
         Some(m) => JointMap::read(m)?,
-        None => default_map,
+        None if is_gltf(path) => match &guessed {
+            Some((map, _)) => map.clone(),
+            None => JointMap::canonical(),
+        },
+        None => {
+            let cmu = JointMap::cmu();
+            let names: Vec<String> = bvh.joints.iter().map(|j| j.name.clone()).collect();
+            if cmu.joints.values().all(|n| names.contains(n)) {
+                cmu
+            } else if has_canonical_names(&names) {
+                JointMap::canonical()
+            } else {
+                let (map, line) = guess_clip_mapping(&bvh, path)?;
+                guessed = Some((map.clone(), line));
+                map
+            }
+        }
     };
-    let clip =
-        motion_data::retarget_as(&bvh, path, &map, &body.character.skeleton, protocol.roll())?;
-    Ok(protocol.resample(&clip, 30.0))
+    let retargeted =
+        motion_data::retarget_as(&bvh, path, &map, &body.character.skeleton, protocol.roll());
+    let clip = match retargeted {
+        // A guessed mapping does not know the position channels' convention: try the other.
+        Err(motion_data::Error::Motion { ref problem, .. })
+            if guessed.is_some() && problem.contains("implausible under position_channels") =>
+        {
+            let other = JointMap {
+                position_channels: motion_data::PositionChannels::Absolute,
+                ..map
+            };
+            let clip = motion_data::retarget_as(
+                &bvh,
+                path,
+                &other,
+                &body.character.skeleton,
+                protocol.roll(),
+            )?;
+            if let Some((m, _)) = guessed.as_mut() {
+                m.position_channels = motion_data::PositionChannels::Absolute;
+            }
+            clip
+        }
+        other => other?,
+    };
+    Ok((protocol.resample(&clip, 30.0), guessed))
 }
 
 fn window(clip: &Clip, start: usize) -> Clip {

@@ -2,34 +2,68 @@
 
 use std::collections::BTreeMap;
 
+use glam::Vec3;
 use makehuman::{Character, Joint, Skeleton, SkinnedMesh, CANONICAL_JOINTS, MAX_INFLUENCES};
 
 use crate::{Error, JointMap};
+
+/// The canonical joints a character may lack when a mapping leaves them out: placed between their
+/// neighbours (spine joints, neck, clavicles) or at the ball of the foot (toes), with the parent's
+/// weights beyond them along the bone.
+pub const SYNTHESIZABLE: &[&str] = &[
+    "spine",
+    "spine1",
+    "neck",
+    "clavicle_l",
+    "clavicle_r",
+    "toe_l",
+    "toe_r",
+];
+
+fn unplaceable(character: &Character, name: &str, why: &str) -> Error {
+    Error::Motion {
+        path: character.name.clone().into(),
+        problem: format!("the canonical joint {name} cannot be placed: {why}"),
+    }
+}
 
 /// Reduces a character to the canonical skeleton ([`CANONICAL_JOINTS`]).
 ///
 /// With `map`, canonical joint `c` is the character's joint `map.joints[c]`; without, the
 /// character's joint named `c`. Joints that are not kept hand their skin weights to their nearest
-/// kept ancestor (the root if none). An error lists every canonical joint that cannot be found.
+/// kept ancestor (the root if none). A joint the mapping leaves out that the character lacks
+/// ([`SYNTHESIZABLE`]) is placed from its neighbours. An error lists every canonical joint that
+/// cannot be found.
 pub fn canonicalize_character(
     character: &Character,
     map: Option<&JointMap>,
 ) -> Result<Character, Error> {
     let skeleton = &character.skeleton;
-    let mut source_of = Vec::with_capacity(CANONICAL_JOINTS.len());
+    // Per canonical joint: the character's joint, or None where the mapping leaves it out.
+    let mut source_of: Vec<Option<usize>> = Vec::with_capacity(CANONICAL_JOINTS.len());
     let mut missing = Vec::new();
     for (name, _) in CANONICAL_JOINTS {
-        let source_name = map
-            .and_then(|m| m.joints.get(name))
-            .map(String::as_str)
-            .unwrap_or(name);
+        let source_name = match map {
+            Some(m) => match m.joints.get(name) {
+                Some(source) => source.as_str(),
+                None if skeleton.find(name).is_none() && SYNTHESIZABLE.contains(&name) => {
+                    source_of.push(None);
+                    continue;
+                }
+                None => name,
+            },
+            None => name,
+        };
         match skeleton.find(source_name) {
-            Some(idx) => source_of.push(idx),
-            None => missing.push(if source_name == name {
-                name.to_string()
-            } else {
-                format!("{name} (mapped to '{source_name}')")
-            }),
+            Some(idx) => source_of.push(Some(idx)),
+            None => {
+                source_of.push(None);
+                missing.push(if source_name == name {
+                    name.to_string()
+                } else {
+                    format!("{name} (mapped to '{source_name}')")
+                })
+            }
         }
     }
     if !missing.is_empty() {
@@ -43,26 +77,25 @@ pub fn canonicalize_character(
             ),
         });
     }
-    let joints: Vec<Joint> = CANONICAL_JOINTS
+    let canonical_parent = |c: usize| {
+        CANONICAL_JOINTS[c].1.map(|p| {
+            CANONICAL_JOINTS
+                .iter()
+                .position(|(n, _)| *n == p)
+                .expect("listed parent")
+        })
+    };
+    // Rest positions: the character's joints, then the joints it lacks placed from them.
+    let mut rest: Vec<Option<Vec3>> = source_of
+        .iter()
+        .map(|s| s.map(|idx| skeleton.joints()[idx].rest_position))
+        .collect();
+    // Joints that are not kept, and where their weights go (nearest kept ancestor; itself if kept).
+    let kept: BTreeMap<usize, usize> = source_of
         .iter()
         .enumerate()
-        .map(|(j, (name, parent))| Joint {
-            name: name.to_string(),
-            parent: parent.map(|p| {
-                CANONICAL_JOINTS
-                    .iter()
-                    .position(|(n, _)| *n == p)
-                    .expect("listed parent")
-            }),
-            rest_position: skeleton.joints()[source_of[j]].rest_position,
-        })
+        .filter_map(|(c, s)| s.map(|s| (s, c)))
         .collect();
-    let canonical = Skeleton::new(joints).map_err(|e| Error::Motion {
-        path: character.name.clone().into(),
-        problem: e.to_string(),
-    })?;
-    // Each source joint's weights go to the nearest kept ancestor (itself if kept).
-    let kept: BTreeMap<usize, usize> = source_of.iter().enumerate().map(|(c, &s)| (s, c)).collect();
     let target_of: Vec<usize> = (0..skeleton.len())
         .map(|s| {
             let mut current = Some(s);
@@ -75,16 +108,134 @@ pub fn canonicalize_character(
             0
         })
         .collect();
+    let mut influences: Vec<Vec<(usize, f32)>> = character
+        .mesh
+        .joints
+        .iter()
+        .zip(&character.mesh.weights)
+        .map(|(joint_set, weight_set)| {
+            (0..MAX_INFLUENCES)
+                .filter(|&k| weight_set[k] > 0.0)
+                .map(|k| (target_of[joint_set[k] as usize], weight_set[k]))
+                .collect()
+        })
+        .collect();
+    for c in 0..CANONICAL_JOINTS.len() {
+        if rest[c].is_some() {
+            continue;
+        }
+        let name = CANONICAL_JOINTS[c].0;
+        let parent = canonical_parent(c).expect("the root is never synthesized");
+        let Some(parent_rest) = rest[parent] else {
+            return Err(unplaceable(character, name, "its parent is missing too"));
+        };
+        // The canonical joints below, down the single-child chain, to the first one present.
+        let children = |j: usize| -> Vec<usize> {
+            (0..CANONICAL_JOINTS.len())
+                .filter(|&k| canonical_parent(k) == Some(j))
+                .collect()
+        };
+        let mut chain = vec![c];
+        let mut below = None;
+        loop {
+            let next = children(*chain.last().expect("non-empty"));
+            if next.len() != 1 {
+                break;
+            }
+            if rest[next[0]].is_some() {
+                below = Some(next[0]);
+                break;
+            }
+            chain.push(next[0]);
+        }
+        let (position, cut) = match below {
+            // Evenly between the present joints above and below.
+            Some(below) => {
+                let below_rest = rest[below].expect("present");
+                let t = 1.0 / (chain.len() + 1) as f32;
+                let axis = below_rest - parent_rest;
+                let position = parent_rest + axis * t;
+                (position, Some((parent_rest, axis, t)))
+            }
+            // A leaf (toes): at the ball of the foot, from the vertices the parent carries.
+            None if children(c).is_empty() => {
+                let vertices: Vec<Vec3> = influences
+                    .iter()
+                    .zip(&character.mesh.positions)
+                    .filter(|(inf, _)| {
+                        inf.iter()
+                            .max_by(|a, b| a.1.total_cmp(&b.1))
+                            .is_some_and(|&(j, _)| j == parent)
+                    })
+                    .map(|(_, p)| *p)
+                    .collect();
+                if vertices.len() < 4 {
+                    return Err(unplaceable(
+                        character,
+                        name,
+                        "its parent carries too few vertices to place it",
+                    ));
+                }
+                let centroid = vertices.iter().copied().sum::<Vec3>() / vertices.len() as f32;
+                let mut forward = centroid - parent_rest;
+                forward.y = 0.0;
+                let forward = forward.try_normalize().unwrap_or(Vec3::Z);
+                let reach = vertices
+                    .iter()
+                    .map(|v| (*v - parent_rest).dot(forward))
+                    .fold(0.0f32, f32::max);
+                let floor = vertices.iter().map(|v| v.y).fold(f32::INFINITY, f32::min);
+                let mut position = parent_rest + forward * (0.7 * reach);
+                position.y = floor + 0.25 * (parent_rest.y - floor).max(0.0);
+                let axis = position - parent_rest;
+                (position, Some((parent_rest, axis, 1.0)))
+            }
+            None => {
+                return Err(unplaceable(
+                    character,
+                    name,
+                    "no joint below it is present to place it between",
+                ))
+            }
+        };
+        if !position.is_finite() {
+            return Err(unplaceable(character, name, "its place is not finite"));
+        }
+        rest[c] = Some(position);
+        // The parent's weights beyond the new joint along the bone go to it.
+        if let Some((origin, axis, t)) = cut {
+            let length_sq = axis.length_squared();
+            if length_sq > 0.0 {
+                for (inf, p) in influences.iter_mut().zip(&character.mesh.positions) {
+                    let share = (*p - origin).dot(axis) / length_sq;
+                    if share >= t {
+                        for slot in inf.iter_mut().filter(|slot| slot.0 == parent) {
+                            slot.0 = c;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let joints: Vec<Joint> = CANONICAL_JOINTS
+        .iter()
+        .enumerate()
+        .map(|(j, (name, _))| Joint {
+            name: name.to_string(),
+            parent: canonical_parent(j),
+            rest_position: rest[j].expect("every joint placed"),
+        })
+        .collect();
+    let canonical = Skeleton::new(joints).map_err(|e| Error::Motion {
+        path: character.name.clone().into(),
+        problem: e.to_string(),
+    })?;
     let mut joints_out = Vec::with_capacity(character.mesh.joints.len());
     let mut weights_out = Vec::with_capacity(character.mesh.joints.len());
-    for (joint_set, weight_set) in character.mesh.joints.iter().zip(&character.mesh.weights) {
+    for inf in &influences {
         let mut merged: BTreeMap<usize, f32> = BTreeMap::new();
-        for k in 0..MAX_INFLUENCES {
-            if weight_set[k] > 0.0 {
-                *merged
-                    .entry(target_of[joint_set[k] as usize])
-                    .or_insert(0.0) += weight_set[k];
-            }
+        for &(j, w) in inf {
+            *merged.entry(j).or_insert(0.0) += w;
         }
         let mut sorted: Vec<(usize, f32)> = merged.into_iter().collect();
         sorted.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));

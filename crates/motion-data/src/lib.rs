@@ -5,6 +5,7 @@
 //! It knows nothing of tokens, candle or learning: the dataset is plain tensors plus a manifest.
 #![deny(missing_docs)]
 
+mod automap;
 mod build;
 mod bvh;
 mod canonical;
@@ -17,6 +18,7 @@ mod spec;
 
 use std::path::PathBuf;
 
+pub use automap::{guess, mapping_toml, name_words, Guess, RigTree, Up};
 pub use build::{
     build, build_sources, character_info, joint_infos, list_takes, process_take, split_takes,
     window_euler, window_starts, BuildConfig, BuildReport, Built, SkippedTake, SourceReport,

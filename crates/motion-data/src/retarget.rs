@@ -22,6 +22,10 @@ pub struct JointMap {
     /// `absolute`: they replace it).
     #[serde(default)]
     pub position_channels: PositionChannels,
+    /// The source's up axis (`y`, the default; `z` for Blender's and 3ds Max's convention; `x`,
+    /// `-x`, `-y`, `-z`): the motion is turned so that it is +Y.
+    #[serde(default)]
+    pub up: crate::Up,
     /// Canonical joint -> source joint. A canonical joint between two mapped joints of one chain
     /// may be left out (a source with fewer spine joints): see [`SourceJoint::Between`].
     pub joints: BTreeMap<String, String>,
@@ -57,6 +61,11 @@ pub enum SourceJoint {
         /// Share of the rest chain length from `above`, in (0, 1).
         t: f32,
     },
+    /// A canonical leaf the source lacks (toes): it turns with its parent, at its parent's place.
+    Rigid {
+        /// Canonical index of the parent.
+        parent: usize,
+    },
 }
 
 /// The source joints of every canonical joint of a skeleton, with the source's conventions.
@@ -68,6 +77,8 @@ pub struct SourceRig {
     pub units_per_metre: f64,
     /// The source's position channel convention.
     pub position_channels: PositionChannels,
+    /// The turn taking the source's up axis to +Y.
+    pub to_y_up: Quat,
 }
 
 impl SourceRig {
@@ -76,16 +87,29 @@ impl SourceRig {
         let to_m = 1.0 / self.units_per_metre;
         let mut positions = vec![Vec3::ZERO; self.joints.len()];
         let mut rotations = vec![Quat::IDENTITY; self.joints.len()];
+        let turn = self.to_y_up;
+        let unturn = turn.inverse();
         for (j, source) in self.joints.iter().enumerate() {
             if let SourceJoint::Mapped(s) = *source {
                 positions[j] = (pose.positions[s] * to_m).as_vec3();
                 rotations[j] = pose.rotations[s].as_quat();
+                // Y-up sources (nearly all) keep their values bit for bit.
+                if turn != Quat::IDENTITY {
+                    positions[j] = turn * positions[j];
+                    rotations[j] = (turn * rotations[j] * unturn).normalize();
+                }
             }
         }
         for (j, source) in self.joints.iter().enumerate() {
             if let SourceJoint::Between { above, below, t } = *source {
                 positions[j] = positions[above].lerp(positions[below], t);
                 rotations[j] = rotations[above];
+            }
+        }
+        for (j, source) in self.joints.iter().enumerate() {
+            if let SourceJoint::Rigid { parent } = *source {
+                positions[j] = positions[parent];
+                rotations[j] = rotations[parent];
             }
         }
         (positions, rotations)
@@ -183,12 +207,50 @@ impl JointMap {
             name: "canonical".into(),
             units_per_metre: 100.0,
             position_channels: PositionChannels::Offset,
+            up: crate::Up::PosY,
             joints: makehuman::CANONICAL_JOINTS
                 .iter()
                 .map(|(n, _)| (n.to_string(), n.to_string()))
                 .collect(),
             origin: None,
         }
+    }
+
+    /// The mapping a [`crate::Guess`] chose, with the source's units.
+    pub fn from_guess(name: &str, guess: &crate::Guess, units_per_metre: f64) -> Self {
+        JointMap {
+            name: name.into(),
+            units_per_metre,
+            position_channels: PositionChannels::Offset,
+            up: guess.up,
+            joints: guess.joints.clone(),
+            origin: None,
+        }
+    }
+
+    /// This mapping as a TOML file (`source` names what it was made for, in its comment).
+    pub fn to_toml(&self, source: &str) -> String {
+        let missing: Vec<String> = makehuman::CANONICAL_JOINTS
+            .iter()
+            .map(|(c, _)| c.to_string())
+            .filter(|c| !self.joints.contains_key(c))
+            .collect();
+        let mut text = crate::mapping_toml(
+            &self.name,
+            self.units_per_metre,
+            self.up,
+            &self.joints,
+            &missing,
+            source,
+        );
+        if self.position_channels == PositionChannels::Absolute {
+            text = text.replacen(
+                "\n[joints]",
+                "# The position channels replace the OFFSET.\nposition_channels = \"absolute\"\n\n[joints]",
+                1,
+            );
+        }
+        text
     }
 
     fn line_of(&self, key: &str) -> usize {
@@ -275,6 +337,11 @@ impl JointMap {
                 }
             }
             match (above, below) {
+                (Some(above), None)
+                    if skeleton.children(j).is_empty() && joint.parent == Some(above) =>
+                {
+                    sources.push(SourceJoint::Rigid { parent: above });
+                }
                 (Some(above), Some(below)) => {
                     // Rest chain lengths from `above` to `j` and to `below`.
                     let chain_length = |to: usize| -> f32 {
@@ -308,7 +375,7 @@ impl JointMap {
                 "[joints]",
                 format!(
                     "the mapping does not name a source joint for: {} (a joint may be left out only \
-                     between two mapped joints of one chain)",
+                     between two mapped joints of one chain, or as a leaf whose parent is mapped)",
                     unplaceable.join(", ")
                 ),
             ));
@@ -317,6 +384,7 @@ impl JointMap {
             joints: sources,
             units_per_metre: self.units_per_metre,
             position_channels: self.position_channels,
+            to_y_up: self.up.to_y_up(),
         })
     }
 }
@@ -471,7 +539,11 @@ pub fn retarget_as(
     let rig = map.resolve(skeleton, bvh, bvh_path)?;
     let joints = skeleton.joints();
     let n = joints.len();
-    let primary = primary_children(skeleton);
+    // A joint whose primary child the source lacks (held with it) is a leaf of the source.
+    let primary: Vec<Option<usize>> = primary_children(skeleton)
+        .into_iter()
+        .map(|child| child.filter(|&c| !matches!(rig.joints[c], SourceJoint::Rigid { .. })))
+        .collect();
     let index = |name: &str| skeleton.find(name);
     if let SourceJoint::Mapped(top) = rig.joints[0] {
         check_position_channels(bvh, bvh_path, map, top)?;
