@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use glam::Quat;
+use glam::{Quat, Vec3};
 
 fn root() -> &'static Path {
     Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
@@ -356,38 +356,90 @@ fn predict_refuses_a_clip_shorter_than_a_window() {
 }
 
 #[test]
-fn predict_asks_for_a_mapping_when_the_joints_have_other_names() {
+fn predict_guesses_the_mapping_of_other_joint_names_and_predicts_the_same() {
     let tmp = tempfile::tempdir().unwrap();
-    let (heavy, _) = truth();
-    let mut renamed = heavy.clone();
-    let joints: Vec<makehuman::Joint> = renamed
+    let (heavy_body, _) = truth();
+    // The body with names no convention has: the guess must find the joints by shape.
+    let rename = |body: &makehuman::Character, f: &dyn Fn(usize, &str) -> String| {
+        let joints: Vec<makehuman::Joint> = body
+            .skeleton
+            .joints()
+            .iter()
+            .enumerate()
+            .map(|(i, j)| makehuman::Joint {
+                name: f(i, &j.name),
+                ..j.clone()
+            })
+            .collect();
+        makehuman::Character {
+            skeleton: makehuman::Skeleton::new(joints).unwrap(),
+            ..body.clone()
+        }
+    };
+    let renamed = rename(&heavy_body, &|i, _| format!("bone{i:02}"));
+    let renamed_path = tmp.path().join("renamed.glb");
+    makehuman::write_character_glb(&renamed_path, &renamed).unwrap();
+    let run = |character: &Path, out: &Path| {
+        xtask(&[
+            "predict",
+            "--checkpoint",
+            &s(&trained_run().join("run")),
+            "--character",
+            &s(character),
+            "--clip",
+            &s(&take()),
+            "--start",
+            "30",
+            "--out",
+            &s(out),
+        ])
+    };
+    let guessed = run(&renamed_path, &tmp.path().join("guessed.glb"));
+    ok(&guessed);
+    let original = run(&heavy(), &tmp.path().join("original.glb"));
+    ok(&original);
+    let text = String::from_utf8_lossy(&guessed.stdout).to_string();
+    assert!(text.contains("joints mapped by shape"), "{text}");
+    // The same joints, so the same prediction to the printed digit.
+    let measures = |out: &str| -> Vec<String> {
+        out.lines()
+            .filter(|l| l.starts_with("prediction:") || l.trim_start().starts_with("baseline:"))
+            .map(str::to_string)
+            .collect()
+    };
+    assert_eq!(
+        measures(&text),
+        measures(&String::from_utf8_lossy(&original.stdout))
+    );
+    assert_eq!(measures(&text).len(), 2, "{text}");
+
+    // A skeleton that is no body (every joint in one chain) is refused, its joints listed and the
+    // mapping flag named, and nothing is written.
+    let chain: Vec<makehuman::Joint> = heavy_body
         .skeleton
         .joints()
         .iter()
-        .map(|j| makehuman::Joint {
-            name: format!("X_{}", j.name),
-            ..j.clone()
+        .enumerate()
+        .map(|(i, j)| makehuman::Joint {
+            name: format!("link{i}"),
+            parent: i.checked_sub(1),
+            rest_position: Vec3::new(0.0, 0.1 * i as f32, 0.0) + 0.0 * j.rest_position,
         })
         .collect();
-    renamed.skeleton = makehuman::Skeleton::new(joints).unwrap();
-    let renamed_path = tmp.path().join("renamed.glb");
-    makehuman::write_character_glb(&renamed_path, &renamed).unwrap();
+    let snake = makehuman::Character {
+        skeleton: makehuman::Skeleton::new(chain).unwrap(),
+        ..heavy_body.clone()
+    };
+    let snake_path = tmp.path().join("snake.glb");
+    makehuman::write_character_glb(&snake_path, &snake).unwrap();
     let nothing = tmp.path().join("nothing.glb");
-    let result = xtask(&[
-        "predict",
-        "--checkpoint",
-        &s(&trained_run().join("run")),
-        "--character",
-        &s(&renamed_path),
-        "--clip",
-        &s(&take()),
-        "--out",
-        &s(&nothing),
-    ]);
+    let result = run(&snake_path, &nothing);
     assert!(!result.status.success());
     let stderr = String::from_utf8_lossy(&result.stderr);
     assert!(
-        stderr.contains("missing: hips, spine") && stderr.contains("mapping"),
+        stderr.contains("no joint mapping could be guessed")
+            && stderr.contains("link0, link1")
+            && stderr.contains("--character-mapping"),
         "{stderr}"
     );
     assert!(!nothing.exists());
