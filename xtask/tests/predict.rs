@@ -679,5 +679,32 @@ fn a_public_character_with_no_convention_s_names_is_mapped_and_predicted() {
     assert_eq!(map.joints["hand_l"], "Skeleton_arm_joint_L__2_");
     assert_eq!(map.joints["foot_r"], "leg_joint_R_3");
     assert_eq!(map.joints["toe_r"], "leg_joint_R_5");
+
+    // A game asset: four meshes with a skin each over one skeleton, a Z-up bind pose under an
+    // armature scaled by 100, no toes. The meshes join as one body (all four carry vertices).
+    let quaternius = root().join("fixtures/public/Quaternius_HumanoidRig.glb");
+    let out = outside.join("quaternius.glb");
+    let run = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        .current_dir(&outside)
+        .env("INBETWEEN_MODEL", root().join("models/one-radius"))
+        .args(["predict", "--character"])
+        .arg(&quaternius)
+        .arg("--clip")
+        .arg(&clip)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    ok(&run);
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        stdout.contains("up axis z; it has no toe_l, toe_r")
+            && stdout.contains("read as units of 100 m"),
+        "{stdout}"
+    );
+    let (one_skin, _) =
+        rig_proxy::load_character(&quaternius, &rig_proxy::LoadConfig { skin: Some(0) }).unwrap();
+    let (all, _) = rig_proxy::load_character(&quaternius, &Default::default()).unwrap();
+    assert!(all.mesh.positions.len() > one_skin.mesh.positions.len());
     std::fs::remove_dir_all(&outside).ok();
 }

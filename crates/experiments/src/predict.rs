@@ -73,7 +73,12 @@ fn has_canonical_names(names: &[String]) -> bool {
 }
 
 /// One line on a guessed mapping: how it was found, the up axis, the height, what the rig lacks.
-fn guess_line(what: &str, path: &Path, guess: &motion_data::Guess, units_per_metre: f64) -> String {
+fn guess_line(
+    what: &str,
+    path: &Path,
+    guess: &motion_data::Guess,
+    units_per_metre: Option<f64>,
+) -> String {
     let missing = if guess.missing.is_empty() {
         String::new()
     } else {
@@ -82,12 +87,14 @@ fn guess_line(what: &str, path: &Path, guess: &motion_data::Guess, units_per_met
             guess.missing.join(", ")
         )
     };
+    let height = units_per_metre
+        .map(|u| format!(", {:.2} m tall", guess.height as f64 / u))
+        .unwrap_or_default();
     format!(
-        "{what} {}: joints mapped by {}, up axis {}, {:.2} m tall{missing}",
+        "{what} {}: joints mapped by {}, up axis {}{height}{missing}",
         path.display(),
         guess.found_by,
         guess.up.name(),
-        guess.height as f64 / units_per_metre,
     )
 }
 
@@ -105,17 +112,19 @@ pub fn guess_character_mapping(
             character.skeleton.names().join(", ")
         )
         })?;
-    let line = guess_line("character", path, &guess, 1.0);
+    let line = guess_line("character", path, &guess, None);
     Ok((JointMap::from_guess("guessed", &guess, 1.0), line))
 }
 
 /// Source units per metre from a figure's height in them (its head joint above its lowest foot
-/// joint): metres, centimetres, inches or millimetres, whichever makes it 1.2 to 2.4 m; when none
+/// joint): metres, centimetres, inches, millimetres or hundredths of a metre (a bind pose under an
+/// armature scaled by 100, as Blender's exports of game assets are), whichever makes it 1.2 to 2.4 m;
+/// when none
 /// does (the CMU conversions' units of about 5.6 cm), those that make it 1.6 m. Only the printed
 /// height depends on it: the root's path is scaled by the legs' lengths.
 pub fn units_from_height(height: f32) -> f64 {
     let h = height as f64;
-    [1.0, 100.0, 39.37, 1000.0]
+    [1.0, 100.0, 39.37, 1000.0, 0.01]
         .into_iter()
         .find(|u| (1.2..=2.4).contains(&(h / u)))
         .unwrap_or(h / 1.6)
@@ -136,7 +145,7 @@ pub fn guess_clip_mapping(bvh: &Bvh, path: &Path) -> Result<(JointMap, String)> 
         )
     })?;
     let units = units_from_height(guess.height);
-    let line = guess_line("clip", path, &guess, units);
+    let line = guess_line("clip", path, &guess, Some(units));
     Ok((JointMap::from_guess("guessed", &guess, units), line))
 }
 
@@ -174,17 +183,28 @@ pub fn load_body(path: &Path, mapping: Option<&Path>, skin: Option<usize>) -> Re
                     (lo.min(p.y), hi.max(p.y))
                 });
             let height = high - low;
-            let units = units_from_height(height);
-            if [100.0, 39.37, 1000.0].contains(&units) {
-                line.push_str(&format!(
-                    "; read as {} ({:.2} m tall)",
-                    match units as i64 {
-                        100 => "centimetres",
-                        39 => "inches",
-                        _ => "millimetres",
-                    },
-                    height as f64 / units
-                ));
+            // The common unit that makes it nearest a person's height (a cartoon figure of
+            // 0.038 units under an armature scaled by 100 is 3.8 m, not 3.8 cm).
+            let units = [1.0, 100.0, 39.37, 1000.0, 0.01]
+                .into_iter()
+                .min_by(|a: &f64, b: &f64| {
+                    let off = |u: f64| ((height as f64 / u) / 1.7).ln().abs();
+                    off(*a).total_cmp(&off(*b))
+                })
+                .expect("units");
+            let unit_name = match units {
+                100.0 => Some("centimetres"),
+                39.37 => Some("inches"),
+                1000.0 => Some("millimetres"),
+                0.01 => Some("units of 100 m (an armature scaled by 100)"),
+                _ => None,
+            };
+            line.push_str(&format!(
+                "; its bind pose read as {} ({:.2} m tall)",
+                unit_name.unwrap_or("metres"),
+                height as f64 / units
+            ));
+            if unit_name.is_some() {
                 turned(&character, glam::Quat::IDENTITY, (1.0 / units) as f32)?
             } else {
                 character

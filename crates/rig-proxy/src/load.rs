@@ -76,6 +76,41 @@ pub fn read_document(path: &Path, bytes: &[u8]) -> Result<gltf::Gltf, Error> {
     gltf::Gltf::from_slice(bytes).map_err(|e| err(path, format!("not a valid glTF file: {e}")))
 }
 
+/// The transform taking skin `b`'s bind space to skin `a`'s, when both bind the same joints in one
+/// bind pose (each mesh of a game asset has its own skin, whose inverse bind matrices differ by
+/// the mesh's own placement): `inverse(IBM_a) * IBM_b`, the same for every joint.
+fn bind_space_map(a: &gltf::Skin, b: &gltf::Skin, buffers: &[Vec<u8>]) -> Option<Mat4> {
+    if a.index() == b.index() {
+        return Some(Mat4::IDENTITY);
+    }
+    let joints = |s: &gltf::Skin| s.joints().map(|n| n.index()).collect::<Vec<_>>();
+    if joints(a) != joints(b) {
+        return None;
+    }
+    let binds = |s: &gltf::Skin| -> Option<Vec<Mat4>> {
+        s.reader(|buffer| buffers.get(buffer.index()).map(|d| &d[..]))
+            .read_inverse_bind_matrices()
+            .map(|m| m.map(|c| Mat4::from_cols_array_2d(&c)).collect())
+    };
+    let (ba, bb) = (binds(a)?, binds(b)?);
+    if ba.len() != bb.len() || ba.is_empty() {
+        return None;
+    }
+    let map = ba[0].inverse() * bb[0];
+    // The skeleton's extent sets the tolerance of the translations.
+    let extent = ba
+        .iter()
+        .map(|m| m.inverse().w_axis.truncate().length())
+        .fold(0.0f32, f32::max)
+        .max(f32::MIN_POSITIVE);
+    let agrees = ba.iter().zip(&bb).all(|(x, y)| {
+        let other = x.inverse() * *y;
+        (0..3).all(|c| (other.col(c) - map.col(c)).abs().max_element() <= 1e-3)
+            && (other.col(3) - map.col(3)).abs().max_element() <= 1e-3 * extent
+    });
+    (agrees && map.is_finite()).then_some(map)
+}
+
 /// Loads a skinned character from a glTF file: skeleton (from the skin's joints and inverse bind
 /// matrices), bind-pose mesh and skin weights of every mesh bound to that skin.
 pub fn load_character(path: &Path, config: &LoadConfig) -> Result<(Character, LoadReport), Error> {
@@ -146,6 +181,14 @@ pub fn load_character_from(
         }
         (_, Some(choice)) => skins[choice].clone(),
         (1, None) => skins[0].clone(),
+        // Several skins over the same joints (one per mesh of a game asset) are one body.
+        (_, None)
+            if skins
+                .iter()
+                .all(|s| bind_space_map(&skins[0], s, &buffers).is_some()) =>
+        {
+            skins[0].clone()
+        }
         (_, None) => {
             let listing = skins
                 .iter()
@@ -348,9 +391,17 @@ pub fn load_character_from(
         let (Some(node_mesh), Some(node_skin)) = (node.mesh(), node.skin()) else {
             continue;
         };
-        if node_skin.index() != skin.index() {
+        // Meshes of other skins over the same joints join, brought into this skin's bind space.
+        let to_bind_space = if node_skin.index() == skin.index() {
+            Mat4::IDENTITY
+        } else if config.skin.is_some() {
             continue;
-        }
+        } else {
+            match bind_space_map(&skin, &node_skin, &buffers) {
+                Some(map) => map,
+                None => continue,
+            }
+        };
         for primitive in node_mesh.primitives() {
             if primitive.mode() != gltf::mesh::Mode::Triangles {
                 continue;
@@ -367,7 +418,7 @@ pub fn load_character_from(
                         ),
                     )
                 })?
-                .map(Vec3::from)
+                .map(|p| to_bind_space.transform_point3(Vec3::from(p)))
                 .collect();
             let joint_sets: Vec<[u16; 4]> = reader
                 .read_joints(0)

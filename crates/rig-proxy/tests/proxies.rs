@@ -151,12 +151,26 @@ fn file_without_skin_is_an_error() {
 }
 
 #[test]
-fn several_skins_need_a_choice() {
+fn several_skins_need_a_choice_unless_they_bind_the_same_joints() {
     let dir = tempfile::tempdir().unwrap();
     let path = write(dir.path(), "c.glb", &cylinder_character(0.1));
     let (mut json, bin) = split_glb(&std::fs::read(&path).unwrap());
+    // A second skin over the same joints with the same bind pose (one per mesh, as game assets
+    // have): the file is one body.
+    let mut same = json["skins"][0].clone();
+    same["name"] = "same".into();
+    let mut joined = json.clone();
+    joined["skins"].as_array_mut().unwrap().push(same);
+    let joined_path = dir.path().join("sameskins.glb");
+    std::fs::write(&joined_path, join_glb(&joined, &bin)).unwrap();
+    let (character, _) = load_character(&joined_path, &LoadConfig::default()).unwrap();
+    assert_eq!(character.skeleton.len(), 3);
+    // A second skin over the joints in another order: which one is meant is unknown.
     let mut second = json["skins"][0].clone();
     second["name"] = "second".into();
+    let mut joints = second["joints"].as_array().unwrap().clone();
+    joints.reverse();
+    second["joints"] = joints.into();
     json["skins"].as_array_mut().unwrap().push(second);
     let bad = dir.path().join("twoskins.glb");
     std::fs::write(&bad, join_glb(&json, &bin)).unwrap();
