@@ -44,6 +44,11 @@ pub struct Args {
     /// Also write the predicted motion as BVH on the character's (canonical) skeleton.
     #[arg(long)]
     pub bvh: Option<PathBuf>,
+    /// Also write the user's own character file (GLB or VRM) as it came, with the predicted 40
+    /// frames as its first animation on their own skeleton (every joint and name kept), to import
+    /// into Blender, a game engine or a viewer.
+    #[arg(long)]
+    pub on_rig: Option<PathBuf>,
     /// Also draw a picture strip (every 4th frame of the gap): truth, prediction, baseline.
     #[arg(long)]
     pub png: Option<PathBuf>,
@@ -131,6 +136,7 @@ pub fn run(args: Args) -> Result<()> {
     ];
     outputs.extend(args.bvh.as_deref().map(|p| ("--bvh", p)));
     outputs.extend(args.png.as_deref().map(|p| ("--png", p)));
+    outputs.extend(args.on_rig.as_deref().map(|p| ("--on-rig", p)));
     crate::outputs::refuse_shared_outputs(&outputs)?;
     crate::outputs::refuse_overwriting_inputs(&outputs, &inputs)?;
     let checkpoint = predict::checkpoint_dir(&given);
@@ -250,6 +256,19 @@ pub fn run(args: Args) -> Result<()> {
         .context("encoding the picture strip")?;
     let glb_bytes = makehuman::glb_bytes(&instances, "in-betweening")?;
     let bvh_text = bvh_out.as_ref().map(|bvh| bvh.to_text());
+    let rig_bytes = args
+        .on_rig
+        .as_ref()
+        .map(|_| {
+            experiments::onrig::glb_on_user_rig(
+                &body.source,
+                &body.character.skeleton,
+                &result.predicted,
+                "prediction",
+            )
+        })
+        .transpose()
+        .context("putting the prediction back onto the character's own rig")?;
     // One set: every file is written or none is replaced, and two runs writing the same paths at
     // once leave one run's set.
     let mut files: Vec<(&Path, &[u8])> = vec![(&args.out, &glb_bytes), (&sidecar, &view_bytes)];
@@ -257,6 +276,9 @@ pub fn run(args: Args) -> Result<()> {
         files.push((path, text.as_bytes()));
     }
     if let (Some(path), Some(bytes)) = (&args.png, &png_bytes) {
+        files.push((path, bytes));
+    }
+    if let (Some(path), Some(bytes)) = (&args.on_rig, &rig_bytes) {
         files.push((path, bytes));
     }
     contract::write_set_atomically(&files)?;
@@ -308,6 +330,11 @@ pub fn run(args: Args) -> Result<()> {
     ];
     wrote.extend(args.bvh.iter().map(|p| p.display().to_string()));
     wrote.extend(args.png.iter().map(|p| p.display().to_string()));
+    wrote.extend(
+        args.on_rig
+            .iter()
+            .map(|p| format!("{} (on the character's own rig)", p.display())),
+    );
     println!("wrote {}", wrote.join(", "));
     Ok(())
 }

@@ -18,6 +18,8 @@ pub struct Body {
     /// The joint mapping guessed for it, when its joints have other names and none was given,
     /// with a line saying what was found.
     pub guessed: Option<(JointMap, String)>,
+    /// The user's file and how the canonical body was made from it, to put results back on it.
+    pub source: crate::onrig::RigSource,
     /// Its collision hulls, built on first use (the measures and the viewer's sidecar share them).
     hulls: std::sync::OnceLock<motion_data::BodyHulls>,
 }
@@ -167,8 +169,13 @@ pub fn load_body(path: &Path, mapping: Option<&Path>, skin: Option<usize>) -> Re
     };
     // A skeleton whose rest pose stands along another axis (a Z-up export whose node turns it
     // upright) is turned to +Y, glTF's up and the model's.
+    let mut turn = glam::Quat::IDENTITY;
+    let mut scale = 1.0f32;
     let character = match &map {
-        Some(m) if m.up != motion_data::Up::PosY => turned(&character, m.up.to_y_up(), 1.0)?,
+        Some(m) if m.up != motion_data::Up::PosY => {
+            turn = m.up.to_y_up();
+            turned(&character, turn, 1.0)?
+        }
         _ => character,
     };
     // A figure in centimetres, inches or millimetres (a node's scale left out) is brought to metres
@@ -205,12 +212,26 @@ pub fn load_body(path: &Path, mapping: Option<&Path>, skin: Option<usize>) -> Re
                 height as f64 / units
             ));
             if unit_name.is_some() {
-                turned(&character, glam::Quat::IDENTITY, (1.0 / units) as f32)?
+                scale = (1.0 / units) as f32;
+                turned(&character, glam::Quat::IDENTITY, scale)?
             } else {
                 character
             }
         }
         None => character,
+    };
+    let source = crate::onrig::RigSource {
+        path: path.to_path_buf(),
+        skin,
+        joints: match &map {
+            Some(m) => m.joints.clone(),
+            None => makehuman::CANONICAL_JOINTS
+                .iter()
+                .map(|(c, _)| (c.to_string(), c.to_string()))
+                .collect(),
+        },
+        turn,
+        scale,
     };
     let character = motion_data::canonicalize_character(&character, map.as_ref())
         .with_context(|| format!("character {}", path.display()))?;
@@ -219,6 +240,7 @@ pub fn load_body(path: &Path, mapping: Option<&Path>, skin: Option<usize>) -> Re
         character,
         morphology,
         guessed,
+        source,
         hulls: std::sync::OnceLock::new(),
     })
 }

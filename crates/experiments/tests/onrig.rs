@@ -1,0 +1,191 @@
+//! The motion put back onto a user's own rig: the written GLB, played, moves the user's joints as
+//! the canonical motion moves ours, in the file's own frame and units, and keeps the file's own
+//! nodes, names and animations.
+
+use std::path::{Path, PathBuf};
+
+use glam::{Mat4, Quat, Vec3};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// Node globals at key `frame` of animation 0 (keys are frames), the static TRS elsewhere.
+fn globals_at(document: &gltf::Gltf, frame: usize) -> Vec<Mat4> {
+    let blob = document.blob.clone().unwrap();
+    let nodes: Vec<gltf::Node> = document.nodes().collect();
+    let mut trs: Vec<(Vec3, Quat, Vec3)> = nodes
+        .iter()
+        .map(|n| {
+            let (t, r, s) = n.transform().decomposed();
+            (Vec3::from(t), Quat::from_array(r), Vec3::from(s))
+        })
+        .collect();
+    let animation = document.animations().next().unwrap();
+    for channel in animation.channels() {
+        let reader = channel.reader(|_| Some(&blob[..]));
+        let node = channel.target().node().index();
+        match reader.read_outputs().unwrap() {
+            gltf::animation::util::ReadOutputs::Translations(t) => {
+                trs[node].0 = Vec3::from(t.collect::<Vec<_>>()[frame])
+            }
+            gltf::animation::util::ReadOutputs::Rotations(r) => {
+                trs[node].1 = Quat::from_array(r.into_f32().collect::<Vec<_>>()[frame])
+            }
+            gltf::animation::util::ReadOutputs::Scales(s) => {
+                trs[node].2 = Vec3::from(s.collect::<Vec<_>>()[frame])
+            }
+            _ => {}
+        }
+    }
+    let mut parent = vec![None; nodes.len()];
+    for node in &nodes {
+        for child in node.children() {
+            parent[child.index()] = Some(node.index());
+        }
+    }
+    (0..nodes.len())
+        .map(|n| {
+            let local =
+                |k: usize| Mat4::from_scale_rotation_translation(trs[k].2, trs[k].1, trs[k].0);
+            let mut m = local(n);
+            let mut cursor = parent[n];
+            while let Some(p) = cursor {
+                m = local(p) * m;
+                cursor = parent[p];
+            }
+            m
+        })
+        .collect()
+}
+
+fn check(character: &str) {
+    let path = root().join(character);
+    let body = experiments::predict::load_body(&path, None, None).unwrap();
+    let clip = experiments::predict::load_clip(
+        &root().join("fixtures/mocap/cmu/002_01.bvh.gz"),
+        None,
+        &body,
+        motion_data::DataProtocol::V2,
+    )
+    .unwrap();
+    let window = motion_data::Clip {
+        fps: clip.fps,
+        rotations: clip.rotations[30..70].to_vec(),
+        root_positions: clip.root_positions[30..70].to_vec(),
+    };
+    let skeleton = &body.character.skeleton;
+    let bytes =
+        experiments::onrig::glb_on_user_rig(&body.source, skeleton, &window, "prediction").unwrap();
+    let original = gltf::Gltf::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    let written = gltf::Gltf::from_slice(&bytes).unwrap();
+    // The file as it came, one animation more, first.
+    assert_eq!(written.nodes().count(), original.nodes().count());
+    assert_eq!(written.meshes().count(), original.meshes().count());
+    assert_eq!(
+        written.animations().count(),
+        original.animations().count() + 1
+    );
+    assert_eq!(
+        written.animations().next().unwrap().name(),
+        Some("prediction")
+    );
+    let names = |d: &gltf::Gltf| {
+        d.nodes()
+            .map(|n| n.name().map(str::to_string))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(names(&written), names(&original));
+
+    let skin = written.skins().next().unwrap();
+    let node_of = |user: &str| {
+        skin.joints()
+            .find(|n| n.name() == Some(user))
+            .unwrap()
+            .index()
+    };
+    let mesh_node = written
+        .nodes()
+        .find(|n| n.skin().is_some() && n.mesh().is_some())
+        .unwrap()
+        .index();
+    let source = &body.source;
+    let unturn = source.turn.inverse();
+    // Joints whose canonical chain up to the hips is all the user's (no joint placed for a
+    // missing one) land exactly where ours do; every joint the mapping names turns as ours.
+    let mut checked_positions = 0;
+    for frame in [0, 17, 39] {
+        let globals = globals_at(&written, frame);
+        let mesh_global = globals[mesh_node];
+        let (world_rotations, world_positions) = motion_data::forward_kinematics(
+            skeleton,
+            &window.rotations[frame],
+            window.root_positions[frame],
+        );
+        let height = 1.7 / source.scale;
+        let scene_scale = mesh_global.to_scale_rotation_translation().0.x;
+        for (c, joint) in skeleton.joints().iter().enumerate() {
+            let Some(user) = source.joints.get(&joint.name) else {
+                continue;
+            };
+            let global = globals[node_of(user)];
+            let mut chain = Some(c);
+            let mut all_mapped = true;
+            while let Some(k) = chain {
+                all_mapped &= source.joints.contains_key(&skeleton.joints()[k].name);
+                chain = skeleton.joints()[k].parent;
+            }
+            if all_mapped {
+                let expected =
+                    mesh_global.transform_point3(unturn * world_positions[c] / source.scale);
+                let actual = global.w_axis.truncate();
+                assert!(
+                    expected.distance(actual) < 1e-3 * height * scene_scale,
+                    "{character} frame {frame} {}: {actual} vs {expected}",
+                    joint.name
+                );
+                checked_positions += 1;
+            }
+            // Its turn from the bind pose is ours, brought into the file's frame.
+            let ibm = {
+                let blob = written.blob.clone().unwrap();
+                let slot = skin.joints().position(|n| n.name() == Some(user)).unwrap();
+                Mat4::from_cols_array_2d(
+                    &skin
+                        .reader(|_| Some(&blob[..]))
+                        .read_inverse_bind_matrices()
+                        .unwrap()
+                        .nth(slot)
+                        .unwrap(),
+                )
+            };
+            let bind_rotation = ibm.inverse().to_scale_rotation_translation().1;
+            let mesh_rotation = mesh_global.to_scale_rotation_translation().1;
+            let expected =
+                mesh_rotation * unturn * world_rotations[c] * source.turn * bind_rotation;
+            let actual = global.to_scale_rotation_translation().1;
+            assert!(
+                expected.angle_between(actual) < 2e-3,
+                "{character} frame {frame} {}: turned {} rad off",
+                joint.name,
+                expected.angle_between(actual)
+            );
+        }
+    }
+    assert!(checked_positions >= 3 * 9, "{checked_positions}");
+}
+
+#[test]
+fn a_z_up_rig_with_numbered_joints_gets_the_motion_on_its_own_skeleton() {
+    check("fixtures/public/CesiumMan.glb");
+}
+
+#[test]
+fn a_game_asset_under_a_scaled_armature_gets_the_motion_on_its_own_skeleton() {
+    check("fixtures/public/Quaternius_HumanoidRig.glb");
+}
+
+#[test]
+fn a_character_on_the_canonical_skeleton_gets_the_motion_on_its_own_skeleton() {
+    check("fixtures/characters/heavy.glb");
+}
