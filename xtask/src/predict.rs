@@ -312,7 +312,13 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     if let Some(base) = &result.base_metrics {
-        if base.position_error_cm > 0.0 {
+        // A base within a millimetre (a still take) leaves no gain worth a percentage.
+        if base.position_error_cm < 0.1 {
+            println!(
+                "the model's own base is within {:.2} cm of the truth here: no gain to measure",
+                base.position_error_cm
+            );
+        } else {
             println!(
                 "the model's own gain: {:.1}% below its base (the curve it corrects, no correction) on joint positions; the baseline is SLERP",
                 100.0 * (1.0 - result.metrics.position_error_cm / base.position_error_cm)
