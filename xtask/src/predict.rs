@@ -32,6 +32,15 @@ pub struct Args {
     /// skeleton, units and up axis included; `cargo xtask mapping` prints the guess).
     #[arg(long)]
     pub mapping: Option<PathBuf>,
+    /// A transition instead of a window of one clip: from the end of `--clip` to the start of
+    /// this one (BVH or glTF, mapped as `--clip` is), placed where `--clip` leaves off; the 20
+    /// frames between are the model's. There is no truth to measure against.
+    #[arg(long, conflicts_with = "start")]
+    pub to: Option<PathBuf>,
+    /// The window's middle frames are a gap to fill (missing or held keys), not motion to measure
+    /// against: no errors are printed and no ground-truth copy is drawn.
+    #[arg(long)]
+    pub no_truth: bool,
     /// First frame of the 40-frame window, at 30 fps after resampling.
     #[arg(long, default_value_t = 0)]
     pub start: usize,
@@ -121,6 +130,7 @@ pub fn run(args: Args) -> Result<()> {
         None => shipped_model()?,
     };
     let mut inputs = vec![args.character.as_path(), args.clip.as_path()];
+    inputs.extend(args.to.as_deref());
     inputs.extend(args.radius_from.as_deref());
     inputs.extend(args.mapping.as_deref());
     inputs.extend(args.character_mapping.as_deref());
@@ -167,12 +177,25 @@ pub fn run(args: Args) -> Result<()> {
     if let Some((_, line)) = &clip_guess {
         println!("{line}");
     }
+    // A transition: the window is made of the two clips' ends.
+    let (clip, start) = match &args.to {
+        Some(to) => {
+            let (next, next_guess) =
+                load_clip_guessing(to, args.mapping.as_deref(), &body, protocol)?;
+            if let Some((_, line)) = &next_guess {
+                println!("{line}");
+            }
+            (predict::transition(&clip, &next, &args.clip, to)?, 0)
+        }
+        None => (clip, args.start),
+    };
+    let truth_known = !(args.no_truth || args.to.is_some());
     let result = predict::in_between(
         &model,
         &body,
         &clip,
         &args.clip,
-        args.start,
+        start,
         radius_body.as_ref(),
     )?;
 
@@ -183,22 +206,41 @@ pub fn run(args: Args) -> Result<()> {
         role: "model",
         offset: Vec3::ZERO,
         clip: &result.predicted,
-        metrics: Some(&result.metrics),
+        metrics: truth_known.then_some(&result.metrics),
     }];
+    // Side by side at about 0.7 of the character's height apart (1.2 m for a 1.7 m body).
+    let spacing = {
+        let (low, high) = body
+            .character
+            .mesh
+            .positions
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
+                (lo.min(p.y), hi.max(p.y))
+            });
+        let height = high - low;
+        if height.is_finite() && height > 0.0 {
+            0.7 * height
+        } else {
+            1.2
+        }
+    };
     if args.compare {
-        copies.push(experiments::view::CopyInput {
-            label: "ground-truth",
-            role: "truth",
-            offset: Vec3::new(-1.2, 0.0, 0.0),
-            clip: &result.truth,
-            metrics: None,
-        });
+        if truth_known {
+            copies.push(experiments::view::CopyInput {
+                label: "ground-truth",
+                role: "truth",
+                offset: Vec3::new(-spacing, 0.0, 0.0),
+                clip: &result.truth,
+                metrics: None,
+            });
+        }
         copies.push(experiments::view::CopyInput {
             label: "baseline",
             role: "baseline",
-            offset: Vec3::new(1.2, 0.0, 0.0),
+            offset: Vec3::new(spacing, 0.0, 0.0),
             clip: &result.baseline,
-            metrics: Some(&result.baseline_metrics),
+            metrics: truth_known.then_some(&result.baseline_metrics),
         });
     }
     let instances: Vec<makehuman::Instance> = copies
@@ -218,18 +260,25 @@ pub fn run(args: Args) -> Result<()> {
         predict::picture_strip(
             &body,
             &result.radii,
-            &[
-                ("GROUND TRUTH", &result.truth),
-                ("PREDICTION", &result.predicted),
-                ("BASELINE", &result.baseline),
-            ],
+            &if truth_known {
+                vec![
+                    ("GROUND TRUTH", &result.truth),
+                    ("PREDICTION", &result.predicted),
+                    ("BASELINE", &result.baseline),
+                ]
+            } else {
+                vec![
+                    ("PREDICTION", &result.predicted),
+                    ("BASELINE", &result.baseline),
+                ]
+            },
             &model,
             args.radius_from.is_some(),
         )
     });
     let view = experiments::view::view_data(
         &body,
-        &result.truth,
+        truth_known.then_some(&result.truth),
         &copies,
         &format!(
             "{}{}",
@@ -283,13 +332,25 @@ pub fn run(args: Args) -> Result<()> {
     }
     contract::write_set_atomically(&files)?;
 
+    let window_line = match &args.to {
+        Some(to) => format!(
+            "{} to {} on {}: the last 10 frames of one and the first 10 of the other (placed where \
+             the first leaves off, 30 fps)",
+            args.clip.display(),
+            to.display(),
+            body.character.name
+        ),
+        None => format!(
+            "{} on {}: frames {}..{} of {} (30 fps)",
+            args.clip.display(),
+            body.character.name,
+            start,
+            start + WINDOW,
+            clip.n_frames()
+        ),
+    };
     println!(
-        "{} on {}: frames {}..{} of {} (30 fps), predicted 10..30 with {}{}",
-        args.clip.display(),
-        body.character.name,
-        args.start,
-        args.start + WINDOW,
-        clip.n_frames(),
+        "{window_line}, predicted 10..30 with {}{}",
         model.config.model.tokens.name(),
         match &radius_body {
             Some(b) => format!(", with the radii of {} (radius swap)", b.character.name),
@@ -299,36 +360,66 @@ pub fn run(args: Args) -> Result<()> {
     for warning in &result.warnings {
         println!("note: {warning}");
     }
-    let mut rows = vec![("prediction", &result.metrics)];
-    rows.extend(result.base_metrics.as_ref().map(|m| ("its base", m)));
-    rows.push(("baseline", &result.baseline_metrics));
-    for (label, m) in rows {
+    if !truth_known {
         println!(
-            "{label:>10}: paper loss {:.4}, rotation {:.2} deg, position {:.2} cm, penetration {:.1} mm",
-            m.paper_loss,
-            m.rotation_error_deg,
-            m.position_error_cm,
-            m.penetration_mm.unwrap_or(0.0)
+            "no truth to measure against: frames {}..{} are the model's{}",
+            contract::FIRST_MASKED,
+            contract::END_MASKED,
+            if args.compare {
+                " (the baseline beside it is SLERP across the gap)"
+            } else {
+                ""
+            }
         );
     }
-    if let Some(base) = &result.base_metrics {
-        // A base within a millimetre (a still take) leaves no gain worth a percentage.
-        if base.position_error_cm < 0.1 {
+    if truth_known {
+        let mut rows = vec![("prediction", &result.metrics)];
+        rows.extend(result.base_metrics.as_ref().map(|m| ("its base", m)));
+        rows.push(("baseline", &result.baseline_metrics));
+        for (label, m) in rows {
             println!(
-                "the model's own base is within {:.2} cm of the truth here: no gain to measure",
-                base.position_error_cm
+                "{label:>10}: paper loss {:.4}, rotation {:.2} deg, position {:.2} cm, penetration {:.1} mm",
+                m.paper_loss,
+                m.rotation_error_deg,
+                m.position_error_cm,
+                m.penetration_mm.unwrap_or(0.0)
             );
-        } else {
+        }
+        if let Some(base) = &result.base_metrics {
+            // A base within a millimetre (a still take) leaves no gain worth a percentage.
+            if base.position_error_cm < 0.1 {
+                println!(
+                    "the model's own base is within {:.2} cm of the truth here: no gain to measure",
+                    base.position_error_cm
+                );
+            } else {
+                println!(
+                    "the model's own gain: {:.1}% below its base (the curve it corrects, no correction) on joint positions; the baseline is SLERP",
+                    100.0 * (1.0 - result.metrics.position_error_cm / base.position_error_cm)
+                );
+            }
+        }
+    } else {
+        // What needs no truth: how deep the limbs go into the body.
+        for (label, m) in [
+            ("prediction", &result.metrics),
+            ("baseline", &result.baseline_metrics),
+        ] {
             println!(
-                "the model's own gain: {:.1}% below its base (the curve it corrects, no correction) on joint positions; the baseline is SLERP",
-                100.0 * (1.0 - result.metrics.position_error_cm / base.position_error_cm)
+                "{label:>10}: penetration {:.1} mm",
+                m.penetration_mm.unwrap_or(0.0)
             );
         }
     }
     // The swap test's measure: how far the upper arms are raised from hanging straight down.
     let [truth, predicted, baseline] = result.arm_elevation_deg;
+    let truth = if truth_known {
+        format!("truth {truth:.1} deg, ")
+    } else {
+        String::new()
+    };
     println!(
-        "upper-arm elevation over the gap (mean of both arms, 0 = hanging down): truth {truth:.1} deg, prediction {predicted:.1} deg, baseline {baseline:.1} deg"
+        "upper-arm elevation over the gap (mean of both arms, 0 = hanging down): {truth}prediction {predicted:.1} deg, baseline {baseline:.1} deg"
     );
     let mut wrote = vec![
         args.out.display().to_string(),

@@ -708,3 +708,52 @@ fn a_public_character_with_no_convention_s_names_is_mapped_and_predicted() {
     assert!(all.mesh.positions.len() > one_skin.mesh.positions.len());
     std::fs::remove_dir_all(&outside).ok();
 }
+
+/// A transition from the end of one take to the start of another: no truth, so no errors, and
+/// no ground-truth copy.
+#[test]
+fn predict_makes_a_transition_between_two_clips_with_no_truth_to_measure() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("transition.glb");
+    let result = xtask(&[
+        "predict",
+        "--character",
+        &s(&heavy()),
+        "--clip",
+        &s(&mocap().join("002_01.bvh.gz")),
+        "--to",
+        &s(&take()),
+        "--compare",
+        "--out",
+        &s(&out),
+    ]);
+    ok(&result);
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    assert!(stdout.contains("no truth to measure against"), "{stdout}");
+    assert!(!stdout.contains("paper loss"), "{stdout}");
+    let view: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(tmp.path().join("transition.view.json")).unwrap())
+            .unwrap();
+    let roles: Vec<&str> = view["copies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["role"].as_str().unwrap())
+        .collect();
+    assert_eq!(roles, ["model", "baseline"]);
+    // --to and --start together are refused.
+    let both = xtask(&[
+        "predict",
+        "--character",
+        &s(&heavy()),
+        "--clip",
+        &s(&take()),
+        "--to",
+        &s(&take()),
+        "--start",
+        "5",
+        "--out",
+        &s(&out),
+    ]);
+    assert!(!both.status.success());
+}

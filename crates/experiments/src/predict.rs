@@ -342,6 +342,47 @@ pub fn load_clip_guessing(
     Ok((protocol.resample(&clip, 30.0), guessed))
 }
 
+/// The window of a transition from the end of `a` to the start of `b`: `a`'s last 10 frames,
+/// 20 frames to fill, `b`'s first 10, with `b` moved (not turned) so that it starts where `a`
+/// leaves off: its first root position on the floor plane is `a`'s last one carried on at `a`'s
+/// last velocity over the gap. The frames to fill hold `a`'s last pose (the model never sees them).
+pub fn transition(a: &Clip, b: &Clip, a_path: &Path, b_path: &Path) -> Result<Clip> {
+    let keep = FIRST_MASKED;
+    let tail = WINDOW - END_MASKED;
+    for (clip, path, need) in [(a, a_path, keep), (b, b_path, tail)] {
+        if clip.n_frames() < need.max(2) {
+            bail!(
+                "the clip {} has {} frames at 30 fps; a transition keeps {need} of it",
+                path.display(),
+                clip.n_frames()
+            );
+        }
+    }
+    let n = a.n_frames();
+    let last = a.root_positions[n - 1];
+    let velocity = last - a.root_positions[n - 2];
+    let gap = (END_MASKED - FIRST_MASKED + 1) as f32;
+    let target = last + velocity * gap;
+    let shift = Vec3::new(
+        target.x - b.root_positions[0].x,
+        0.0,
+        target.z - b.root_positions[0].z,
+    );
+    let mut rotations = a.rotations[n - keep..].to_vec();
+    let mut root_positions = a.root_positions[n - keep..].to_vec();
+    for _ in FIRST_MASKED..END_MASKED {
+        rotations.push(a.rotations[n - 1].clone());
+        root_positions.push(last);
+    }
+    rotations.extend(b.rotations[..tail].iter().cloned());
+    root_positions.extend(b.root_positions[..tail].iter().map(|p| *p + shift));
+    Ok(Clip {
+        fps: a.fps,
+        rotations,
+        root_positions,
+    })
+}
+
 fn window(clip: &Clip, start: usize) -> Clip {
     Clip {
         fps: clip.fps,

@@ -115,10 +115,10 @@ pub struct CopyInput<'a> {
 }
 
 /// Describes the copies of one predict result for the viewer. `truth` is the reference of the
-/// per-frame errors.
+/// per-frame errors (None where there is no truth, a gap or a transition: the errors are 0).
 pub fn view_data(
     body: &crate::predict::Body,
-    truth: &Clip,
+    truth: Option<&Clip>,
     copies: &[CopyInput<'_>],
     model: &str,
     source: &str,
@@ -133,14 +133,15 @@ pub fn view_data(
         )
         .1
     };
-    if truth.n_frames() != WINDOW {
+    if let Some(truth) = truth.filter(|t| t.n_frames() != WINDOW) {
         bail!(
             "the viewer describes {WINDOW}-frame windows; the truth has {} frames",
             truth.n_frames()
         );
     }
     // The truth's joint positions, once for every copy's errors.
-    let truth_positions: Vec<Vec<Vec3>> = (0..WINDOW).map(|f| world(truth, f)).collect();
+    let truth_positions: Vec<Option<Vec<Vec3>>> =
+        (0..WINDOW).map(|f| truth.map(|t| world(t, f))).collect();
     let mut described = Vec::with_capacity(copies.len());
     for copy in copies {
         if copy.clip.n_frames() != WINDOW {
@@ -154,12 +155,13 @@ pub fn view_data(
         let mut penetration_cm = Vec::with_capacity(WINDOW);
         let mut penetrating = Vec::with_capacity(WINDOW);
         for (frame, b) in truth_positions.iter().enumerate() {
-            let error = if (FIRST_MASKED..END_MASKED).contains(&frame) {
-                let a = world(copy.clip, frame);
-                let sum: f32 = a.iter().zip(b).map(|(p, q)| (*p - *q).length()).sum();
-                100.0 * sum / a.len().max(1) as f32
-            } else {
-                0.0
+            let error = match b {
+                Some(b) if (FIRST_MASKED..END_MASKED).contains(&frame) => {
+                    let a = world(copy.clip, frame);
+                    let sum: f32 = a.iter().zip(b).map(|(p, q)| (*p - *q).length()).sum();
+                    100.0 * sum / a.len().max(1) as f32
+                }
+                _ => 0.0,
             };
             position_error_cm.push(error);
             let pairs = hulls
@@ -198,7 +200,7 @@ pub fn view_data(
         .collect();
     Ok(ViewData {
         format: FORMAT,
-        fps: truth.fps,
+        fps: copies.first().map(|c| c.clip.fps).unwrap_or(30.0),
         frames: WINDOW,
         first_masked: FIRST_MASKED,
         end_masked: END_MASKED,

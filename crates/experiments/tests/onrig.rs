@@ -189,3 +189,51 @@ fn a_game_asset_under_a_scaled_armature_gets_the_motion_on_its_own_skeleton() {
 fn a_character_on_the_canonical_skeleton_gets_the_motion_on_its_own_skeleton() {
     check("fixtures/characters/heavy.glb");
 }
+
+#[test]
+fn a_transition_keeps_both_ends_and_places_the_second_clip_where_the_first_leaves_off() {
+    let body =
+        experiments::predict::load_body(&root().join("fixtures/characters/heavy.glb"), None, None)
+            .unwrap();
+    let load = |name: &str| {
+        let path = root().join("fixtures/mocap/cmu").join(name);
+        let clip =
+            experiments::predict::load_clip(&path, None, &body, motion_data::DataProtocol::V2)
+                .unwrap();
+        (path, clip)
+    };
+    let (a_path, a) = load("002_01.bvh.gz");
+    let (b_path, b) = load("005_02.bvh.gz");
+    let window = experiments::predict::transition(&a, &b, &a_path, &b_path).unwrap();
+    assert_eq!(window.n_frames(), 40);
+    let n = a.n_frames();
+    for f in 0..10 {
+        assert_eq!(window.rotations[f], a.rotations[n - 10 + f]);
+        assert_eq!(window.root_positions[f], a.root_positions[n - 10 + f]);
+        assert_eq!(window.rotations[30 + f], b.rotations[f]);
+    }
+    // B moved on the floor plane only, by one shift, to where A's last velocity carries it.
+    let shift = window.root_positions[30] - b.root_positions[0];
+    assert_eq!(shift.y, 0.0);
+    for f in 0..10 {
+        let moved = window.root_positions[30 + f] - b.root_positions[f];
+        assert!((moved - shift).length() < 1e-5);
+    }
+    let carried =
+        a.root_positions[n - 1] + (a.root_positions[n - 1] - a.root_positions[n - 2]) * 21.0;
+    assert!((window.root_positions[30].x - carried.x).abs() < 1e-4);
+    assert!((window.root_positions[30].z - carried.z).abs() < 1e-4);
+    // A clip too short to keep 10 frames of is refused by name.
+    let short = motion_data::Clip {
+        fps: 30.0,
+        rotations: a.rotations[..5].to_vec(),
+        root_positions: a.root_positions[..5].to_vec(),
+    };
+    let err = experiments::predict::transition(&short, &b, Path::new("short.bvh"), &b_path)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("short.bvh") && err.contains("keeps 10"),
+        "{err}"
+    );
+}
