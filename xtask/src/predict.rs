@@ -27,6 +27,10 @@ pub struct Args {
     /// The motion: BVH (`.bvh`, `.bvh.gz`) or an animated glTF (`.glb`, `.gltf`).
     #[arg(long)]
     pub clip: PathBuf,
+    /// The animation of a glTF clip with several, by name (default: the first; the list is
+    /// printed).
+    #[arg(long)]
+    pub animation: Option<String>,
     /// Joint mapping TOML from canonical joints to the clip's joint names (default: the shipped
     /// CMU mapping for files with its names, else guessed from the names and the shape of the
     /// skeleton, units and up axis included; `cargo xtask mapping` prints the guess).
@@ -172,8 +176,24 @@ pub fn run(args: Args) -> Result<()> {
     if let Some((_, line)) = &body.guessed {
         println!("{line}");
     }
-    let (clip, clip_guess) =
-        load_clip_guessing(&args.clip, args.mapping.as_deref(), &body, protocol)?;
+    if predict::is_gltf(&args.clip) && args.animation.is_none() {
+        let names = predict::animation_names(&args.clip)?;
+        if names.len() > 1 {
+            println!(
+                "the clip has {} animations; using the first, '{}' (choose with --animation NAME): {}",
+                names.len(),
+                names[0],
+                names.join(", ")
+            );
+        }
+    }
+    let (clip, clip_guess) = predict::load_clip_with(
+        &args.clip,
+        args.mapping.as_deref(),
+        &body,
+        protocol,
+        args.animation.as_deref(),
+    )?;
     if let Some((_, line)) = &clip_guess {
         println!("{line}");
     }

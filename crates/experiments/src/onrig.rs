@@ -167,6 +167,17 @@ pub fn glb_on_user_rig(
         })
         .collect();
     let hips = skeleton.find("hips").ok_or_else(|| anyhow!("no hips"))?;
+    let hips_slot = canonical_of.iter().position(|c| *c == Some(hips));
+    let is_above = |top: usize, below: usize| {
+        let mut cursor = Some(below);
+        while let Some(k) = cursor {
+            if k == top {
+                return true;
+            }
+            cursor = joint_parent[k];
+        }
+        false
+    };
     let binds: Vec<(Vec3, Quat, Vec3)> = inverse_binds
         .iter()
         .map(|ibm| ibm.inverse().to_scale_rotation_translation())
@@ -196,13 +207,20 @@ pub fn glb_on_user_rig(
                 }
                 (None, None) => bind_rotation,
             };
+            // The root of the skin carries the motion over the floor: where the hips are below
+            // it (a "Root" joint at the feet), it moves so that the hips land where ours are, and
+            // readers that keep only the root's translation see the same motion.
+            let hips_target = unturn * world_positions[hips] / source.scale;
             position[slot] = match (canonical_of[slot], joint_parent[slot]) {
-                (Some(c), _) if c == hips => unturn * world_positions[hips] / source.scale,
+                (Some(c), None) if c == hips => hips_target,
                 (_, Some(p)) => {
                     position[p]
                         + orientation[p] * binds[p].1.inverse() * (bind_position - binds[p].2)
                 }
-                (_, None) => bind_position,
+                (_, None) => match hips_slot {
+                    Some(h) if is_above(slot, h) => bind_position + (hips_target - binds[h].2),
+                    _ => bind_position,
+                },
             };
             global[slot] = mesh_global
                 * Mat4::from_scale_rotation_translation(

@@ -132,6 +132,19 @@ pub fn units_from_height(height: f32) -> f64 {
         .unwrap_or(h / 1.6)
 }
 
+/// A character's bind units per metre: the common unit that makes its height (in those units)
+/// nearest a person's (a cartoon figure of 0.038 units under an armature scaled by 100 is 3.8 m,
+/// not 3.8 cm).
+pub fn character_units(height: f32) -> f64 {
+    [1.0, 100.0, 39.37, 1000.0, 0.01]
+        .into_iter()
+        .min_by(|a: &f64, b: &f64| {
+            let off = |u: f64| ((height as f64 / u) / 1.7).ln().abs();
+            off(*a).total_cmp(&off(*b))
+        })
+        .expect("units")
+}
+
 /// The mapping guessed for a BVH take's skeleton, with its units from its height.
 pub fn guess_clip_mapping(bvh: &Bvh, path: &Path) -> Result<(JointMap, String)> {
     let guess = motion_data::guess(&motion_data::RigTree::of_bvh(bvh)).map_err(|e| {
@@ -190,15 +203,7 @@ pub fn load_body(path: &Path, mapping: Option<&Path>, skin: Option<usize>) -> Re
                     (lo.min(p.y), hi.max(p.y))
                 });
             let height = high - low;
-            // The common unit that makes it nearest a person's height (a cartoon figure of
-            // 0.038 units under an armature scaled by 100 is 3.8 m, not 3.8 cm).
-            let units = [1.0, 100.0, 39.37, 1000.0, 0.01]
-                .into_iter()
-                .min_by(|a: &f64, b: &f64| {
-                    let off = |u: f64| ((height as f64 / u) / 1.7).ln().abs();
-                    off(*a).total_cmp(&off(*b))
-                })
-                .expect("units");
+            let units = character_units(height);
             let unit_name = match units {
                 100.0 => Some("centimetres"),
                 39.37 => Some("inches"),
@@ -271,20 +276,68 @@ pub fn load_clip_guessing(
     body: &Body,
     protocol: motion_data::DataProtocol,
 ) -> Result<(Clip, Option<(JointMap, String)>)> {
+    load_clip_with(path, mapping, body, protocol, None)
+}
+
+/// The animations of a glTF file, by name (`animationN` for an unnamed one).
+pub fn animation_names(path: &Path) -> Result<Vec<String>> {
+    let bytes = contract::read_regular_file(path, contract::limits::MAX_INPUT_BYTES)
+        .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
+    let document = rig_proxy::read_document(path, &bytes)?;
+    Ok(document
+        .animations()
+        .map(|a| {
+            a.name()
+                .map(str::to_string)
+                .unwrap_or_else(|| format!("animation{}", a.index()))
+        })
+        .collect())
+}
+
+/// [`load_clip_guessing`] with the animation of a glTF clip chosen by name (the first when None).
+pub fn load_clip_with(
+    path: &Path,
+    mapping: Option<&Path>,
+    body: &Body,
+    protocol: motion_data::DataProtocol,
+    animation: Option<&str>,
+) -> Result<(Clip, Option<(JointMap, String)>)> {
     let mut guessed = None;
     let bvh = if is_gltf(path) {
-        let (source, clip) = motion_data::read_gltf_animation(path, None)?;
+        let chosen = match animation {
+            Some(name) => {
+                let names = animation_names(path)?;
+                Some(names.iter().position(|n| n == name).ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "{} has no animation '{name}'; it has: {}",
+                        path.display(),
+                        names.join(", ")
+                    )
+                })?)
+            }
+            None => None,
+        };
+        let (source, clip) = motion_data::read_gltf_animation(path, chosen)?;
         let ends: Vec<Vec3> = rig_proxy::fit_proxies(&source)
             .joints
             .iter()
             .map(|p| Vec3::from(p.end))
             .collect();
         if mapping.is_none() && !has_canonical_names(&source.skeleton.names()) {
-            // Bvh::from_clip writes centimetres.
+            // Bvh::from_clip writes its units times 100, whatever they are.
             let (map, line) = guess_character_mapping(&source, path)?;
+            let (low, high) = source
+                .skeleton
+                .joints()
+                .iter()
+                .map(|j| (map.up.to_y_up() * j.rest_position).y)
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), y| {
+                    (lo.min(y), hi.max(y))
+                });
+            let units = 100.0 * character_units(high - low);
             guessed = Some((
                 JointMap {
-                    units_per_metre: 100.0,
+                    units_per_metre: units,
                     ..map
                 },
                 line,

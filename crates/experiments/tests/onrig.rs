@@ -59,7 +59,7 @@ fn globals_at(document: &gltf::Gltf, frame: usize) -> Vec<Mat4> {
         .collect()
 }
 
-fn check(character: &str) {
+fn check(character: &str, round_trip: bool) {
     let path = root().join(character);
     let body = experiments::predict::load_body(&path, None, None).unwrap();
     let clip = experiments::predict::load_clip(
@@ -173,21 +173,66 @@ fn check(character: &str) {
         }
     }
     assert!(checked_positions >= 3 * 9, "{checked_positions}");
+    if !round_trip {
+        return;
+    }
+
+    // Retargeted forward again from the written file (read as a clip, mapped by its guess), the
+    // motion is ours: every joint whose chain the rig has fully within 1 cm of where the canonical
+    // motion puts it (a joint above one the rig lacks moves by the rig's own chain).
+    let dir = tempfile::tempdir().unwrap();
+    let written_path = dir.path().join("on-rig.glb");
+    std::fs::write(&written_path, &bytes).unwrap();
+    let again =
+        experiments::predict::load_clip(&written_path, None, &body, motion_data::DataProtocol::V2)
+            .unwrap();
+    assert_eq!(again.n_frames(), window.n_frames());
+    let mut worst = 0.0f32;
+    for frame in 0..window.n_frames() {
+        let (_, ours) = motion_data::forward_kinematics(
+            skeleton,
+            &window.rotations[frame],
+            window.root_positions[frame],
+        );
+        let (_, back) = motion_data::forward_kinematics(
+            skeleton,
+            &again.rotations[frame],
+            again.root_positions[frame],
+        );
+        for (c, (p, q)) in ours.iter().zip(&back).enumerate() {
+            let mut chain = Some(c);
+            let mut all_mapped = true;
+            while let Some(k) = chain {
+                all_mapped &= source.joints.contains_key(&skeleton.joints()[k].name);
+                chain = skeleton.joints()[k].parent;
+            }
+            if all_mapped {
+                worst = worst.max(p.distance(*q));
+            }
+        }
+    }
+    assert!(
+        worst < 0.01,
+        "{character}: {worst} m apart after the round trip"
+    );
 }
 
 #[test]
 fn a_z_up_rig_with_numbered_joints_gets_the_motion_on_its_own_skeleton() {
-    check("fixtures/public/CesiumMan.glb");
+    check("fixtures/public/CesiumMan.glb", true);
 }
 
 #[test]
 fn a_game_asset_under_a_scaled_armature_gets_the_motion_on_its_own_skeleton() {
-    check("fixtures/public/Quaternius_HumanoidRig.glb");
+    // No round trip: the CMU walk retargeted onto this cartoon (a big head on short legs) floats
+    // above the floor (0.57 m at its lowest), which reading the written file back as a clip
+    // refuses as implausible.
+    check("fixtures/public/Quaternius_HumanoidRig.glb", false);
 }
 
 #[test]
 fn a_character_on_the_canonical_skeleton_gets_the_motion_on_its_own_skeleton() {
-    check("fixtures/characters/heavy.glb");
+    check("fixtures/characters/heavy.glb", true);
 }
 
 #[test]

@@ -345,6 +345,23 @@ pub fn read_gltf_animation_bytes(
             .map(|frame| first + frame as f32 / fps)
             .collect()
     };
+    // The skinned mesh node's static transform (identity when it has none).
+    let scene_to_bind = {
+        let mesh_node = nodes
+            .iter()
+            .find(|n| n.skin().is_some_and(|k| k.index() == skin.index()) && n.mesh().is_some());
+        let mut m = Mat4::IDENTITY;
+        let mut current = mesh_node.map(|n| n.index());
+        while let Some(k) = current {
+            m = Mat4::from_scale_rotation_translation(base[k].2, base[k].1, base[k].0) * m;
+            current = parent[k];
+        }
+        if m.is_finite() && m.determinant().abs() > 1e-12 {
+            m.inverse()
+        } else {
+            Mat4::IDENTITY
+        }
+    };
     for &t in &frame_times {
         let mut trs = base.clone();
         for (node, kind, interpolation, input, values) in &tracks {
@@ -365,7 +382,12 @@ pub fn read_gltf_animation_bytes(
             }
             m
         };
-        let worlds: Vec<Mat4> = order.iter().map(|&s| world(joint_nodes[s])).collect();
+        // In the skin's bind space (the skinned mesh's own space), where the skeleton's rest
+        // pose lives: a rig under a turning or scaling node moves in the scene by that node.
+        let worlds: Vec<Mat4> = order
+            .iter()
+            .map(|&s| scene_to_bind * world(joint_nodes[s]))
+            .collect();
         let relative: Vec<Quat> = worlds
             .iter()
             .zip(&bind_rotations)
