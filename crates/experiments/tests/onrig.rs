@@ -224,7 +224,7 @@ fn a_z_up_rig_with_numbered_joints_gets_the_motion_on_its_own_skeleton() {
 
 #[test]
 fn a_game_asset_under_a_scaled_armature_gets_the_motion_on_its_own_skeleton() {
-    // No round trip: the CMU walk retargeted onto this cartoon (a big head on short legs) floats
+    // No round trip: the CMU walk retargeted onto this cartoon floats
     // above the floor (0.57 m at its lowest), which reading the written file back as a clip
     // refuses as implausible.
     check("fixtures/public/Quaternius_HumanoidRig.glb", false);
