@@ -168,6 +168,26 @@ pub fn glb_on_user_rig(
         .collect();
     let hips = skeleton.find("hips").ok_or_else(|| anyhow!("no hips"))?;
     let hips_slot = canonical_of.iter().position(|c| *c == Some(hips));
+    // Per slot: mapped, and its canonical parent's joint is not among its own ancestors.
+    let detached: Vec<bool> = (0..joint_nodes.len())
+        .map(|slot| {
+            let Some(parent_c) = canonical_of[slot].and_then(|c| skeleton.joints()[c].parent)
+            else {
+                return false;
+            };
+            let Some(parent_slot) = canonical_of.iter().position(|c| *c == Some(parent_c)) else {
+                return false;
+            };
+            let mut cursor = joint_parent[slot];
+            while let Some(k) = cursor {
+                if k == parent_slot {
+                    return false;
+                }
+                cursor = joint_parent[k];
+            }
+            true
+        })
+        .collect();
     let is_above = |top: usize, below: usize| {
         let mut cursor = Some(below);
         while let Some(k) = cursor {
@@ -213,6 +233,9 @@ pub fn glb_on_user_rig(
             let hips_target = unturn * world_positions[hips] / source.scale;
             position[slot] = match (canonical_of[slot], joint_parent[slot]) {
                 (Some(c), None) if c == hips => hips_target,
+                // A joint that hangs apart from its canonical parent's (a game rig's IK foot
+                // under the root) goes where ours is.
+                (Some(c), Some(_)) if detached[slot] => unturn * world_positions[c] / source.scale,
                 (_, Some(p)) => {
                     position[p]
                         + orientation[p] * binds[p].1.inverse() * (bind_position - binds[p].2)

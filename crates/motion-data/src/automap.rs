@@ -528,8 +528,31 @@ fn guess_with(rig: &RigTree, use_names: bool) -> Result<Guess, String> {
         (false, false) => "shape",
         _ => "names and shape",
     };
+    // A foot named so that hangs from no leg (a game rig's IK "Foot.L" under its root) while a
+    // shin of its side ends with no foot below: the leg is that shin's, the foot joins it.
+    let detached = |foot: usize, side: Side| -> Option<usize> {
+        if !by_name {
+            return None;
+        }
+        let leg_role = |j: usize| {
+            matches!(
+                tree.roles[j],
+                Some(Role::Thigh | Role::Shin | Role::Leg | Role::SideHip)
+            )
+        };
+        if tree.ancestors(foot).into_iter().any(leg_role) {
+            return None;
+        }
+        let shin = tree
+            .named(Role::Shin, Some(side))
+            .or_else(|| tree.named(Role::Leg, Some(side)))?;
+        let below_shin_is_foot = (shin + 1..n)
+            .any(|j| tree.roles[j] == Some(Role::Foot) && tree.ancestors(j).contains(&shin));
+        (!below_shin_is_foot).then_some(shin)
+    };
+    let (shin_l, shin_r) = (detached(foot_l, Side::Left), detached(foot_r, Side::Right));
     let hips = tree
-        .lca(foot_l, foot_r)
+        .lca(shin_l.unwrap_or(foot_l), shin_r.unwrap_or(foot_r))
         .and_then(|legs| tree.lca(legs, head))
         .ok_or("the feet and the head have no common ancestor")?;
     let chest = tree
@@ -595,7 +618,9 @@ fn guess_with(rig: &RigTree, use_names: bool) -> Result<Guess, String> {
     if let Some(&neck) = neck_path.first().filter(|&&j| j != head_joint) {
         joints.insert("neck".into(), neck);
     }
-    for (side, hand, foot) in [("l", hand_l, foot_l), ("r", hand_r, foot_r)] {
+    for (side, hand, foot, detached_shin) in
+        [("l", hand_l, foot_l, shin_l), ("r", hand_r, foot_r, shin_r)]
+    {
         let arm = limb(&tree, chest, hand, by_name, true, tolerance).ok_or_else(|| {
             format!(
                 "the arm from '{}' to '{}' has too few joints (a clavicle or shoulder, an elbow, a hand)",
@@ -608,12 +633,30 @@ fn guess_with(rig: &RigTree, use_names: bool) -> Result<Guess, String> {
         joints.insert(format!("upperarm_{side}"), arm.upper);
         joints.insert(format!("forearm_{side}"), arm.lower);
         joints.insert(format!("hand_{side}"), arm.end);
-        let leg = limb(&tree, hips, foot, by_name, false, tolerance).ok_or_else(|| {
-            format!(
-                "the leg from '{}' to '{}' has too few joints (a thigh, a knee, a foot)",
-                rig.names[hips], rig.names[foot]
-            )
-        })?;
+        let leg = match detached_shin {
+            Some(shin) => {
+                // The thigh: named so on the way to the shin, else the shin's parent.
+                let path = tree.path(hips, shin).unwrap_or_default();
+                let thigh = path
+                    .iter()
+                    .copied()
+                    .find(|&j| matches!(tree.roles[j], Some(Role::Thigh | Role::SideHip)))
+                    .or_else(|| tree.parent(shin).filter(|&p| p != hips))
+                    .ok_or_else(|| format!("the leg above '{}' has no thigh", rig.names[shin]))?;
+                Limb {
+                    root: None,
+                    upper: thigh,
+                    lower: shin,
+                    end: foot,
+                }
+            }
+            None => limb(&tree, hips, foot, by_name, false, tolerance).ok_or_else(|| {
+                format!(
+                    "the leg from '{}' to '{}' has too few joints (a thigh, a knee, a foot)",
+                    rig.names[hips], rig.names[foot]
+                )
+            })?,
+        };
         joints.insert(format!("thigh_{side}"), leg.upper);
         joints.insert(format!("shin_{side}"), leg.lower);
         joints.insert(format!("foot_{side}"), leg.end);

@@ -170,11 +170,19 @@ pub fn canonicalize_character(
                     .map(|(_, p)| *p)
                     .collect();
                 if vertices.len() < 4 {
-                    return Err(unplaceable(
-                        character,
-                        name,
-                        "its parent carries too few vertices to place it",
-                    ));
+                    // A parent with no skin of its own (a game rig's IK foot): a toe ahead of it
+                    // (glTF faces +Z) at a twelfth of the skeleton's height, at the floor.
+                    let (low, high) = rest
+                        .iter()
+                        .flatten()
+                        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
+                            (lo.min(p.y), hi.max(p.y))
+                        });
+                    let height = (high - low).max(0.0);
+                    let mut position = parent_rest + Vec3::Z * (height / 12.0);
+                    position.y = low.min(parent_rest.y);
+                    rest[c] = Some(position);
+                    continue;
                 }
                 let centroid = vertices.iter().copied().sum::<Vec3>() / vertices.len() as f32;
                 let mut forward = centroid - parent_rest;

@@ -387,3 +387,73 @@ fn a_character_without_clavicles_toes_or_second_spine_joint_gets_them_placed() {
     let radius = |n: &str| proxies.joints[back.skeleton.find(n).unwrap()].radius_m;
     assert!(radius("toe_l") > 0.0 && radius("clavicle_r") > 0.0);
 }
+
+#[test]
+fn a_game_rig_whose_feet_hang_from_its_root_is_mapped_and_placed() {
+    // Slim with Mixamo-like names, its feet re-parented to the hips as a game rig's IK feet (and
+    // carrying no skin), its toes gone: the legs are the shins', the feet join them.
+    let slim = character("slim");
+    let joints = slim.skeleton.joints();
+    let gone = ["toe_l", "toe_r"];
+    let kept: Vec<usize> = (0..joints.len())
+        .filter(|&j| !gone.contains(&joints[j].name.as_str()))
+        .collect();
+    let index_of = |old: usize| kept.iter().position(|&k| k == old).unwrap();
+    let hips = slim.skeleton.find("hips").unwrap();
+    let names = convention("vrm");
+    let reduced: Vec<makehuman::Joint> = kept
+        .iter()
+        .map(|&j| {
+            let name = &joints[j].name;
+            let parent = if name.starts_with("foot_") {
+                Some(index_of(hips))
+            } else {
+                joints[j].parent.map(index_of)
+            };
+            makehuman::Joint {
+                name: names[name.as_str()].clone(),
+                parent,
+                rest_position: joints[j].rest_position,
+            }
+        })
+        .collect();
+    let mut mesh = slim.mesh.clone();
+    for set in &mut mesh.joints {
+        for j in set.iter_mut() {
+            let name = joints[*j as usize].name.as_str();
+            // The feet's and toes' vertices go to the shins.
+            let owner = match name {
+                "foot_l" | "toe_l" => "shin_l",
+                "foot_r" | "toe_r" => "shin_r",
+                other => other,
+            };
+            *j = index_of(slim.skeleton.find(owner).unwrap()) as u16;
+        }
+    }
+    let rig = makehuman::Character {
+        name: "ik-feet".into(),
+        skeleton: makehuman::Skeleton::new(reduced).unwrap(),
+        mesh,
+    };
+    let found = guess(&RigTree::of_character(&rig)).unwrap();
+    assert_eq!(found.joints["foot_l"], names["foot_l"]);
+    assert_eq!(found.joints["shin_r"], names["shin_r"]);
+    assert_eq!(found.joints["hips"], names["hips"]);
+    let map = JointMap::from_guess("ik-feet", &found, 1.0);
+    let back = canonicalize_character(&rig, Some(&map)).unwrap();
+    let at = |c: &makehuman::Character, n: &str| {
+        c.skeleton.joints()[c.skeleton.find(n).unwrap()].rest_position
+    };
+    for side in ["l", "r"] {
+        let foot = format!("foot_{side}");
+        assert_eq!(at(&back, &foot), at(&slim, &foot));
+        // The toe, with no skin to place it from, ahead of the foot at the floor.
+        let toe = at(&back, &format!("toe_{side}"));
+        assert!(
+            toe.z > at(&back, &foot).z && toe.y <= at(&back, &foot).y,
+            "{toe}"
+        );
+    }
+    let proxies = rig_proxy::fit_proxies(&back);
+    assert!(proxies.joints.iter().all(|p| p.radius_m.is_finite()));
+}
