@@ -230,15 +230,7 @@ pub fn run(args: Args) -> Result<()> {
     }];
     // Side by side at about 0.7 of the character's height apart (1.2 m for a 1.7 m body).
     let spacing = {
-        let (low, high) = body
-            .character
-            .mesh
-            .positions
-            .iter()
-            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
-                (lo.min(p.y), hi.max(p.y))
-            });
-        let height = high - low;
+        let height = predict::mesh_height(&body.character);
         if height.is_finite() && height > 0.0 {
             0.7 * height
         } else {

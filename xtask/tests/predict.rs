@@ -648,18 +648,23 @@ fn a_public_character_with_no_convention_s_names_is_mapped_and_predicted() {
     let character = root().join("fixtures/public/CesiumMan.glb");
     let clip = mocap().join("002_01.bvh.gz");
     let out = outside.join("cesium.glb");
-    let run = Command::new(env!("CARGO_BIN_EXE_xtask"))
-        .current_dir(&outside)
-        .env("INBETWEEN_MODEL", root().join("models/one-radius"))
-        .args(["predict", "--character"])
-        .arg(&character)
-        .arg("--clip")
-        .arg(&clip)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    ok(&run);
+    // `predict` with the shipped model, run from `outside`.
+    let predict_outside = |character: &Path, out: &Path| {
+        let run = Command::new(env!("CARGO_BIN_EXE_xtask"))
+            .current_dir(&outside)
+            .env("INBETWEEN_MODEL", root().join("models/one-radius"))
+            .args(["predict", "--character"])
+            .arg(character)
+            .arg("--clip")
+            .arg(&clip)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap();
+        ok(&run);
+        run
+    };
+    let run = predict_outside(&character, &out);
     let stdout = String::from_utf8_lossy(&run.stdout);
     assert!(
         stdout.contains("joints mapped by shape, up axis z"),
@@ -683,19 +688,7 @@ fn a_public_character_with_no_convention_s_names_is_mapped_and_predicted() {
     // A game asset: four meshes with a skin each over one skeleton, a Z-up bind pose under an
     // armature scaled by 100, no toes. The meshes join as one body (all four carry vertices).
     let quaternius = root().join("fixtures/public/Quaternius_HumanoidRig.glb");
-    let out = outside.join("quaternius.glb");
-    let run = Command::new(env!("CARGO_BIN_EXE_xtask"))
-        .current_dir(&outside)
-        .env("INBETWEEN_MODEL", root().join("models/one-radius"))
-        .args(["predict", "--character"])
-        .arg(&quaternius)
-        .arg("--clip")
-        .arg(&clip)
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    ok(&run);
+    let run = predict_outside(&quaternius, &outside.join("quaternius.glb"));
     let stdout = String::from_utf8_lossy(&run.stdout);
     assert!(
         stdout.contains("up axis z; it has no toe_l, toe_r")

@@ -132,6 +132,18 @@ pub fn units_from_height(height: f32) -> f64 {
         .unwrap_or(h / 1.6)
 }
 
+/// The height (along +Y) of a character's mesh, in its units.
+pub fn mesh_height(character: &makehuman::Character) -> f32 {
+    let (low, high) = character
+        .mesh
+        .positions
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.y), hi.max(p.y))
+        });
+    high - low
+}
+
 /// A character's bind units per metre: the common unit that makes its height (in those units)
 /// nearest a person's (a cartoon figure of 0.038 units under an armature scaled by 100 is 3.8 m,
 /// not 3.8 cm).
@@ -195,14 +207,7 @@ pub fn load_body(path: &Path, mapping: Option<&Path>, skin: Option<usize>) -> Re
     // when one of them makes it 1.2 to 2.4 m tall; any other size is kept and said.
     let character = match guessed.as_mut() {
         Some((_, line)) => {
-            let (low, high) = character
-                .mesh
-                .positions
-                .iter()
-                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
-                    (lo.min(p.y), hi.max(p.y))
-                });
-            let height = high - low;
+            let height = mesh_height(&character);
             let units = character_units(height);
             let unit_name = match units {
                 100.0 => Some("centimetres"),

@@ -59,6 +59,23 @@ fn globals_at(document: &gltf::Gltf, frame: usize) -> Vec<Mat4> {
         .collect()
 }
 
+/// Whether every canonical joint from `c` up to the root is one of the rig's own (none placed for
+/// a joint it lacks).
+fn chain_is_the_rigs(
+    source: &experiments::onrig::RigSource,
+    skeleton: &makehuman::Skeleton,
+    c: usize,
+) -> bool {
+    let mut chain = Some(c);
+    while let Some(k) = chain {
+        if !source.joints.contains_key(&skeleton.joints()[k].name) {
+            return false;
+        }
+        chain = skeleton.joints()[k].parent;
+    }
+    true
+}
+
 fn check(character: &str, round_trip: bool) {
     let path = root().join(character);
     let body = experiments::predict::load_body(&path, None, None).unwrap();
@@ -129,13 +146,7 @@ fn check(character: &str, round_trip: bool) {
                 continue;
             };
             let global = globals[node_of(user)];
-            let mut chain = Some(c);
-            let mut all_mapped = true;
-            while let Some(k) = chain {
-                all_mapped &= source.joints.contains_key(&skeleton.joints()[k].name);
-                chain = skeleton.joints()[k].parent;
-            }
-            if all_mapped {
+            if chain_is_the_rigs(source, skeleton, c) {
                 let expected =
                     mesh_global.transform_point3(unturn * world_positions[c] / source.scale);
                 let actual = global.w_axis.truncate();
@@ -200,13 +211,7 @@ fn check(character: &str, round_trip: bool) {
             again.root_positions[frame],
         );
         for (c, (p, q)) in ours.iter().zip(&back).enumerate() {
-            let mut chain = Some(c);
-            let mut all_mapped = true;
-            while let Some(k) = chain {
-                all_mapped &= source.joints.contains_key(&skeleton.joints()[k].name);
-                chain = skeleton.joints()[k].parent;
-            }
-            if all_mapped {
+            if chain_is_the_rigs(source, skeleton, c) {
                 worst = worst.max(p.distance(*q));
             }
         }

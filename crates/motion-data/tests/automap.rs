@@ -12,6 +12,20 @@ use motion_data::{
     canonicalize_character, guess, retarget_as, Bvh, Channel, JointMap, RigTree, Roll, Up,
 };
 
+/// The largest angle (radians) between the joint rotations of `bvh` through `map` and of
+/// `reference` through `reference_map`, both retargeted onto the average body.
+fn worst_angle(bvh: &Bvh, map: &JointMap, reference: &Bvh, reference_map: &JointMap) -> f32 {
+    let (path, _) = cmu_take();
+    let skeleton = character("average").skeleton;
+    let a = retarget_as(bvh, &path, map, &skeleton, Roll::Canonical).unwrap();
+    let b = retarget_as(reference, &path, reference_map, &skeleton, Roll::Canonical).unwrap();
+    a.rotations
+        .iter()
+        .zip(&b.rotations)
+        .flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| p.angle_between(*q)))
+        .fold(0.0f32, f32::max)
+}
+
 fn cmu_take() -> (PathBuf, Bvh) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/mocap/cmu/002_01.bvh.gz");
     let bvh = Bvh::read(&path).unwrap();
@@ -189,7 +203,7 @@ fn every_common_naming_convention_is_mapped_by_name() {
 
 #[test]
 fn a_rig_whose_names_say_nothing_is_mapped_by_its_shape() {
-    let (path, original) = cmu_take();
+    let (_, original) = cmu_take();
     let shipped = JointMap::cmu();
     let mut bvh = original.clone();
     for (i, joint) in bvh.joints.iter_mut().enumerate() {
@@ -198,23 +212,8 @@ fn a_rig_whose_names_say_nothing_is_mapped_by_its_shape() {
     let found = guess(&RigTree::of_bvh(&bvh)).unwrap();
     assert_eq!(found.found_by, "shape");
     // Retargeted through the guess, the take moves as through the shipped mapping.
-    let character = character("average");
     let by_shape = JointMap::from_guess("shape", &found, 100.0);
-    let a = retarget_as(&bvh, &path, &by_shape, &character.skeleton, Roll::Canonical).unwrap();
-    let b = retarget_as(
-        &original,
-        &path,
-        &shipped,
-        &character.skeleton,
-        Roll::Canonical,
-    )
-    .unwrap();
-    let worst = a
-        .rotations
-        .iter()
-        .zip(&b.rotations)
-        .flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| p.angle_between(*q)))
-        .fold(0.0f32, f32::max);
+    let worst = worst_angle(&bvh, &by_shape, &original, &shipped);
     let names: Vec<String> = found
         .joints
         .iter()
@@ -275,26 +274,21 @@ fn a_z_up_take_is_detected_and_turned_upright() {
     let turned = z_up(&original);
     let found = guess(&RigTree::of_bvh(&turned)).unwrap();
     assert_eq!(found.up, Up::PosZ);
-    let character = character("average");
     let map = JointMap::from_guess("z-up", &found, 100.0);
-    let a = retarget_as(&turned, &path, &map, &character.skeleton, Roll::Canonical).unwrap();
+    let skeleton = character("average").skeleton;
+    let a = retarget_as(&turned, &path, &map, &skeleton, Roll::Canonical).unwrap();
     let b = retarget_as(
         &original,
         &path,
         &JointMap::cmu(),
-        &character.skeleton,
+        &skeleton,
         Roll::Canonical,
     )
     .unwrap();
     for (x, y) in a.root_positions.iter().zip(&b.root_positions) {
         assert!(x.distance(*y) < 1e-3, "{x} vs {y}");
     }
-    let worst = a
-        .rotations
-        .iter()
-        .zip(&b.rotations)
-        .flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| p.angle_between(*q)))
-        .fold(0.0f32, f32::max);
+    let worst = worst_angle(&turned, &map, &original, &JointMap::cmu());
     assert!(worst < 1e-3, "{worst}");
 }
 
