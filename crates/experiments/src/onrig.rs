@@ -92,16 +92,20 @@ pub fn glb_on_user_rig(
             node_parent[child.index()] = Some(node.index());
         }
     }
+    // Every node's static scene transform, once.
     let local_of = |n: usize| -> Mat4 { Mat4::from_cols_array_2d(&nodes[n].transform().matrix()) };
-    let global_of = |n: usize| -> Mat4 {
-        let mut m = local_of(n);
-        let mut cursor = node_parent[n];
-        while let Some(p) = cursor {
-            m = local_of(p) * m;
-            cursor = node_parent[p];
-        }
-        m
-    };
+    let static_globals: Vec<Mat4> = (0..nodes.len())
+        .map(|n| {
+            let mut m = local_of(n);
+            let mut cursor = node_parent[n];
+            while let Some(p) = cursor {
+                m = local_of(p) * m;
+                cursor = node_parent[p];
+            }
+            m
+        })
+        .collect();
+    let global_of = |n: usize| static_globals[n];
     let joint_nodes: Vec<usize> = skin.joints().map(|n| n.index()).collect();
     let inverse_binds: Vec<Mat4> = skin
         .reader(|_| Some(&blob[..]))

@@ -118,18 +118,17 @@ pub fn guess_character_mapping(
     Ok((JointMap::from_guess("guessed", &guess, 1.0), line))
 }
 
-/// Source units per metre from a figure's height in them (its head joint above its lowest foot
-/// joint): metres, centimetres, inches, millimetres or hundredths of a metre (a bind pose under an
-/// armature scaled by 100, as Blender's exports of game assets are), whichever makes it 1.2 to 2.4 m;
-/// when none
-/// does (the CMU conversions' units of about 5.6 cm), those that make it 1.6 m. Only the printed
-/// height depends on it: the root's path is scaled by the legs' lengths.
-pub fn units_from_height(height: f32) -> f64 {
+/// Units per metre a figure may come in: metres, centimetres, inches, millimetres, and units of
+/// 100 m (a bind pose under an armature scaled by 100, as Blender's exports of game assets are).
+const COMMON_UNITS: [f64; 5] = [1.0, 100.0, 39.37, 1000.0, 0.01];
+
+/// The common unit per metre that makes a figure `height` units tall (its head joint above its
+/// lowest foot joint) 1.2 to 2.4 m tall, if one does.
+pub fn fitting_units(height: f32) -> Option<f64> {
     let h = height as f64;
-    [1.0, 100.0, 39.37, 1000.0, 0.01]
+    COMMON_UNITS
         .into_iter()
         .find(|u| (1.2..=2.4).contains(&(h / u)))
-        .unwrap_or(h / 1.6)
 }
 
 /// The height (along +Y) of a character's mesh, in its units.
@@ -148,13 +147,15 @@ pub fn mesh_height(character: &makehuman::Character) -> f32 {
 /// nearest a person's (a cartoon figure of 0.038 units under an armature scaled by 100 is 3.8 m,
 /// not 3.8 cm).
 pub fn character_units(height: f32) -> f64 {
-    [1.0, 100.0, 39.37, 1000.0, 0.01]
-        .into_iter()
-        .min_by(|a: &f64, b: &f64| {
-            let off = |u: f64| ((height as f64 / u) / 1.7).ln().abs();
-            off(*a).total_cmp(&off(*b))
-        })
-        .expect("units")
+    fitting_units(height).unwrap_or_else(|| {
+        COMMON_UNITS
+            .into_iter()
+            .min_by(|a: &f64, b: &f64| {
+                let off = |u: f64| ((height as f64 / u) / 1.7).ln().abs();
+                off(*a).total_cmp(&off(*b))
+            })
+            .expect("units")
+    })
 }
 
 /// The mapping guessed for a BVH take's skeleton, with its units from its height.
@@ -171,8 +172,18 @@ pub fn guess_clip_mapping(bvh: &Bvh, path: &Path) -> Result<(JointMap, String)> 
                 .join(", ")
         )
     })?;
-    let units = units_from_height(guess.height);
-    let line = guess_line("clip", path, &guess, Some(units));
+    // Only the printed height depends on the units: the root's path is scaled by the legs'
+    // lengths. Where no common unit fits (the CMU conversions' units of about 5.6 cm), the figure
+    // is read as 1.6 m tall, and the line says so.
+    let fitting = fitting_units(guess.height);
+    let units = fitting.unwrap_or(guess.height as f64 / 1.6);
+    let mut line = guess_line("clip", path, &guess, fitting);
+    if fitting.is_none() {
+        line.push_str(&format!(
+            "; {:.1} units tall, no common unit fits: read as a 1.6 m figure",
+            guess.height
+        ));
+    }
     Ok((JointMap::from_guess("guessed", &guess, units), line))
 }
 
