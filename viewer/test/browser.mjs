@@ -1,10 +1,10 @@
-// Browser tests of `cargo xtask view`, in Debian's Chromium (headless, driven by puppeteer-core; no
+// Browser tests of `cargo inbetween view`, in Debian's Chromium (headless, driven by puppeteer-core; no
 // browser download). Run from viewer/ after `npm ci && npm run build`:
 //
-//   XTASK=../target/release/xtask npm test
+//   INBETWEEN=../target/release/inbetween npm test
 //
 // They make a real predict output (the shipped model on the heavy character and an embedded CMU
-// take), serve it with `xtask view`, and check the page in the browser: three figures in their
+// take), serve it with `inbetween view`, and check the page in the browser: three figures in their
 // places, the gap and penetration marked, the frame counter after scrubbing, the proxies toggling,
 // no console errors; a broken and a missing GLB show an error on the page. The screenshot is kept
 // in $VIEWER_SCREENSHOT (default test/out/viewer-heavy.png).
@@ -17,7 +17,7 @@ import puppeteer from 'puppeteer-core';
 import { PNG } from 'pngjs';
 
 const root = resolve('..');
-const xtask = resolve(process.env.XTASK ?? join(root, 'target/release/xtask'));
+const inbetween = resolve(process.env.INBETWEEN ?? join(root, 'target/release/inbetween'));
 const chromium = process.env.CHROMIUM ?? '/usr/bin/chromium';
 const screenshotOut = resolve(process.env.VIEWER_SCREENSHOT ?? 'test/out/viewer-heavy.png');
 const work = mkdtempSync(join(tmpdir(), 'viewer-test-'));
@@ -35,16 +35,16 @@ async function test(name, body) {
   }
 }
 
-// Starts `xtask view FILE --no-open` and resolves to the URL it prints.
+// Starts `inbetween view FILE --no-open` and resolves to the URL it prints.
 function serve(file) {
   return new Promise((resolvePromise, reject) => {
-    const child = spawn(xtask, ['view', file, '--no-open', '--viewer-dir', resolve('dist')], {
+    const child = spawn(inbetween, ['view', file, '--no-open', '--viewer-dir', resolve('dist')], {
       stdio: ['ignore', 'pipe', 'pipe'],
     });
     servers.push(child);
     let out = '';
     let err = '';
-    const timer = setTimeout(() => reject(new Error(`xtask view printed no URL in 20 s: ${out} ${err}`)), 20000);
+    const timer = setTimeout(() => reject(new Error(`inbetween view printed no URL in 20 s: ${out} ${err}`)), 20000);
     child.stdout.on('data', (d) => {
       out += d;
       const m = out.match(/http:\/\/127\.0\.0\.1:\d+\//);
@@ -54,7 +54,7 @@ function serve(file) {
       }
     });
     child.stderr.on('data', (d) => (err += d));
-    child.on('exit', (code) => reject(new Error(`xtask view exited (${code}): ${err}`)));
+    child.on('exit', (code) => reject(new Error(`inbetween view exited (${code}): ${err}`)));
   });
 }
 
@@ -119,7 +119,7 @@ const browser = await puppeteer.launch({
 try {
   const glb = join(work, 'pred.glb');
   execFileSync(
-    xtask,
+    inbetween,
     [
       'predict',
       '--character', join(root, 'fixtures/characters/heavy.glb'),

@@ -24,7 +24,7 @@ pub fn run(args: Args) -> Result<()> {
     let (md, section) = experiments::asymmetry::report(&dataset, &command)
         .with_context(|| format!("measuring {}", args.dataset.display()))?;
     println!("{md}");
-    if crate::results::update_section(&args.results, &section, &md)? {
+    if inbetween::results::update_section(&args.results, &section, &md)? {
         println!("updated {}", args.results.display());
     }
     Ok(())

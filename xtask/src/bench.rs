@@ -31,8 +31,8 @@ pub struct Args {
     #[arg(long, default_value_t = 5)]
     rounds: usize,
     /// Precision of the matrix products (bf16: on AMX, where the CPU has it).
-    #[arg(long, value_enum, default_value_t = crate::train::PrecisionArg::Fp32)]
-    precision: crate::train::PrecisionArg,
+    #[arg(long, value_enum, default_value_t = inbetween::train::PrecisionArg::Fp32)]
+    precision: inbetween::train::PrecisionArg,
 }
 
 /// Timings of one configuration.
@@ -309,7 +309,7 @@ pub fn run(args: Args) -> Result<()> {
             args.rounds,
             results.display()
         );
-        if crate::results::update_section(results, "bench", &body)? {
+        if inbetween::results::update_section(results, "bench", &body)? {
             eprintln!("updated {}", results.display());
         }
     }

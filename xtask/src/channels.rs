@@ -63,7 +63,7 @@ pub fn run(args: Args) -> Result<()> {
     let md = experiments::channels::markdown(&rows, &names, &command);
     println!("{md}");
     let section = format!("channels-{}", args.section);
-    if crate::results::update_section(&args.results, &section, &md)? {
+    if inbetween::results::update_section(&args.results, &section, &md)? {
         println!("updated {}", args.results.display());
     }
     Ok(())

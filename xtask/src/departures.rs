@@ -34,7 +34,7 @@ pub fn run(args: Args) -> Result<()> {
             println!("wrote {}", figure.display());
         }
     }
-    if crate::results::update_section(&args.results, &spec.section, &markdown)? {
+    if inbetween::results::update_section(&args.results, &spec.section, &markdown)? {
         println!("updated {}", args.results.display());
     }
     Ok(())

@@ -58,8 +58,8 @@ pub fn run(args: Args) -> Result<()> {
     let mocap = args
         .mocap
         .clone()
-        .unwrap_or_else(crate::dataset::default_mocap_dir);
-    crate::dataset::check_mocap_dir(&mocap)?;
+        .unwrap_or_else(inbetween::dataset::default_mocap_dir);
+    inbetween::dataset::check_mocap_dir(&mocap)?;
     let path = args.characters.join(format!("{}.glb", args.character));
     let (character, _) = rig_proxy::load_character(&path, &Default::default())?;
     let take = motion_data::list_takes(&mocap)?

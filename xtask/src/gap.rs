@@ -40,7 +40,7 @@ pub fn run(args: Args) -> Result<()> {
         makehuman::write_atomically(path, text.as_bytes())?;
         println!("wrote {} ({keep} of {total} test windows)", path.display());
     }
-    if crate::results::update_section(&args.results, section, &md)? {
+    if inbetween::results::update_section(&args.results, section, &md)? {
         println!("updated {}", args.results.display());
     }
     Ok(())

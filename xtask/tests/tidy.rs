@@ -91,3 +91,162 @@ fn the_rule_reader_finds_a_forbidden_dependency() {
     assert_eq!(rules.len(), 1);
     assert_eq!(rules["a"], vec!["b".to_string(), "c".to_string()]);
 }
+
+/// The project's text files: sources, docs, specs and scripts (build outputs and fetched
+/// packages left out), as (path relative to the root, contents).
+fn text_files(root: &Path) -> Vec<(String, String)> {
+    fn walk(root: &Path, dir: &Path, out: &mut Vec<(String, String)>) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        let mut entries: Vec<_> = entries.flatten().map(|e| e.path()).collect();
+        entries.sort();
+        for path in entries {
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            if path.is_dir() {
+                if !matches!(
+                    name,
+                    "target" | "node_modules" | "dist" | "corpus" | "artifacts"
+                ) {
+                    walk(root, &path, out);
+                }
+            } else if [".rs", ".md", ".toml", ".js", ".mjs", ".sh"]
+                .iter()
+                .any(|ext| name.ends_with(ext))
+                || name == "run"
+            {
+                if let Ok(text) = std::fs::read_to_string(&path) {
+                    let relative = path.strip_prefix(root).unwrap_or(&path);
+                    out.push((relative.display().to_string(), text));
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for top in [
+        "crates", "xtask", "docs", "viewer", "models", "datasets", ".ci", "fuzz", "tools",
+    ] {
+        walk(root, &root.join(top), &mut out);
+    }
+    for file in ["README.md", "ARCHITECTURE.md"] {
+        if let Ok(text) = std::fs::read_to_string(root.join(file)) {
+            out.push((file.to_string(), text));
+        }
+    }
+    out
+}
+
+/// What a line says about the project's own history that a reader cannot see: an issue or item
+/// number, an ordinal of a past work period, a dated heading.
+fn history_marks(line: &str) -> Vec<String> {
+    let lower = line.to_lowercase();
+    let mut marks = Vec::new();
+    for word in ["issue ", "issue #", "item ", "items "] {
+        let mut from = 0;
+        while let Some(at) = lower[from..].find(word) {
+            let start = from + at;
+            let after = &lower[start + word.len()..];
+            let boundary = start == 0 || !lower.as_bytes()[start - 1].is_ascii_alphanumeric();
+            if boundary && after.starts_with(|c: char| c.is_ascii_digit()) {
+                marks.push(format!(
+                    "'{}'",
+                    line[start..].chars().take(12).collect::<String>()
+                ));
+            }
+            from = start + word.len();
+        }
+    }
+    const ORDINALS: [&str; 14] = [
+        "first",
+        "second",
+        "third",
+        "fourth",
+        "fifth",
+        "sixth",
+        "seventh",
+        "eighth",
+        "ninth",
+        "tenth",
+        "eleventh",
+        "twelfth",
+        "thirteenth",
+        "fourteenth",
+    ];
+    for ordinal in ORDINALS {
+        for period in ["session", "work period", "round of work"] {
+            if lower.contains(&format!("{ordinal} {period}")) {
+                marks.push(format!("'{ordinal} {period}'"));
+            }
+        }
+    }
+    let heading = lower.trim_start_matches('#');
+    if lower.starts_with('#')
+        && heading.trim_start().len() > 10
+        && heading.trim_start().as_bytes()[..4]
+            .iter()
+            .all(u8::is_ascii_digit)
+        && heading.trim_start().as_bytes()[4] == b'-'
+    {
+        marks.push("a dated heading".into());
+    }
+    marks
+}
+
+#[test]
+fn the_history_check_finds_what_it_is_meant_to_find() {
+    assert_eq!(history_marks("as issue 14 asked").len(), 1);
+    assert_eq!(history_marks("(Item 1's runs)").len(), 1);
+    assert!(history_marks("each item of the list; an issue 'foo'").is_empty());
+    assert_eq!(history_marks("(items 4 and 6)").len(), 1);
+    assert_eq!(history_marks("the seventh session found").len(), 1);
+    assert_eq!(history_marks("## 2026-12-14: speed").len(), 1);
+    assert!(
+        history_marks("a tissue 3 cm thick; a tenth of the loss; split over sittings").is_empty()
+    );
+}
+
+#[test]
+fn no_code_or_doc_speaks_of_issue_numbers_or_past_work_periods() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut found = Vec::new();
+    let files = text_files(&root);
+    assert!(files.len() > 50, "found only {} files", files.len());
+    for (path, text) in &files {
+        if path.ends_with("tidy.rs") {
+            continue; // this file names what it looks for
+        }
+        for (n, line) in text.lines().enumerate() {
+            for mark in history_marks(line) {
+                found.push(format!("{path}:{}: {mark}", n + 1));
+            }
+        }
+    }
+    assert!(found.is_empty(), "history belongs in git: {found:#?}");
+}
+
+#[test]
+fn the_sources_stay_small_enough_to_read() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut xtask_lines = 0;
+    let mut too_long = Vec::new();
+    for (path, text) in text_files(&root) {
+        if !path.ends_with(".rs") {
+            continue;
+        }
+        let lines = text.lines().count();
+        if path.starts_with("xtask/src") {
+            xtask_lines += lines;
+        }
+        if lines > 900 {
+            too_long.push(format!("{path}: {lines} lines"));
+        }
+    }
+    assert!(
+        too_long.is_empty(),
+        "no source file over 900 lines: {too_long:#?}"
+    );
+    assert!(
+        xtask_lines <= 1500,
+        "xtask/src has {xtask_lines} lines: the developer's task runner holds no application logic"
+    );
+}

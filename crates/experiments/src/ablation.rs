@@ -450,7 +450,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         splits.test.len(),
         if args.protocol == Protocol::Scale {
             format!(
-                "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, base {}{}{}, the best validation checkpoint evaluated",
+                "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, base {}{}{}{}, the best validation checkpoint evaluated",
                 args.options.steps,
                 args.options.batch_size,
                 args.options.warmup,
@@ -476,6 +476,11 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
                     String::new()
                 } else {
                     ", radius inputs: radius over bone length".to_string()
+                },
+                if args.options.framing.is_world() {
+                    ""
+                } else {
+                    ", windows in their heading frame"
                 }
             )
         } else if args.options.patience > 0 {

@@ -15,7 +15,7 @@ use crate::Protocol;
 pub fn load_dataset(dir: &Path) -> Result<Dataset> {
     if !dir.join("manifest.json").exists() {
         bail!(
-            "no dataset at {} (expected manifest.json and dataset.safetensors); build it with `cargo xtask dataset`",
+            "no dataset at {} (expected manifest.json and dataset.safetensors); build it with `inbetween dataset`",
             dir.display()
         );
     }

@@ -179,14 +179,14 @@ fn mapping_toml(data: &[u8]) -> bool {
     true
 }
 
-/// A character spec (`cargo xtask characters --spec`): parsed and validated.
+/// A character spec (`inbetween characters --spec`): parsed and validated.
 fn character_spec_toml(data: &[u8]) -> bool {
     std::str::from_utf8(data).is_ok_and(|text| {
         makehuman::CharacterFile::parse(text, &input_path("characters.toml")).is_ok()
     })
 }
 
-/// A dataset spec (`cargo xtask dataset --spec`): parsed and checked.
+/// A dataset spec (`inbetween dataset --spec`): parsed and checked.
 fn dataset_spec_toml(data: &[u8]) -> bool {
     std::str::from_utf8(data).is_ok_and(|text| {
         motion_data::DatasetSpec::parse(text, &input_path("dataset.toml")).is_ok()

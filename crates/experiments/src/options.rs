@@ -91,6 +91,10 @@ pub struct TrainOptions {
     /// The encoder sees the observed frames relative to the mean of the gap's two ends
     /// ([`model::Config::relative_input`]; a departure).
     pub relative_input: bool,
+    /// The frame of each window's values: the world's (the paper's) or the window's heading at
+    /// its last observed frame ([`tokens::Framing`]; a departure; it reaches the checkpoint's
+    /// normalisation, so predict uses it too).
+    pub framing: tokens::Framing,
 }
 
 impl Default for TrainOptions {
@@ -126,6 +130,7 @@ impl Default for TrainOptions {
             position_loss: 0.0,
             radius_input: tokens::RadiusInput::Absolute,
             relative_input: false,
+            framing: tokens::Framing::World,
         }
     }
 }

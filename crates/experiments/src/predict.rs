@@ -109,7 +109,7 @@ pub fn guess_character_mapping(
         motion_data::guess(&motion_data::RigTree::of_character(character)).map_err(|e| {
             anyhow::anyhow!(
             "character {}: no joint mapping could be guessed: {e}. Its joints are: {}. Write one \
-             (see `cargo xtask mapping`) and pass it with --character-mapping",
+             (see `inbetween mapping`) and pass it with --character-mapping",
             path.display(),
             character.skeleton.names().join(", ")
         )
@@ -163,7 +163,7 @@ pub fn guess_clip_mapping(bvh: &Bvh, path: &Path) -> Result<(JointMap, String)> 
     let guess = motion_data::guess(&motion_data::RigTree::of_bvh(bvh)).map_err(|e| {
         anyhow::anyhow!(
             "clip {}: no joint mapping could be guessed: {e}. Its joints are: {}. Write one (see \
-             `cargo xtask mapping`) and pass it with --mapping",
+             `inbetween mapping`) and pass it with --mapping",
             path.display(),
             bvh.joints
                 .iter()

@@ -73,6 +73,7 @@ pub(crate) fn recipe_of(spec: &RunSpec) -> Recipe {
     put("position-loss", o.position_loss.to_string());
     put("radius-input", o.radius_input.name().into());
     put("relative-input", on_off(o.relative_input));
+    put("framing", o.framing.name().into());
     if spec.protocol == Protocol::Scale {
         put("steps", o.steps.to_string());
         put("warmup", o.warmup.to_string());
@@ -116,6 +117,7 @@ fn recorded_by_checkpoint(dir: &Path) -> Result<Recipe> {
             "radius-input".into(),
             config.normalisation.radius_input.name().into(),
         );
+        recipe.insert("framing".into(), config.normalisation.framing.name().into());
     }
     let state_path = last.join(model::TRAINER_FILE);
     if let Ok(text) = std::fs::read_to_string(&state_path) {

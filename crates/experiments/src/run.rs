@@ -173,7 +173,11 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
         crate::recipe::check(spec)?;
         trainer
     } else {
-        let normalisation = Normalisation::from_samples_with(&train, spec.options.radius_input)?;
+        let normalisation = Normalisation::from_samples_framed(
+            &train,
+            spec.options.radius_input,
+            spec.options.framing,
+        )?;
         let config = CheckpointConfig {
             model: Config {
                 d_model: spec.options.d_model,

@@ -1,4 +1,4 @@
-//! What the browser viewer (`cargo xtask view`) shows beside a predict result: per-frame errors and
+//! What the browser viewer (`inbetween view`) shows beside a predict result: per-frame errors and
 //! self-penetration of every copy (by the evaluation's own hull meter), the copies' labels and
 //! places, and the character's proxy cylinders. Written as `<out>.view.json` next to the GLB.
 

@@ -35,6 +35,7 @@ fn tiny_arch() -> TrainOptions {
         position_loss: 0.0,
         radius_input: tokens::RadiusInput::Absolute,
         relative_input: false,
+        framing: tokens::Framing::World,
     }
 }
 
@@ -261,6 +262,48 @@ fn the_radius_input_is_kept_and_checked_on_reuse_and_resume() {
     );
 }
 
+/// `--framing heading` reaches the checkpoint (and so predict), and a run trained in one frame
+/// is neither reused nor resumed in the other.
+#[test]
+fn the_framing_is_kept_and_checked_on_reuse_and_resume() {
+    let dataset = eval::synthetic_dataset(8, 3);
+    let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let spec = |framing, resume| RunSpec {
+        dataset: &dataset,
+        splits: &splits,
+        tokens: TokenConfig {
+            design: TokenDesign::One,
+            radius: true,
+        },
+        seed: 1,
+        epochs: 1,
+        options: TrainOptions {
+            reverse: false,
+            steps: 10,
+            framing,
+            ..tiny_arch()
+        },
+        out: dir.path().join("run"),
+        resume,
+        label: "heading".into(),
+        protocol: Protocol::Scale,
+    };
+    let heading = tokens::Framing::Heading;
+    let result = train_run(&spec(heading, false), &Silent).unwrap();
+    assert_eq!(result.best.config.normalisation.framing, heading);
+    assert!(experiments::finished_run(&spec(heading, false), 1).is_some());
+    let world = tokens::Framing::World;
+    assert!(experiments::finished_run(&spec(world, false), 1).is_none());
+    let Err(err) = train_run(&spec(world, true), &Silent) else {
+        panic!("a heading-frame run resumed in the world frame");
+    };
+    assert!(format!("{err:#}").contains("framing heading"), "{err:#}");
+    // A folder from before recipes is checked on what its checkpoint records.
+    std::fs::remove_file(spec(heading, false).out.join(experiments::RECIPE_FILE)).unwrap();
+    assert!(experiments::finished_run(&spec(world, false), 1).is_none());
+}
+
 #[test]
 fn a_tiny_ablation_writes_its_tables() {
     let dir = tempfile::tempdir().unwrap();
@@ -403,7 +446,7 @@ fn holdout_and_resume_and_mismatch() {
     };
     assert!(format!("{err:#}").contains("bone-radius"), "{err:#}");
     let missing = load_dataset(&dir.path().join("nothing")).unwrap_err();
-    assert!(missing.to_string().contains("cargo xtask dataset"));
+    assert!(missing.to_string().contains("inbetween dataset"));
 }
 
 /// `--radius on` trains only the radius models; `--test-character` reports on one body's test

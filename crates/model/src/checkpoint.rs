@@ -328,8 +328,12 @@ pub(crate) fn predict(
         config.normalisation.denormalise_frames(&mut values);
         for (sample_idx, sample) in chunk.iter().enumerate() {
             let predicted = &values[sample_idx * WINDOW * width..(sample_idx + 1) * WINDOW * width];
-            let (mut euler, mut root) =
-                tokens::frame_values_to_motion(predicted, n_joints, batch.root_anchors[sample_idx]);
+            let (mut euler, mut root) = tokens::frame_values_to_motion_turned(
+                predicted,
+                n_joints,
+                batch.root_anchors[sample_idx],
+                batch.headings[sample_idx],
+            );
             for frame in (0..WINDOW).filter(|&f| !tokens::is_masked(f)) {
                 let e = frame * n_joints * 3..(frame + 1) * n_joints * 3;
                 euler[e.clone()].copy_from_slice(&sample.euler[e]);

@@ -26,6 +26,7 @@
 #![deny(missing_docs)]
 
 mod checkpoint;
+mod config;
 mod encoder;
 pub mod fk;
 mod frozen;

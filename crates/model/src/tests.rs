@@ -777,3 +777,53 @@ fn a_checkpoint_whose_weights_do_not_fit_its_config_is_refused_by_name() {
     write_tensors(&weights_path, &tensors).unwrap();
     refused("weight 'head.bias' has shape [7]");
 }
+
+#[test]
+fn in_the_heading_frame_a_window_turned_about_the_vertical_is_predicted_turned() {
+    let data = owned(4);
+    let stats = samples(&data);
+    let angle = 1.9f32;
+    let about = glam::Quat::from_rotation_y(angle);
+    let mut turned = owned(4);
+    for o in &mut turned {
+        for f in 0..WINDOW {
+            o.euler[f * J * 3] += angle;
+            let p = glam::Vec3::from_slice(&o.root[f * 3..f * 3 + 3]);
+            o.root[f * 3..f * 3 + 3].copy_from_slice(&(about * p).to_array());
+        }
+    }
+    let (a, b) = (samples(&data), samples(&turned));
+    for framing in [tokens::Framing::Heading, tokens::Framing::World] {
+        let mut config = checkpoint_config(
+            TokenConfig {
+                design: TokenDesign::One,
+                radius: true,
+            },
+            &stats,
+        );
+        config.normalisation =
+            Normalisation::from_samples_framed(&stats, tokens::RadiusInput::Absolute, framing)
+                .unwrap();
+        let model = model_of(config, false);
+        let (pa, pb) = (model.predict(&a).unwrap(), model.predict(&b).unwrap());
+        let mut worst = 0.0f32;
+        for (x, y) in pa.iter().zip(&pb) {
+            for f in tokens::FIRST_MASKED..tokens::END_MASKED {
+                // The prediction of the turned window is the turned prediction.
+                let yaw = y.euler[f * J * 3] - x.euler[f * J * 3] - angle;
+                worst = worst.max(yaw.abs());
+                for c in 1..J * 3 {
+                    let i = f * J * 3 + c;
+                    worst = worst.max((y.euler[i] - x.euler[i]).abs());
+                }
+                let p = glam::Vec3::from_slice(&x.root[f * 3..f * 3 + 3]);
+                let q = glam::Vec3::from_slice(&y.root[f * 3..f * 3 + 3]);
+                worst = worst.max((about * p - q).length());
+            }
+        }
+        match framing {
+            tokens::Framing::Heading => assert!(worst < 1e-4, "off by {worst}"),
+            tokens::Framing::World => assert!(worst > 1e-3, "the world frame sees the turn"),
+        }
+    }
+}

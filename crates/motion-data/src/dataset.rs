@@ -485,7 +485,7 @@ impl Dataset {
                     problem: format!(
                         "its sibling {} comes from another build ({} against this folder's {build}): \
                          a build of the dataset was interrupted while swapping its folders; build it \
-                         again with `cargo xtask dataset`",
+                         again with `inbetween dataset`",
                         sibling.parent().unwrap_or(parent).display(),
                         other.as_deref().unwrap_or("none recorded"),
                     ),
@@ -499,7 +499,7 @@ impl Dataset {
     pub fn read_alone(dir: &Path) -> Result<Self, Error> {
         let manifest_path = dir.join("manifest.json");
         let tensors_path = dir.join("dataset.safetensors");
-        let hint = "build it with `cargo xtask dataset`";
+        let hint = "build it with `inbetween dataset`";
         let manifest_text =
             std::fs::read_to_string(&manifest_path).map_err(|err| Error::Dataset {
                 path: manifest_path.clone(),

@@ -1,4 +1,4 @@
-//! Dataset spec files (`cargo xtask dataset --spec FILE`): the sources of a dataset, each a folder
+//! Dataset spec files (`inbetween dataset --spec FILE`): the sources of a dataset, each a folder
 //! of takes and the joint mapping that reads them, and the build settings.
 
 use std::path::{Path, PathBuf};

@@ -254,7 +254,7 @@ fn garbage_file_is_an_error_naming_it() {
 fn morphology_of(name: &str) -> rig_proxy::Morphology {
     let path = fixtures().join(format!("{name}.glb"));
     let (character, report) = load_character(&path, &LoadConfig::default()).unwrap_or_else(|err| {
-        panic!("fixture {name} must load (regenerate with `cargo xtask characters`): {err}")
+        panic!("fixture {name} must load (regenerate with `inbetween characters`): {err}")
     });
     assert_eq!(report.weights_normalised, 0, "{name}");
     assert_eq!(

@@ -257,6 +257,49 @@ pub fn loss_weights(depths: &[usize]) -> Vec<f32> {
     weights
 }
 
+/// The frame of reference of a window's frame values: the world's, or the window's own heading
+/// (the root turned about the vertical so that its yaw, the first angle of its YXZ Euler triple,
+/// is zero at the last observed frame; the root translation turned with it). In either frame the
+/// root translation is relative to the root at the last observed frame. Turning about the vertical
+/// is rigid, so joint positions, their errors and the cubic base are the same in both; what
+/// changes is that a window's heading no longer reaches the encoder (a departure from the paper,
+/// as in the LAFAN1 benchmark's own code).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Framing {
+    /// World axes (the paper's).
+    #[default]
+    World,
+    /// The heading of the last observed frame.
+    Heading,
+}
+
+impl Framing {
+    /// Whether this is the paper's world frame (what an old checkpoint implies).
+    pub fn is_world(&self) -> bool {
+        *self == Framing::World
+    }
+
+    /// The name of the option's value.
+    pub fn name(self) -> &'static str {
+        match self {
+            Framing::World => "world",
+            Framing::Heading => "heading",
+        }
+    }
+}
+
+/// Turns a root offset `[x, y, z]` by `angle` radians about the vertical (Y), as
+/// `Quat::from_rotation_y(angle)` does.
+fn turn_about_vertical(offset: [f32; 3], angle: f32) -> [f32; 3] {
+    let (sin, cos) = angle.sin_cos();
+    [
+        cos * offset[0] + sin * offset[2],
+        offset[1],
+        -sin * offset[0] + cos * offset[2],
+    ]
+}
+
 /// One window as plain slices.
 #[derive(Clone, Copy, Debug)]
 pub struct Sample<'a> {
@@ -315,17 +358,46 @@ impl<'a> Sample<'a> {
 
     /// Raw (unnormalised) frame values `[40, D]`: Euler angles, then root minus root at frame 9.
     pub fn frame_values(&self) -> Vec<f32> {
+        self.frame_values_in(Framing::World)
+    }
+
+    /// [`Sample::frame_values`] in `framing`: under [`Framing::Heading`] the root's yaw has the
+    /// window's [`Sample::heading`] taken off at every frame and the root translation is turned
+    /// back by it.
+    pub fn frame_values_in(&self, framing: Framing) -> Vec<f32> {
         let n_joints = self.n_joints();
         let width = frame_values_width(n_joints);
         let anchor = self.root_anchor();
+        let heading = self.heading_in(framing);
         let mut values = Vec::with_capacity(WINDOW * width);
         for frame in 0..WINDOW {
+            let start = values.len();
             values.extend_from_slice(&self.euler[frame * n_joints * 3..(frame + 1) * n_joints * 3]);
-            for (axis, anchor) in anchor.iter().enumerate() {
-                values.push(self.root[frame * 3 + axis] - anchor);
+            let offset: [f32; 3] =
+                std::array::from_fn(|axis| self.root[frame * 3 + axis] - anchor[axis]);
+            match framing {
+                Framing::World => values.extend_from_slice(&offset),
+                Framing::Heading => {
+                    values[start] -= heading;
+                    values.extend_from_slice(&turn_about_vertical(offset, -heading));
+                }
             }
         }
         values
+    }
+
+    /// The root's yaw at the last observed frame (radians, the first angle of its Euler triple):
+    /// what [`Framing::Heading`] takes off.
+    pub fn heading(&self) -> f32 {
+        self.euler[LAST_OBSERVED * self.n_joints() * 3]
+    }
+
+    /// The angle `framing` takes off the window: its heading, or 0 in the world frame.
+    pub fn heading_in(&self, framing: Framing) -> f32 {
+        match framing {
+            Framing::World => 0.0,
+            Framing::Heading => self.heading(),
+        }
     }
 
     /// The root position at the last observed frame, which root translations are relative to.
@@ -361,14 +433,31 @@ pub fn frame_values_to_motion(
     n_joints: usize,
     root_anchor: [f32; 3],
 ) -> (Vec<f32>, Vec<f32>) {
+    frame_values_to_motion_turned(values, n_joints, root_anchor, 0.0)
+}
+
+/// [`frame_values_to_motion`] for values in a window's heading frame: the `heading` that
+/// [`Sample::frame_values_in`] took off is put back (0: the world frame, values as they are).
+pub fn frame_values_to_motion_turned(
+    values: &[f32],
+    n_joints: usize,
+    root_anchor: [f32; 3],
+    heading: f32,
+) -> (Vec<f32>, Vec<f32>) {
     let width = frame_values_width(n_joints);
     let n_frames = values.len() / width;
     let mut euler = Vec::with_capacity(n_frames * n_joints * 3);
     let mut root = Vec::with_capacity(n_frames * 3);
     for frame in values.chunks_exact(width) {
+        let start = euler.len();
         euler.extend_from_slice(&frame[..n_joints * 3]);
-        for (axis, anchor) in root_anchor.iter().enumerate() {
-            root.push(frame[n_joints * 3 + axis] + anchor);
+        let mut offset: [f32; 3] = std::array::from_fn(|axis| frame[n_joints * 3 + axis]);
+        if heading != 0.0 {
+            euler[start] += heading;
+            offset = turn_about_vertical(offset, heading);
+        }
+        for (offset, anchor) in offset.iter().zip(&root_anchor) {
+            root.push(offset + anchor);
         }
     }
     (euler, root)
@@ -388,6 +477,9 @@ pub struct Normalisation {
     /// What the radius values (and their statistics) measure; absent in a config: the paper's.
     #[serde(default, skip_serializing_if = "RadiusInput::is_absolute")]
     pub radius_input: RadiusInput,
+    /// The frame the frame values (and their statistics) are in; absent in a config: the world's.
+    #[serde(default, skip_serializing_if = "Framing::is_world")]
+    pub framing: Framing,
 }
 
 impl Normalisation {
@@ -404,6 +496,15 @@ impl Normalisation {
         samples: &[Sample],
         radius_input: RadiusInput,
     ) -> Result<Normalisation, Error> {
+        Self::from_samples_framed(samples, radius_input, Framing::World)
+    }
+
+    /// [`Normalisation::from_samples_with`] over the frame values in `framing`.
+    pub fn from_samples_framed(
+        samples: &[Sample],
+        radius_input: RadiusInput,
+        framing: Framing,
+    ) -> Result<Normalisation, Error> {
         let first = samples.first().ok_or(Error::NoSamples)?;
         let n_joints = first.n_joints();
         for (idx, sample) in samples.iter().enumerate() {
@@ -413,7 +514,7 @@ impl Normalisation {
         let mut frame = Moments::new(width);
         let mut morph = Moments::new(2 * n_joints);
         for sample in samples {
-            for values in sample.frame_values().chunks_exact(width) {
+            for values in sample.frame_values_in(framing).chunks_exact(width) {
                 frame.add(values);
             }
             morph.add(&sample.morph_values_as(radius_input));
@@ -426,6 +527,7 @@ impl Normalisation {
             morph_mean,
             morph_std,
             radius_input,
+            framing,
         })
     }
 
@@ -438,6 +540,7 @@ impl Normalisation {
             morph_mean: vec![0.0; 2 * n_joints],
             morph_std: vec![1.0; 2 * n_joints],
             radius_input: RadiusInput::Absolute,
+            framing: Framing::World,
         }
     }
 
@@ -513,6 +616,9 @@ pub struct TokenBatch {
     pub targets: Vec<f32>,
     /// `[B, 3]` root position at frame 9 of each sample (to turn predictions back into motion).
     pub root_anchors: Vec<[f32; 3]>,
+    /// `[B]` the heading each sample's values were turned by (0 in the world frame; to turn
+    /// predictions back, [`frame_values_to_motion_turned`]).
+    pub headings: Vec<f32>,
     /// Type and position ids, mask flags.
     pub layout: TokenLayout,
 }
@@ -549,9 +655,10 @@ pub fn make_batch(
     let mut morph = Vec::with_capacity(samples.len() * n_joints * per_joint);
     let mut targets = Vec::with_capacity(samples.len() * WINDOW * motion_width);
     let mut root_anchors = Vec::with_capacity(samples.len());
+    let mut headings = Vec::with_capacity(samples.len());
     for (sample_idx, sample) in samples.iter().enumerate() {
         sample.check(sample_idx, n_joints)?;
-        let mut values = sample.frame_values();
+        let mut values = sample.frame_values_in(normalisation.framing);
         for frame in values.chunks_exact_mut(motion_width) {
             for ((v, mean), std) in frame
                 .iter_mut()
@@ -598,6 +705,7 @@ pub fn make_batch(
         }
         targets.extend_from_slice(&values);
         root_anchors.push(sample.root_anchor());
+        headings.push(sample.heading_in(normalisation.framing));
     }
     debug_assert_eq!(
         morph.len(),
@@ -611,6 +719,7 @@ pub fn make_batch(
         morph,
         targets,
         root_anchors,
+        headings,
         layout: config.layout(n_joints),
     })
 }

@@ -258,3 +258,105 @@ fn radius_over_length_divides_each_radius_by_its_bone_and_is_kept_in_the_config(
     assert!(text.contains("\"radius_input\":\"over-length\""), "{text}");
     assert_eq!(serde_json::from_str::<Normalisation>(&text).unwrap(), ratio);
 }
+
+/// `owned` turned by `angle` radians about the vertical through the world's origin: the root's
+/// yaw (its first Euler angle) and the root's positions.
+fn turned_about_vertical(owned: &Owned, angle: f32) -> Owned {
+    let about = glam::Quat::from_rotation_y(angle);
+    let mut turned = owned.clone();
+    for frame in 0..WINDOW {
+        let hips = frame * J * 3;
+        turned.euler[hips] += angle;
+        // The yaw channel is the world turn: Ry(angle) * R(y, x, z) = R(y + angle, x, z).
+        let before = contract::euler_to_quat(&owned.euler[hips..hips + 3]);
+        let after = contract::euler_to_quat(&turned.euler[hips..hips + 3]);
+        assert!((about * before).dot(after).abs() > 1.0 - 1e-6);
+        let p = glam::Vec3::from_slice(&owned.root[frame * 3..frame * 3 + 3]);
+        turned.root[frame * 3..frame * 3 + 3].copy_from_slice(&(about * p).to_array());
+    }
+    turned
+}
+
+#[test]
+fn the_heading_frame_does_not_see_a_turn_about_the_vertical_and_turns_back() {
+    let owned = Owned::smooth(4, J);
+    let d = 3 * J + 3;
+    let own = owned.sample().frame_values_in(Framing::Heading);
+    assert!(
+        own[LAST_OBSERVED * d].abs() < 1e-6,
+        "the root's yaw is 0 at the last observed frame"
+    );
+    // Only the root's yaw and its translation change; every other angle is the world frame's.
+    let world = owned.sample().frame_values();
+    for (i, (a, b)) in own.iter().zip(&world).enumerate() {
+        let channel = i % d;
+        if channel != 0 && channel < 3 * J {
+            assert_eq!(a, b, "channel {channel}");
+        }
+    }
+    for angle in [0.6f32, -2.5, 3.0, 7.0] {
+        let turned = turned_about_vertical(&owned, angle);
+        assert_ne!(
+            turned.sample().frame_values(),
+            world,
+            "the world frame sees it"
+        );
+        let values = turned.sample().frame_values_in(Framing::Heading);
+        for (i, (a, b)) in values.iter().zip(&own).enumerate() {
+            assert!(
+                (a - b).abs() < 1e-5,
+                "turned {angle}: value {i}: {a} against {b}"
+            );
+        }
+        let sample = turned.sample();
+        let (euler, root) = frame_values_to_motion_turned(
+            &values,
+            J,
+            sample.root_anchor(),
+            sample.heading_in(Framing::Heading),
+        );
+        for (a, b) in euler.iter().zip(&turned.euler) {
+            assert!((a - b).abs() < 1e-5);
+        }
+        for (a, b) in root.iter().zip(&turned.root) {
+            assert!((a - b).abs() < 1e-5);
+        }
+    }
+}
+
+#[test]
+fn the_framing_is_kept_in_the_statistics_and_decides_the_batch() {
+    let owned = [
+        Owned::smooth(0, J),
+        turned_about_vertical(&Owned::smooth(1, J), 1.2),
+        turned_about_vertical(&Owned::smooth(2, J), -2.0),
+    ];
+    let samples: Vec<Sample> = owned.iter().map(Owned::sample).collect();
+    let world = Normalisation::from_samples(&samples).unwrap();
+    let heading =
+        Normalisation::from_samples_framed(&samples, RadiusInput::Absolute, Framing::Heading)
+            .unwrap();
+    assert_eq!(world.framing, Framing::World);
+    assert_eq!(heading.framing, Framing::Heading);
+    assert_ne!(world.frame_mean[0], heading.frame_mean[0]);
+    // A checkpoint written before the option reads as the world frame, and the option survives.
+    let text = serde_json::to_string(&world).unwrap();
+    assert!(!text.contains("framing"));
+    assert_eq!(serde_json::from_str::<Normalisation>(&text).unwrap(), world);
+    let text = serde_json::to_string(&heading).unwrap();
+    assert_eq!(
+        serde_json::from_str::<Normalisation>(&text).unwrap(),
+        heading
+    );
+
+    let config = TokenConfig {
+        design: TokenDesign::One,
+        radius: true,
+    };
+    let in_world = make_batch(config, &world, &samples).unwrap();
+    let in_heading = make_batch(config, &heading, &samples).unwrap();
+    assert_eq!(in_world.headings, vec![0.0; 3]);
+    let expected: Vec<f32> = samples.iter().map(Sample::heading).collect();
+    assert_eq!(in_heading.headings, expected);
+    assert_ne!(in_world.frames, in_heading.frames);
+}

@@ -1,4 +1,4 @@
-//! `cargo xtask train`: trains one encoder (`experiments::train_run`), with a progress bar, a CSV
+//! `inbetween train`: trains one encoder (`experiments::train_run`), with a progress bar, a CSV
 //! log, best and last checkpoints, and `--resume`. Also the options shared with `ablation`.
 
 use std::path::PathBuf;
@@ -10,10 +10,10 @@ use experiments::{
 use indicatif::{ProgressBar, ProgressStyle};
 use tokens::{TokenConfig, TokenDesign};
 
-/// Options of `cargo xtask train`.
+/// Options of `inbetween train`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset folder (from `cargo xtask dataset`).
+    /// Dataset folder (from `inbetween dataset`).
     #[arg(long, default_value = "data/cmu/morph")]
     pub dataset: PathBuf,
     /// Token design: one, bone or time-bone.
@@ -131,6 +131,31 @@ pub struct ArchArgs {
     /// unchanged; the base curve still uses the absolute values.
     #[arg(long)]
     pub relative_input: bool,
+    /// A departure from the paper: the frame of each window's values. world (default): the
+    /// world's axes; heading: the window turned about the vertical so that the root's yaw is 0
+    /// at the last observed frame (as the LAFAN1 benchmark's code does), so that the direction
+    /// a take travels in never reaches the encoder. Predictions are turned back.
+    #[arg(long, value_enum, default_value_t = FramingArg::World)]
+    pub framing: FramingArg,
+}
+
+/// `--framing` of train and ablation.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FramingArg {
+    /// World axes (the paper's).
+    World,
+    /// The heading of the last observed frame.
+    Heading,
+}
+
+impl FramingArg {
+    /// The tokens' value.
+    pub fn framing(self) -> tokens::Framing {
+        match self {
+            FramingArg::World => tokens::Framing::World,
+            FramingArg::Heading => tokens::Framing::Heading,
+        }
+    }
 }
 
 /// `--radius-input` of train and ablation.
@@ -243,6 +268,7 @@ impl ArchArgs {
             position_loss: self.position_loss,
             radius_input: self.radius_input.input(),
             relative_input: self.relative_input,
+            framing: self.framing.framing(),
         }
     }
 }
@@ -255,7 +281,7 @@ fn on_off(value: bool) -> &'static str {
     }
 }
 
-pub(crate) fn parse_on_off(text: &str) -> Result<bool, String> {
+pub fn parse_on_off(text: &str) -> Result<bool, String> {
     match text {
         "on" | "true" | "yes" => Ok(true),
         "off" | "false" | "no" => Ok(false),
@@ -310,7 +336,7 @@ impl Progress for Bars {
     }
 }
 
-/// Runs `cargo xtask train`.
+/// Runs `inbetween train`.
 pub fn run(args: Args) -> Result<()> {
     if args.protocol == Protocol::Scale && args.arch.steps == 0 {
         bail!("--steps must be at least 1");

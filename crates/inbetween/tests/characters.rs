@@ -1,4 +1,4 @@
-//! End to end: `cargo xtask characters` rebuilds the committed fixtures byte for byte.
+//! End to end: `inbetween characters` rebuilds the committed fixtures byte for byte.
 //!
 //! The command fetches the CC0 asset wheel with pip (PyPI must be reachable) into `target/wheels`,
 //! unless it is already there.
@@ -7,13 +7,13 @@ use std::path::Path;
 use std::process::Command;
 
 fn root() -> &'static Path {
-    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
 }
 
 #[test]
 fn characters_command_rebuilds_fixtures_identically() {
     let out = tempfile::tempdir().unwrap();
-    let status = Command::new(env!("CARGO_BIN_EXE_xtask"))
+    let status = Command::new(env!("CARGO_BIN_EXE_inbetween"))
         .current_dir(root())
         .args(["characters", "--only", "slim,heavy", "--out"])
         .arg(out.path())
@@ -27,7 +27,10 @@ fn characters_command_rebuilds_fixtures_identically() {
         let fresh = std::fs::read(out.path().join(format!("{name}.glb"))).unwrap();
         let committed =
             std::fs::read(root().join(format!("fixtures/characters/{name}.glb"))).unwrap();
-        assert!(fresh == committed, "{name}.glb differs from the committed fixture: regenerate with `cargo xtask characters`");
+        assert!(
+            fresh == committed,
+            "{name}.glb differs from the committed fixture: regenerate with `inbetween characters`"
+        );
     }
 }
 
@@ -36,7 +39,7 @@ fn bad_spec_file_is_reported_with_its_path() {
     let dir = tempfile::tempdir().unwrap();
     let spec = dir.path().join("bad.toml");
     std::fs::write(&spec, "[[character]]\nname = \"x\"\ngender = 2.0\nage = 0.5\nweight = 0.5\nmuscle = 0.5\nheight = 0.5\n").unwrap();
-    let output = Command::new(env!("CARGO_BIN_EXE_xtask"))
+    let output = Command::new(env!("CARGO_BIN_EXE_inbetween"))
         .current_dir(root())
         .args(["characters", "--spec"])
         .arg(&spec)
@@ -68,7 +71,7 @@ fn unknown_extra_target_is_named() {
          [[character]]\nname = \"odd\"\ngender = 0.5\nage = 0.5\nweight = 0.5\nmuscle = 0.5\nheight = 0.5\n[character.targets]\n\"stomach/no-such-target\" = 1.0\n",
     )
     .unwrap();
-    let output = Command::new(env!("CARGO_BIN_EXE_xtask"))
+    let output = Command::new(env!("CARGO_BIN_EXE_inbetween"))
         .current_dir(root())
         .args(["characters", "--spec"])
         .arg(&spec)
@@ -94,7 +97,7 @@ fn any_slider_values_give_a_loadable_character() {
          [[character]]\nname = \"elder\"\ngender = 0.7\nage = 1.0\nweight = 0.0\nmuscle = 1.0\nheight = 1.0\nproportions = 0.0\n",
     )
     .unwrap();
-    let status = Command::new(env!("CARGO_BIN_EXE_xtask"))
+    let status = Command::new(env!("CARGO_BIN_EXE_inbetween"))
         .current_dir(root())
         .args(["characters", "--spec"])
         .arg(&spec)

@@ -1,4 +1,4 @@
-//! `cargo xtask predict`: in-betweening on a user's own character and clip
+//! `inbetween predict`: in-betweening on a user's own character and clip
 //! (`experiments::predict`), written as glTF, BVH and a picture strip.
 
 use std::path::{Path, PathBuf};
@@ -21,7 +21,7 @@ pub struct Args {
     #[arg(long)]
     pub skin: Option<usize>,
     /// Joint mapping TOML from canonical joints to the character's joint names (default: guessed
-    /// from the names and the shape of its skeleton; `cargo xtask mapping` prints the guess).
+    /// from the names and the shape of its skeleton; `inbetween mapping` prints the guess).
     #[arg(long)]
     pub character_mapping: Option<PathBuf>,
     /// The motion: BVH (`.bvh`, `.bvh.gz`) or an animated glTF (`.glb`, `.gltf`).
@@ -33,7 +33,7 @@ pub struct Args {
     pub animation: Option<String>,
     /// Joint mapping TOML from canonical joints to the clip's joint names (default: the shipped
     /// CMU mapping for files with its names, else guessed from the names and the shape of the
-    /// skeleton, units and up axis included; `cargo xtask mapping` prints the guess).
+    /// skeleton, units and up axis included; `inbetween mapping` prints the guess).
     #[arg(long)]
     pub mapping: Option<PathBuf>,
     /// A transition instead of a window of one clip: from the end of `--clip` to the start of
@@ -82,7 +82,7 @@ pub const MODEL_VARIABLE: &str = "INBETWEEN_MODEL";
 
 /// The shipped model, found from any working directory: `$INBETWEEN_MODEL`, else
 /// `models/one-radius` under the working directory, beside the binary or two folders above it
-/// (`target/release/xtask` in a checkout), else in the source tree the binary was built from.
+/// (`target/release/inbetween` in a checkout), else in the source tree the binary was built from.
 pub fn shipped_model() -> Result<PathBuf> {
     if let Some(path) = std::env::var_os(MODEL_VARIABLE) {
         let path = PathBuf::from(path);
@@ -106,11 +106,7 @@ pub fn shipped_model() -> Result<PathBuf> {
         places.push(dir.join(SHIPPED_MODEL));
         places.push(dir.join("../..").join(SHIPPED_MODEL));
     }
-    places.push(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("..")
-            .join(SHIPPED_MODEL),
-    );
+    places.push(crate::source_tree().join(SHIPPED_MODEL));
     for place in &places {
         if place.join(model::CONFIG_FILE).is_file() {
             return Ok(place.clone());
@@ -126,7 +122,7 @@ pub fn shipped_model() -> Result<PathBuf> {
     )
 }
 
-/// Runs `cargo xtask predict`.
+/// Runs `inbetween predict`.
 pub fn run(args: Args) -> Result<()> {
     args.precision.apply();
     let given = match &args.checkpoint {
@@ -156,7 +152,7 @@ pub fn run(args: Args) -> Result<()> {
     let checkpoint = predict::checkpoint_dir(&given);
     let model = model::Model::load(&checkpoint, &candle_core::Device::Cpu).with_context(|| {
         format!(
-            "loading the checkpoint {} (train one with `cargo xtask train`)",
+            "loading the checkpoint {} (train one with `inbetween train`)",
             given.display()
         )
     })?;
@@ -435,7 +431,7 @@ pub fn run(args: Args) -> Result<()> {
     );
     let mut wrote = vec![
         args.out.display().to_string(),
-        format!("{} (for `cargo xtask view`)", sidecar.display()),
+        format!("{} (for `inbetween view`)", sidecar.display()),
     ];
     wrote.extend(args.bvh.iter().map(|p| p.display().to_string()));
     wrote.extend(args.png.iter().map(|p| p.display().to_string()));

@@ -1,8 +1,8 @@
-//! `cargo xtask fetch-mocap`: downloads the public Bandai-Namco research motion sets (CC BY-NC 4.0)
+//! `inbetween fetch-mocap`: downloads the public Bandai-Namco research motion sets (CC BY-NC 4.0)
 //! from the dataset's GitHub repository into a folder laid out as the dataset specs expect
 //! (`<out>/bandai1`, `<out>/bandai2`, gzip-compressed BVH and an `INDEX.tsv` each; `<out>/cmu`,
 //! the embedded CMU takes), so that
-//! `cargo xtask dataset --spec datasets/all.toml --mocap-root <out>` builds the all-sources dataset.
+//! `inbetween dataset --spec datasets/all.toml --mocap-root <out>` builds the all-sources dataset.
 //!
 //! Every file is checked against the committed SHA-256 list (`datasets/checksums/<set>.sha256`,
 //! of the files as the repository serves them); a download cut off is resumed from where it
@@ -18,11 +18,11 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use sha2::{Digest, Sha256};
 
-/// Options of `cargo xtask fetch-mocap`.
+/// Options of `inbetween fetch-mocap`.
 #[derive(clap::Args)]
 pub struct Args {
     /// Folder to fill (`<out>/bandai1`, `<out>/bandai2`, `<out>/cmu`); then build with
-    /// `cargo xtask dataset --spec datasets/all.toml --mocap-root <out>`.
+    /// `inbetween dataset --spec datasets/all.toml --mocap-root <out>`.
     #[arg(long, default_value = "data/mocap")]
     pub out: PathBuf,
     /// Sets to fetch: bandai1, bandai2 (default both).
@@ -64,17 +64,17 @@ const SETS: [Set; 2] = [
     Set {
         name: "bandai1",
         url: "3c23012e5022a736046171553a27a592735122c9/dataset/Bandai-Namco-Research-Motiondataset-1/data",
-        checksums: include_str!("../../datasets/checksums/bandai1.sha256"),
+        checksums: include_str!("../../../datasets/checksums/bandai1.sha256"),
     },
     Set {
         name: "bandai2",
         url: "60c0ef1971398d0e62c036b7ebafa536b1152efe/dataset/Bandai-Namco-Research-Motiondataset-2/data/data",
-        checksums: include_str!("../../datasets/checksums/bandai2.sha256"),
+        checksums: include_str!("../../../datasets/checksums/bandai2.sha256"),
     },
 ];
 
 const LICENSE_NOTE: &str = "Bandai-Namco-Research-Motiondataset (https://github.com/BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset),\n\
-fetched by `cargo xtask fetch-mocap` and stored gzip-compressed. License: Creative Commons\n\
+fetched by `inbetween fetch-mocap` and stored gzip-compressed. License: Creative Commons\n\
 Attribution-NonCommercial 4.0 International (CC BY-NC 4.0). Credit: Kobayashi, Liao, Inoue, Yojima,\n\
 Takahashi, \"Motion Capture Dataset for Practical Use of AI-based Motion Editing and Stylization\",\n\
 arXiv:2306.08861 (2023). Do not commit these files, or data made from them, to a repository.\n";
@@ -264,7 +264,7 @@ fn index_tsv(names: &[String]) -> String {
     text
 }
 
-/// Runs `cargo xtask fetch-mocap`.
+/// Runs `inbetween fetch-mocap`.
 pub fn run(args: Args) -> Result<()> {
     let chosen: Vec<&Set> = if args.sets.is_empty() {
         SETS.iter().collect()
@@ -385,7 +385,7 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     println!(
-        "next: cargo xtask dataset --spec datasets/all.toml --mocap-root {}",
+        "next: inbetween dataset --spec datasets/all.toml --mocap-root {}",
         args.out.display()
     );
     Ok(())

@@ -1,4 +1,4 @@
-//! `cargo xtask dataset` and `cargo xtask export-clip`: the CMU takes on every character.
+//! `inbetween dataset`: the motion capture retargeted and adapted to every character.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -184,7 +184,7 @@ pub fn load_characters(dir: &Path) -> Result<Vec<makehuman::Character>> {
     files.sort();
     if files.is_empty() {
         bail!(
-            "no .glb characters in {} (make them with `cargo xtask characters`)",
+            "no .glb characters in {} (make them with `inbetween characters`)",
             dir.display()
         );
     }
@@ -261,7 +261,7 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
-/// `cargo xtask dataset --spec FILE`: every source of the spec on every character.
+/// `inbetween dataset --spec FILE`: every source of the spec on every character.
 fn run_spec(args: &Args, spec_path: &Path) -> Result<()> {
     let started = Instant::now();
     let spec = Spec::read(spec_path)?;
@@ -326,7 +326,7 @@ fn run_spec(args: &Args, spec_path: &Path) -> Result<()> {
     ])?;
     let elapsed = started.elapsed().as_secs_f32();
     let command = format!(
-        "cargo xtask dataset --spec {} --characters {} --out {}{}",
+        "cargo inbetween dataset --spec {} --characters {} --out {}{}",
         spec_path.display(),
         args.characters.display(),
         args.out.display(),
@@ -465,7 +465,7 @@ fn summary(built: &motion_data::Built, mocap: &Path, args: &Args, elapsed_s: f32
         .filter(|t| t.split == Split::Test)
         .count();
     out.push_str(&format!(
-        "## Dataset\n\nMade by `cargo xtask dataset --mocap {} --characters {} --out {}` in {:.1} s (release build, this 2-core machine).\n\n",
+        "## Dataset\n\nMade by `cargo inbetween dataset --mocap {} --characters {} --out {}` in {:.1} s (release build, this 2-core machine).\n\n",
         mocap.display(),
         args.characters.display(),
         args.out.display(),
@@ -520,125 +520,6 @@ fn summary(built: &motion_data::Built, mocap: &Path, args: &Args, elapsed_s: f32
         ));
     }
     out
-}
-
-#[derive(clap::Args)]
-pub struct ExportArgs {
-    /// A dataset variant folder (its name, `plain` or `morph`, picks the variant).
-    #[arg(long)]
-    dataset: PathBuf,
-    /// Character name (a `.glb` in --characters).
-    #[arg(long)]
-    character: String,
-    /// Take id, e.g. `005_02`.
-    #[arg(long)]
-    take: String,
-    /// Output `.glb`.
-    #[arg(long)]
-    out: PathBuf,
-    /// Also show this variant (`plain` or `morph`) side by side.
-    #[arg(long)]
-    compare: Option<String>,
-    /// Folder of BVH takes. Default: $MOCAP_DIR or ../shared/mocap/cmu.
-    #[arg(long)]
-    mocap: Option<PathBuf>,
-    /// Folder of character `.glb` files.
-    #[arg(long, default_value = "fixtures/characters")]
-    characters: PathBuf,
-}
-
-pub fn export_clip(args: ExportArgs) -> Result<()> {
-    let character_file = args.characters.join(format!("{}.glb", args.character));
-    crate::outputs::refuse_overwriting_inputs(
-        &[("--out", &args.out)],
-        &[
-            &character_file,
-            &args.dataset.join("dataset.safetensors"),
-            &args.dataset.join("manifest.json"),
-        ],
-    )?;
-    let dataset = motion_data::Dataset::read(&args.dataset)?;
-    let manifest = &dataset.manifest;
-    let take = manifest
-        .takes
-        .iter()
-        .find(|t| t.id == args.take)
-        .with_context(|| {
-            format!(
-                "take '{}' is not in {} (it has {})",
-                args.take,
-                args.dataset.display(),
-                manifest
-                    .takes
-                    .iter()
-                    .map(|t| t.id.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            )
-        })?;
-    if !manifest.characters.iter().any(|c| c.name == args.character) {
-        bail!(
-            "character '{}' is not in {}",
-            args.character,
-            args.dataset.display()
-        );
-    }
-    let mocap = args.mocap.clone().unwrap_or_else(default_mocap_dir);
-    check_mocap_dir(&mocap)?;
-    let character_path = args.characters.join(format!("{}.glb", args.character));
-    let (character, _) = rig_proxy::load_character(&character_path, &Default::default())?;
-    let config = BuildConfig {
-        seed: manifest.seed,
-        fps: manifest.fps,
-        protocol: manifest.protocol,
-        ..BuildConfig::default()
-    };
-    let bvh_path = mocap.join(&take.file);
-    let bvh = motion_data::Bvh::read(&bvh_path)?;
-    let hulls = motion_data::BodyHulls::new(&character, &config.collision);
-    let (plain, morph, _, _) = motion_data::process_take(
-        &bvh,
-        &bvh_path,
-        &JointMap::cmu(),
-        &character,
-        &hulls,
-        &config,
-    )?;
-    let pick = |variant: &str| -> Result<&motion_data::Clip> {
-        match variant {
-            "plain" => Ok(&plain),
-            "morph" => Ok(&morph),
-            other => bail!("unknown variant '{other}': expected plain or morph"),
-        }
-    };
-    let main_variant = manifest.variant.clone();
-    let mut instances = vec![makehuman::Instance {
-        character: &character,
-        label: format!("{}-{main_variant}", character.name),
-        offset: glam::Vec3::ZERO,
-        animation: Some(pick(&main_variant)?),
-    }];
-    if let Some(other) = &args.compare {
-        instances.push(makehuman::Instance {
-            character: &character,
-            label: format!("{}-{other}", character.name),
-            offset: glam::Vec3::new(1.2, 0.0, 0.0),
-            animation: Some(pick(other)?),
-        });
-    }
-    makehuman::write_scene_glb(&args.out, &instances, &take.id)?;
-    println!(
-        "wrote {} ({} frames at {} fps{})",
-        args.out.display(),
-        plain.n_frames(),
-        manifest.fps,
-        if args.compare.is_some() {
-            ", two copies side by side"
-        } else {
-            ""
-        }
-    );
-    Ok(())
 }
 
 #[cfg(test)]

@@ -1,4 +1,4 @@
-//! `cargo xtask characters`: fetch the `anny` wheel (pip) and generate characters from a spec file.
+//! `inbetween characters`: fetch the `anny` wheel (pip) and generate characters from a spec file.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

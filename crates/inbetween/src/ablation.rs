@@ -1,4 +1,4 @@
-//! `cargo xtask ablation`: three designs, radius off and on, several seeds; the paper's Table 1
+//! `inbetween ablation`: three designs, radius off and on, several seeds; the paper's Table 1
 //! plus the baseline and the other metrics (`experiments::ablation`), written to
 //! `results/<dataset>/` and `docs/RESULTS.md`.
 
@@ -10,10 +10,10 @@ use tokens::TokenDesign;
 
 use crate::train::{ArchArgs, Bars};
 
-/// Options of `cargo xtask ablation`.
+/// Options of `inbetween ablation`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset folder (from `cargo xtask dataset`).
+    /// Dataset folder (from `inbetween dataset`).
     #[arg(long, default_value = "data/cmu/morph")]
     dataset: PathBuf,
     /// Folder of the dataset's character `.glb` files (for the self-penetration metric, and to
@@ -95,7 +95,7 @@ fn parse_design_seeds(text: &str) -> Result<(TokenDesign, usize), String> {
     Ok((design, n))
 }
 
-/// Runs `cargo xtask ablation`.
+/// Runs `inbetween ablation`.
 pub fn run(args: Args) -> Result<()> {
     let variant = args
         .dataset

@@ -1,4 +1,4 @@
-//! `cargo xtask mapping`: the joint mapping guessed for a character or a clip, as a TOML file the
+//! `inbetween mapping`: the joint mapping guessed for a character or a clip, as a TOML file the
 //! user can edit and pass back to `predict` (`--character-mapping`, `--mapping`).
 
 use std::path::PathBuf;
@@ -19,7 +19,7 @@ pub struct Args {
     pub skin: Option<usize>,
 }
 
-/// Runs `cargo xtask mapping`.
+/// Runs `inbetween mapping`.
 pub fn run(args: Args) -> Result<()> {
     let (map, line) = if predict::is_gltf(&args.file) {
         let config = rig_proxy::LoadConfig { skin: args.skin };

@@ -9,7 +9,7 @@ use std::process::{Command, Output};
 use glam::{Quat, Vec3};
 
 fn root() -> &'static Path {
-    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
 }
 
 /// The 18 CMU takes embedded in the project: this test needs nothing beside the clone.
@@ -18,7 +18,7 @@ fn mocap() -> PathBuf {
 }
 
 fn xtask(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_xtask"))
+    Command::new(env!("CARGO_BIN_EXE_inbetween"))
         .current_dir(root())
         .args(args)
         .output()
@@ -650,7 +650,7 @@ fn a_public_character_with_no_convention_s_names_is_mapped_and_predicted() {
     let out = outside.join("cesium.glb");
     // `predict` with the shipped model, run from `outside`.
     let predict_outside = |character: &Path, out: &Path| {
-        let run = Command::new(env!("CARGO_BIN_EXE_xtask"))
+        let run = Command::new(env!("CARGO_BIN_EXE_inbetween"))
             .current_dir(&outside)
             .env("INBETWEEN_MODEL", root().join("models/one-radius"))
             .args(["predict", "--character"])

@@ -1,4 +1,4 @@
-//! `cargo xtask view FILE.glb`: serves the browser viewer (`viewer/`, three.js bundled by esbuild)
+//! `inbetween view FILE.glb`: serves the browser viewer (`viewer/`, three.js bundled by esbuild)
 //! and one GLB on 127.0.0.1. The server answers only its own files (the built `viewer/dist`, listed
 //! once at start), the GLB, its `.view.json` sidecar and a small `info.json`; nothing else on disk.
 
@@ -29,8 +29,7 @@ pub struct Args {
 
 /// The viewer's sources in this checkout.
 fn viewer_root() -> PathBuf {
-    let xtask = Path::new(env!("CARGO_MANIFEST_DIR"));
-    xtask.parent().unwrap_or(xtask).join("viewer")
+    crate::source_tree().join("viewer")
 }
 
 fn modified(path: &Path) -> Option<SystemTime> {
@@ -214,7 +213,7 @@ pub fn allowed_host(host: Option<&str>, port: u16) -> bool {
         .any(|name| host.eq_ignore_ascii_case(&format!("{name}:{port}")))
 }
 
-/// Runs `cargo xtask view`.
+/// Runs `inbetween view`.
 pub fn run(args: Args) -> Result<()> {
     let dist = match &args.viewer_dir {
         Some(dir) => dir.clone(),

@@ -1,4 +1,4 @@
-//! `cargo xtask fetch-mocap` against a local HTTP server on 127.0.0.1 that serves four files: one
+//! `inbetween fetch-mocap` against a local HTTP server on 127.0.0.1 that serves four files: one
 //! whole, one corrupted (a checksum error naming the file), one cut off mid-transfer (resumed by a
 //! range request), one missing (a clear error). The first test serves embedded CMU takes under a
 //! checksum list it writes; the second, ignored without `../shared`, serves the first Bandai-Namco
@@ -155,7 +155,7 @@ fn write_list(list: &Path, names: &[String], bytes: &[Vec<u8>]) {
 }
 
 fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
 /// Runs fetch-mocap on four files (whole, corrupted, cut, missing) and checks what it did.
@@ -187,7 +187,7 @@ fn check_four(names: [String; 4], bytes: [Vec<u8>; 4], list: Option<&Path>) {
     if let Some(list) = list {
         args.extend(["--list".to_string(), list.display().to_string()]);
     }
-    let output = Command::new(env!("CARGO_BIN_EXE_xtask"))
+    let output = Command::new(env!("CARGO_BIN_EXE_inbetween"))
         .args(&args)
         .current_dir(root())
         .output()
@@ -228,7 +228,7 @@ fn check_four(names: [String; 4], bytes: [Vec<u8>; 4], list: Option<&Path>) {
     let index = std::fs::read_to_string(dir.join("INDEX.tsv")).unwrap();
     assert_eq!(index.lines().count(), 1 + 2, "{index}");
     // A second run checks what is there instead of fetching it again.
-    let again = Command::new(env!("CARGO_BIN_EXE_xtask"))
+    let again = Command::new(env!("CARGO_BIN_EXE_inbetween"))
         .args(&args)
         .current_dir(root())
         .output()
@@ -285,7 +285,7 @@ fn a_stalled_or_endless_server_is_cut_off_naming_the_file_and_leaving_nothing() 
     write_list(&list, &names, &bytes);
     let out = scratch.path().join("out");
     let started = std::time::Instant::now();
-    let output = Command::new(env!("CARGO_BIN_EXE_xtask"))
+    let output = Command::new(env!("CARGO_BIN_EXE_inbetween"))
         .args(["fetch-mocap", "--out"])
         .arg(&out)
         .args([
@@ -333,7 +333,7 @@ fn a_stalled_or_endless_server_is_cut_off_naming_the_file_and_leaving_nothing() 
 #[test]
 fn a_base_url_that_is_not_http_is_refused_before_any_request() {
     let out = tempfile::tempdir().unwrap();
-    let output = Command::new(env!("CARGO_BIN_EXE_xtask"))
+    let output = Command::new(env!("CARGO_BIN_EXE_inbetween"))
         .args(["fetch-mocap", "--out"])
         .arg(out.path())
         .args(["--base-url", "file:///etc"])

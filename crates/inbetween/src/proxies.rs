@@ -1,4 +1,4 @@
-//! `cargo xtask proxies FILE.glb`: the proxy cylinders of any skinned glTF character.
+//! `inbetween proxies FILE.glb`: the proxy cylinders of any skinned glTF character.
 
 use std::path::PathBuf;
 
@@ -78,7 +78,7 @@ pub fn run(args: Args) -> Result<()> {
         let files: Vec<String> = args.files.iter().map(|f| f.display().to_string()).collect();
         let mut body = format!(
             "## Proxy cylinders of the characters\n\nRadius per bone in metres, max (the paper's definition) / \
-             robust p95. Made by:\n\n```sh\ncargo xtask proxies {} --markdown{} --results {}\n```\n\n{table}",
+             robust p95. Made by:\n\n```sh\ncargo inbetween proxies {} --markdown{} --results {}\n```\n\n{table}",
             files.join(" "),
             args.png_dir.as_ref().map(|d| format!(" --png-dir {}", d.display())).unwrap_or_default(),
             results.display()
