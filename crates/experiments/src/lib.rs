@@ -16,6 +16,7 @@ pub mod fuzzing;
 pub mod gap;
 pub mod http;
 mod meter;
+pub mod onclip;
 pub mod onrig;
 mod options;
 pub mod predict;

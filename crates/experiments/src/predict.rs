@@ -318,6 +318,23 @@ pub fn load_clip_with(
     protocol: motion_data::DataProtocol,
     animation: Option<&str>,
 ) -> Result<(Clip, Option<(JointMap, String)>)> {
+    let (clip, guessed, _) = load_clip_source(path, mapping, body, protocol, animation)?;
+    Ok((clip, guessed))
+}
+
+/// A clip retargeted to the character at 30 fps, the mapping guessed for it (with its line) when
+/// none was given, and the clip as it was read.
+pub type LoadedClip = (Clip, Option<(JointMap, String)>, crate::onclip::ClipSource);
+
+/// [`load_clip_with`], also returning the clip as it was read and how it was mapped, to write
+/// results back onto its own skeleton ([`crate::onclip`]).
+pub fn load_clip_source(
+    path: &Path,
+    mapping: Option<&Path>,
+    body: &Body,
+    protocol: motion_data::DataProtocol,
+    animation: Option<&str>,
+) -> Result<LoadedClip> {
     let mut guessed = None;
     let bvh = if is_gltf(path) {
         let chosen = match animation {
@@ -385,7 +402,7 @@ pub fn load_clip_with(
     };
     let retargeted =
         motion_data::retarget_as(&bvh, path, &map, &body.character.skeleton, protocol.roll());
-    let clip = match retargeted {
+    let (clip, map) = match retargeted {
         // A guessed mapping does not know the position channels' convention: try the other.
         Err(motion_data::Error::Motion { ref problem, .. })
             if guessed.is_some() && problem.contains("implausible under position_channels") =>
@@ -404,11 +421,17 @@ pub fn load_clip_with(
             if let Some((m, _)) = guessed.as_mut() {
                 m.position_channels = motion_data::PositionChannels::Absolute;
             }
-            clip
+            (clip, other)
         }
-        other => other?,
+        other => (other?, map),
     };
-    Ok((protocol.resample(&clip, 30.0), guessed))
+    let source = crate::onclip::ClipSource {
+        path: path.to_path_buf(),
+        bvh,
+        map,
+        protocol,
+    };
+    Ok((protocol.resample(&clip, 30.0), guessed, source))
 }
 
 /// The window of a transition from the end of `a` to the start of `b`: `a`'s last 10 frames,

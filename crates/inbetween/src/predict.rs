@@ -54,9 +54,14 @@ pub struct Args {
     /// Add the ground truth and the interpolation baseline as two more copies, side by side.
     #[arg(long)]
     pub compare: bool,
-    /// Also write the predicted motion as BVH on the character's (canonical) skeleton.
-    #[arg(long)]
+    /// Also write the clip back as BVH on its own skeleton (every joint, name, OFFSET and
+    /// channel), at its own frame rate, with the frames inside the gap the prediction's: it
+    /// imports onto the original character wherever the clip did.
+    #[arg(long, conflicts_with = "to")]
     pub bvh: Option<PathBuf>,
+    /// Also write the predicted 40 frames as BVH on the character's canonical skeleton (30 fps).
+    #[arg(long)]
+    pub canonical_bvh: Option<PathBuf>,
     /// Also write the user's own character file (GLB or VRM) as it came, with the predicted 40
     /// frames as its first animation on their own skeleton (every joint and name kept), to import
     /// into Blender, a game engine or a viewer.
@@ -145,6 +150,11 @@ pub fn run(args: Args) -> Result<()> {
         ("the viewer's sidecar", sidecar.as_path()),
     ];
     outputs.extend(args.bvh.as_deref().map(|p| ("--bvh", p)));
+    outputs.extend(
+        args.canonical_bvh
+            .as_deref()
+            .map(|p| ("--canonical-bvh", p)),
+    );
     outputs.extend(args.png.as_deref().map(|p| ("--png", p)));
     outputs.extend(args.on_rig.as_deref().map(|p| ("--on-rig", p)));
     crate::outputs::refuse_shared_outputs(&outputs)?;
@@ -183,7 +193,7 @@ pub fn run(args: Args) -> Result<()> {
             );
         }
     }
-    let (clip, clip_guess) = predict::load_clip_with(
+    let (clip, clip_guess, clip_source) = predict::load_clip_source(
         &args.clip,
         args.mapping.as_deref(),
         &body,
@@ -260,10 +270,18 @@ pub fn run(args: Args) -> Result<()> {
             animation: Some(c.clip),
         })
         .collect();
+    let canonical_bvh = args
+        .canonical_bvh
+        .as_ref()
+        .map(|_| predict::bvh_of(&body, &result.predicted));
     let bvh_out = args
         .bvh
         .as_ref()
-        .map(|_| predict::bvh_of(&body, &result.predicted));
+        .map(|_| {
+            experiments::onclip::bvh_on_clip_skeleton(&clip_source, &body, &result.predicted, start)
+        })
+        .transpose()
+        .context("putting the prediction back onto the clip's own skeleton")?;
     let png = args.png.as_ref().map(|_| {
         predict::picture_strip(
             &body,
@@ -313,6 +331,7 @@ pub fn run(args: Args) -> Result<()> {
         .context("encoding the picture strip")?;
     let glb_bytes = makehuman::glb_bytes(&instances, "in-betweening")?;
     let bvh_text = bvh_out.as_ref().map(|bvh| bvh.to_text());
+    let canonical_bvh_text = canonical_bvh.as_ref().map(|bvh| bvh.to_text());
     let rig_bytes = args
         .on_rig
         .as_ref()
@@ -330,6 +349,9 @@ pub fn run(args: Args) -> Result<()> {
     // once leave one run's set.
     let mut files: Vec<(&Path, &[u8])> = vec![(&args.out, &glb_bytes), (&sidecar, &view_bytes)];
     if let (Some(path), Some(text)) = (&args.bvh, &bvh_text) {
+        files.push((path, text.as_bytes()));
+    }
+    if let (Some(path), Some(text)) = (&args.canonical_bvh, &canonical_bvh_text) {
         files.push((path, text.as_bytes()));
     }
     if let (Some(path), Some(bytes)) = (&args.png, &png_bytes) {
@@ -433,7 +455,14 @@ pub fn run(args: Args) -> Result<()> {
         args.out.display().to_string(),
         format!("{} (for `inbetween view`)", sidecar.display()),
     ];
-    wrote.extend(args.bvh.iter().map(|p| p.display().to_string()));
+    wrote.extend(args.bvh.iter().map(|p| {
+        format!(
+            "{} (the clip on its own skeleton, {:.0} fps)",
+            p.display(),
+            clip_source.bvh.fps()
+        )
+    }));
+    wrote.extend(args.canonical_bvh.iter().map(|p| p.display().to_string()));
     wrote.extend(args.png.iter().map(|p| p.display().to_string()));
     wrote.extend(
         args.on_rig

@@ -202,7 +202,10 @@ fn predict_writes_the_same_motion_as_bvh_and_a_picture_strip() {
         tmp.path().join("pred.bvh"),
         tmp.path().join("strip.png"),
     );
-    ok(&predict(&out, &["--bvh", &s(&bvh), "--png", &s(&png)]));
+    ok(&predict(
+        &out,
+        &["--canonical-bvh", &s(&bvh), "--png", &s(&png)],
+    ));
     assert!(png.metadata().unwrap().len() > 1000);
     let (_, predicted) = motion_data::read_gltf_animation(&out, None).unwrap();
     let (heavy, _) = truth();
@@ -219,6 +222,74 @@ fn predict_writes_the_same_motion_as_bvh_and_a_picture_strip() {
             );
         }
     }
+}
+
+#[test]
+fn predict_writes_the_clip_back_on_its_own_skeleton_at_its_own_rate() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (out, back) = (tmp.path().join("pred.glb"), tmp.path().join("back.bvh"));
+    let result = predict(&out, &["--bvh", &s(&back)]);
+    ok(&result);
+    assert!(
+        String::from_utf8_lossy(&result.stdout).contains("the clip on its own skeleton"),
+        "{}",
+        String::from_utf8_lossy(&result.stdout)
+    );
+    let source = motion_data::Bvh::read(&take()).unwrap();
+    let written = motion_data::Bvh::read(&back).unwrap();
+    // The clip's own hierarchy and rate, every frame.
+    assert_eq!(written.joints, source.joints);
+    assert!((written.frame_time - source.frame_time).abs() < 1e-9);
+    assert_eq!(written.frames.len(), source.frames.len());
+    let (before, after) = experiments::onclip::bounding_frames(&source, 30);
+    assert!(after > before + 1);
+    let mut changed = 0;
+    for (f, (a, b)) in written.frames.iter().zip(&source.frames).enumerate() {
+        let worst = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        if f <= before || f >= after {
+            assert!(worst < 1e-4, "frame {f} outside the gap moved by {worst}");
+        } else if worst > 1e-3 {
+            changed += 1;
+        }
+    }
+    assert!(
+        changed > (after - before) / 2,
+        "only {changed} frames of the gap changed"
+    );
+    // Retargeted forward again, it is the prediction.
+    let (_, predicted) = motion_data::read_gltf_animation(&out, None).unwrap();
+    let (heavy, _) = truth();
+    let again = motion_data::resample(
+        &motion_data::retarget(
+            &written,
+            &back,
+            &motion_data::JointMap::cmu(),
+            &heavy.skeleton,
+        )
+        .unwrap(),
+        30.0,
+    );
+    let mut worst = 0.0f32;
+    let mut root = 0.0f32;
+    for f in 10..30 {
+        for j in 0..heavy.skeleton.len() {
+            worst = worst.max(angle_deg(
+                predicted.rotations[f][j],
+                again.rotations[30 + f][j],
+            ));
+        }
+        root = root.max((predicted.root_positions[f] - again.root_positions[30 + f]).length());
+    }
+    eprintln!("worst {worst} deg, root {root} m");
+    assert!(
+        worst < 0.5,
+        "the clip's skeleton, retargeted again, is {worst} deg off the prediction"
+    );
+    assert!(root < 1e-3, "its root is {root} m off the prediction's");
 }
 
 #[test]
