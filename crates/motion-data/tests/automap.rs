@@ -141,6 +141,17 @@ fn convention(name: &str) -> BTreeMap<&'static str, String> {
                 ],
             ),
         ),
+        // Quaternius' game characters: hands named for the palm.
+        "quaternius" => (
+            ["Hips", "Abdomen", "Abdomen2", "Torso", "Neck", "Head"],
+            limbs(
+                &|s, r| format!("{r}.{s}"),
+                [
+                    "Shoulder", "UpperArm", "LowerArm", "Palm", "UpperLeg", "LowerLeg", "Foot",
+                    "Toes",
+                ],
+            ),
+        ),
         other => panic!("no convention {other}"),
     };
     let mut out: BTreeMap<&'static str, String> = BTreeMap::new();
@@ -185,6 +196,7 @@ fn every_common_naming_convention_is_mapped_by_name() {
         "bip01",
         "poser",
         "classic-bvh",
+        "quaternius",
     ] {
         let names = convention(name);
         let mut bvh = original.clone();
@@ -198,6 +210,13 @@ fn every_common_naming_convention_is_mapped_by_name() {
             .map(|(c, n)| (c.to_string(), n.clone()))
             .collect();
         assert_eq!(found.joints, expected, "{name}");
+        // Rigify's head is DEF-spine.006: the head is found by shape there.
+        let by = if name == "rigify" {
+            "names and shape"
+        } else {
+            "names"
+        };
+        assert_eq!(found.found_by, by, "{name}: how its joints were found");
     }
 }
 

@@ -103,7 +103,7 @@ pub(super) enum Role {
 pub(super) fn role_of(core: &str, side: Option<Side>) -> Option<Role> {
     Some(match core {
         "head" => Role::Head,
-        "hand" | "wrist" => Role::Hand,
+        "hand" | "wrist" | "palm" => Role::Hand,
         "foot" | "ankle" => Role::Foot,
         "clavicle" | "collar" | "collarbone" | "clav" => Role::Clavicle,
         "upperarm" | "uparm" | "shldr" | "shldrbend" | "humerus" | "armupper" => Role::UpperArm,
