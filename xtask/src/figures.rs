@@ -194,3 +194,118 @@ pub fn run(args: Args) -> Result<()> {
     );
     Ok(())
 }
+
+#[derive(clap::Args)]
+pub struct OnRigArgs {
+    /// A character file as `inbetween predict --on-rig` writes it (the user's GLB with the
+    /// prediction as its first animation).
+    #[arg(long)]
+    glb: PathBuf,
+    /// Frames of the animation to draw (the window's: 10 to 29 are the prediction's).
+    #[arg(long, value_delimiter = ',', default_values_t = [5usize, 10, 14, 18, 22, 26, 30, 35])]
+    frames: Vec<usize>,
+    /// Output PNG.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// `cargo xtask figure-on-rig`: the user's own mesh, skinned by their own skeleton as the
+/// on-rig file's first animation moves it, every few frames of the window (the predicted ones in
+/// blue): what importing the file elsewhere shows.
+pub fn run_on_rig(args: OnRigArgs) -> Result<()> {
+    inbetween::outputs::refuse_overwriting_inputs(&[("--out", args.out.as_path())], &[&args.glb])?;
+    let (character, clip) = motion_data::read_gltf_animation(&args.glb, Some(0))?;
+    let (map, _) = experiments::predict::guess_character_mapping(&character, &args.glb)?;
+    let up = map.up.to_y_up();
+    let frames: Vec<usize> = args
+        .frames
+        .iter()
+        .copied()
+        .filter(|&f| f < clip.n_frames())
+        .collect();
+    if frames.is_empty() {
+        anyhow::bail!(
+            "{}: none of the frames asked for is among its animation's {}",
+            args.glb.display(),
+            clip.n_frames()
+        );
+    }
+    let posed: Vec<Vec<Vec3>> = frames
+        .iter()
+        .map(|&f| {
+            let (rotations, positions) = motion_data::forward_kinematics(
+                &character.skeleton,
+                &clip.rotations[f],
+                clip.root_positions[f],
+            );
+            skin(&character, &rotations, &positions)
+                .into_iter()
+                .map(|v| up * v)
+                .collect()
+        })
+        .collect();
+    // One scale for every cell: the tallest pose fills 85% of a cell's height.
+    let height = posed
+        .iter()
+        .map(|vs| {
+            let (lo, hi) = vs
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| {
+                    (lo.min(v.y), hi.max(v.y))
+                });
+            hi - lo
+        })
+        .fold(0.0f32, f32::max);
+    if !(height.is_finite() && height > 0.0) {
+        anyhow::bail!("{}: the posed mesh has no height", args.glb.display());
+    }
+    let (cell_w, cell_h) = (220.0f32, 380.0f32);
+    let scale = 0.85 * cell_h / height;
+    let mut canvas = Canvas::new(
+        (cell_w * frames.len() as f32) as usize,
+        (2.0 * cell_h + 40.0) as usize,
+        [255, 255, 255],
+    );
+    // Front (screen right: +X) and side (screen right: +Z) views.
+    for (row, right) in [Vec3::X, Vec3::Z].into_iter().enumerate() {
+        for (col, (f, vertices)) in frames.iter().zip(&posed).enumerate() {
+            let predicted = contract::is_masked(*f);
+            let floor = vertices.iter().map(|v| v.y).fold(f32::INFINITY, f32::min);
+            let centre: Vec3 = vertices.iter().copied().sum::<Vec3>() / vertices.len() as f32;
+            let origin = Vec2::new(
+                cell_w * (col as f32 + 0.5),
+                30.0 + (row as f32 + 0.93) * cell_h,
+            );
+            let view = View {
+                right,
+                scale,
+                origin,
+            };
+            for v in vertices {
+                let p = view.project(Vec3::new(v.x - centre.x, v.y - floor, v.z - centre.z));
+                let color = if predicted {
+                    [40, 80, 200]
+                } else {
+                    [90, 90, 90]
+                };
+                canvas.blend(p.x.round() as i64, p.y.round() as i64, color, 0.45);
+            }
+            if row == 0 {
+                canvas.text(
+                    Vec2::new(origin.x - 50.0, 8.0),
+                    &format!("FRAME {f}{}", if predicted { " PRED" } else { "" }),
+                    2,
+                    [0, 0, 0],
+                );
+            }
+        }
+    }
+    canvas.write_png(&args.out)?;
+    println!(
+        "wrote {}: {} on its own rig, frames {:?} (the predicted ones in blue)",
+        args.out.display(),
+        args.glb.display(),
+        frames
+    );
+    Ok(())
+}

@@ -28,6 +28,8 @@ enum Command {
     ExportClip(export::ExportArgs),
     /// Draw frames of a take on a character before and after the self-collision adaptation.
     FigureAdaptation(figures::Args),
+    /// Draw the user's own mesh as a `predict --on-rig` file's first animation poses it.
+    FigureOnRig(figures::OnRigArgs),
     /// Single-flag experiments beside their reference run: a generated table and one figure of validation curves.
     Departures(departures::Args),
     /// Time inference and training steps of every token design.
@@ -51,6 +53,7 @@ fn main() {
     let result = match cli.command {
         Command::ExportClip(args) => export::export_clip(args),
         Command::FigureAdaptation(args) => figures::run(args),
+        Command::FigureOnRig(args) => figures::run_on_rig(args),
         Command::Departures(args) => departures::run(args),
         Command::Bench(args) => bench::run(args),
         Command::CorrectionGap(args) => gap::run(args),
