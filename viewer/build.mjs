@@ -1,5 +1,5 @@
 // Bundles the viewer (three.js from node_modules, nothing fetched at run time) into dist/, the
-// folder `cargo xtask view` serves. Run with `npm run build` after `npm ci`.
+// folder `cargo inbetween view` serves. Run with `npm run build` after `npm ci`.
 import { build } from 'esbuild';
 import { copyFileSync, mkdirSync, renameSync, rmSync } from 'node:fs';
 

@@ -1,5 +1,5 @@
-// The in-between viewer: plays a `cargo xtask predict` (or `export-clip`) GLB served by
-// `cargo xtask view`, with the predicted frames and the self-penetration of each copy marked.
+// The in-between viewer: plays a `cargo inbetween predict` (or `export-clip`) GLB served by
+// `cargo inbetween view`, with the predicted frames and the self-penetration of each copy marked.
 //
 // The server answers: info.json (the file's name, whether a sidecar exists), clip.glb (the file)
 // and clip.view.json (predict's sidecar: per-frame errors and penetration, the proxy cylinders).
@@ -60,7 +60,7 @@ async function fetchOk(url, what) {
   try {
     response = await fetch(url, { cache: 'no-store' });
   } catch (err) {
-    throw new Error(`${what}: the server did not answer (${err.message}); is \`cargo xtask view\` still running?`);
+    throw new Error(`${what}: the server did not answer (${err.message}); is \`cargo inbetween view\` still running?`);
   }
   if (!response.ok) {
     const body = (await response.text()).trim();
