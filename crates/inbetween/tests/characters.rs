@@ -21,7 +21,7 @@ fn characters_command_rebuilds_fixtures_identically() {
         .unwrap();
     assert!(
         status.success(),
-        "`xtask characters` failed (it needs pip and PyPI, or --wheel)"
+        "`inbetween characters` failed (it needs pip and PyPI, or --wheel)"
     );
     for name in ["slim", "heavy"] {
         let fresh = std::fs::read(out.path().join(format!("{name}.glb"))).unwrap();

@@ -1,4 +1,4 @@
-//! `xtask predict` end to end, one behaviour per test: with a tiny model trained once here (or the
+//! `inbetween predict` end to end, one behaviour per test: with a tiny model trained once here (or the
 //! shipped one), a generated character and an embedded CMU take, it writes a valid animated glTF
 //! that keeps the observed frames exactly, a BVH with the same rotations, a picture strip, a
 //! three-copy comparison, and clear errors that write nothing.
