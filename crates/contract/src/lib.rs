@@ -17,6 +17,11 @@ pub const FIRST_MASKED: usize = 10;
 /// One past the last masked frame, and the first observed frame after the gap: frames
 /// `FIRST_MASKED..END_MASKED` (20 frames) are masked.
 pub const END_MASKED: usize = 30;
+/// Frames per second of every window: clips are resampled to it before windows are cut.
+pub const WINDOW_FPS: f32 = 30.0;
+/// A frame counts as penetrating when the deepest limb-body penetration beyond the rest pose
+/// exceeds this (metres): the evaluation's penetration share and the viewer's red frames.
+pub const PENETRATION_THRESHOLD_M: f32 = 1e-3;
 
 /// Whether frame `frame_idx` of a window is masked (hidden from the model).
 pub fn is_masked(frame_idx: usize) -> bool {

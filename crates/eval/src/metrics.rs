@@ -302,7 +302,7 @@ pub fn evaluate_windows(
             if let Some(meter) = meter {
                 let depth = meter.penetration_m(character, &pred_rot, &pred_pos) as f64;
                 pen_mm += depth * 1000.0;
-                if depth > 1e-3 {
+                if depth > contract::PENETRATION_THRESHOLD_M as f64 {
                     pen_frames += 1;
                 }
             }

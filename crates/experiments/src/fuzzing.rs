@@ -139,7 +139,7 @@ fn bvh(data: &[u8], path: &Path) -> bool {
     if let Ok(clip) =
         motion_data::retarget(&bvh, path, &motion_data::JointMap::cmu(), &slim().skeleton)
     {
-        let clip = motion_data::resample(&clip, 30.0);
+        let clip = motion_data::resample(&clip, contract::WINDOW_FPS);
         let _ = motion_data::to_euler_unwrapped(&clip);
     }
     true

@@ -122,8 +122,9 @@ fn channel_ranges(bvh: &Bvh) -> Vec<std::ops::Range<usize>> {
 /// after the first observed frame's after the gap. Returns the two bounding frames.
 pub fn bounding_frames(bvh: &Bvh, start: usize) -> (usize, usize) {
     let fps = bvh.fps();
-    let before = (start + contract::LAST_OBSERVED) as f64 / 30.0 * fps;
-    let after = (start + contract::END_MASKED) as f64 / 30.0 * fps;
+    let window_fps = contract::WINDOW_FPS as f64;
+    let before = (start + contract::LAST_OBSERVED) as f64 / window_fps * fps;
+    let after = (start + contract::END_MASKED) as f64 / window_fps * fps;
     (
         (before + 1e-6).floor() as usize,
         (after - 1e-6).ceil() as usize,
@@ -245,7 +246,7 @@ pub fn bvh_on_clip_skeleton(
     for frame in before + 1..after {
         let share = (frame - before) as f64 / (after - before) as f64;
         // The predicted canonical pose at this frame's time (window frames, between 9 and 30).
-        let at = (frame as f64 / fps * 30.0 - start as f64)
+        let at = (frame as f64 / fps * contract::WINDOW_FPS as f64 - start as f64)
             .clamp(contract::LAST_OBSERVED as f64, contract::END_MASKED as f64);
         let f0 = (at.floor() as usize).min(contract::END_MASKED - 1);
         let t = (at - f0 as f64) as f32;

@@ -431,7 +431,11 @@ pub fn load_clip_source(
         map,
         protocol,
     };
-    Ok((protocol.resample(&clip, 30.0), guessed, source))
+    Ok((
+        protocol.resample(&clip, contract::WINDOW_FPS),
+        guessed,
+        source,
+    ))
 }
 
 /// The window of a transition from the end of `a` to the start of `b`: `a`'s last 10 frames,

@@ -15,7 +15,7 @@ pub const FORMAT: u32 = 1;
 
 /// A frame counts as penetrating when the deepest limb-body penetration beyond the rest pose exceeds
 /// this (the evaluation's `penetration_share` threshold: 1 mm).
-pub const PENETRATION_THRESHOLD_M: f32 = 1e-3;
+pub use contract::PENETRATION_THRESHOLD_M;
 
 /// The sidecar document.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -39,14 +39,14 @@ pub struct ViewData {
     /// Penetration threshold (centimetres) behind `penetrating`.
     pub penetration_threshold_cm: f32,
     /// The copies, in the GLB's order.
-    pub copies: Vec<Copy>,
+    pub copies: Vec<SceneCopy>,
     /// The character's proxy cylinders, in skeleton order (rest pose, character space).
     pub proxies: Vec<ProxyCylinder>,
 }
 
 /// One animated copy of the character in the scene.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct Copy {
+pub struct SceneCopy {
     /// The GLB node name of the copy's root (its joints are `<label>:<joint>` when there are several).
     pub label: String,
     /// `truth`, `model` or `baseline`.
@@ -177,7 +177,7 @@ pub fn view_data(
             limbs.dedup();
             penetrating.push(limbs);
         }
-        described.push(Copy {
+        described.push(SceneCopy {
             label: copy.label.to_string(),
             role: copy.role.to_string(),
             offset: copy.offset.to_array(),
@@ -200,7 +200,10 @@ pub fn view_data(
         .collect();
     Ok(ViewData {
         format: FORMAT,
-        fps: copies.first().map(|c| c.clip.fps).unwrap_or(30.0),
+        fps: copies
+            .first()
+            .map(|c| c.clip.fps)
+            .unwrap_or(contract::WINDOW_FPS),
         frames: WINDOW,
         first_masked: FIRST_MASKED,
         end_masked: END_MASKED,

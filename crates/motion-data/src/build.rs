@@ -38,7 +38,7 @@ pub struct BuildConfig {
 impl Default for BuildConfig {
     fn default() -> Self {
         Self {
-            fps: 30.0,
+            fps: contract::WINDOW_FPS,
             train_stride: 10,
             test_fraction: 0.2,
             seed: 20261214,
