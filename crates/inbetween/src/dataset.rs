@@ -309,7 +309,13 @@ fn run_spec(args: &Args, spec_path: &Path) -> Result<()> {
         .expect("valid template"),
     );
     bar.set_prefix("retarget + adapt");
-    let built = motion_data::build_sources(&sources, &characters, &config, true, &|| bar.inc(1))?;
+    let built = motion_data::build_sources(
+        &sources,
+        &characters,
+        &config,
+        motion_data::BadTakes::Skip,
+        &|| bar.inc(1),
+    )?;
     bar.finish_and_clear();
     if built.morph.n_windows() == 0 {
         bail!(

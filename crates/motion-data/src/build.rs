@@ -71,7 +71,7 @@ pub struct BuildReport {
     pub direction_error_deg: Vec<(String, f32)>,
     /// The same and the adaptation statistics, per source.
     pub by_source: Vec<SourceReport>,
-    /// Takes left out (only with `skip_bad`).
+    /// Takes left out (only with [`BadTakes::Skip`]).
     pub skipped: Vec<SkippedTake>,
 }
 
@@ -369,20 +369,29 @@ pub fn build(
         takes: takes.to_vec(),
         map: map.clone(),
     };
-    let built = build_sources(&[source], characters, config, false, progress)?;
+    let built = build_sources(&[source], characters, config, BadTakes::Stop, progress)?;
     Ok(built)
+}
+
+/// What a build does with a take that does not read, map or retarget.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BadTakes {
+    /// Stop the build there, with the take's error.
+    Stop,
+    /// Leave it out, listed in [`BuildReport::skipped`] with its reason.
+    Skip,
 }
 
 /// Builds both dataset variants from several sources. The split is by take, within each source
 /// (`config.test_fraction` of its listed takes, seeded by `config.seed`), so a take never has
-/// windows on both sides. With `skip_bad`, a take that does not read, map or retarget is left out
-/// (listed in [`BuildReport::skipped`] with its reason); without it the build stops there.
+/// windows on both sides. A take that does not read, map or retarget is left out or stops the
+/// build, as `bad_takes` says.
 /// `progress` is called once per finished (take, character).
 pub fn build_sources(
     sources: &[SourceTakes],
     characters: &[Character],
     config: &BuildConfig,
-    skip_bad: bool,
+    bad_takes: BadTakes,
     progress: &(dyn Fn() + Sync),
 ) -> Result<Built, Error> {
     let first = characters.first().ok_or_else(|| Error::Motion {
@@ -459,7 +468,7 @@ pub fn build_sources(
     for (&(s, t, split), outcome) in listed.iter().zip(outcomes) {
         match outcome {
             Ok(jobs) => kept.push((s, t, split, jobs)),
-            Err(err) if skip_bad => skipped.push(SkippedTake {
+            Err(err) if bad_takes == BadTakes::Skip => skipped.push(SkippedTake {
                 source: sources[s].name.clone(),
                 path: sources[s].takes[t].path.clone(),
                 reason: err.to_string(),

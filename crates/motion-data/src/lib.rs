@@ -21,8 +21,8 @@ use std::path::PathBuf;
 pub use automap::{guess, mapping_toml, name_words, Guess, RigTree, Up};
 pub use build::{
     build, build_sources, character_info, joint_infos, list_takes, process_take, split_takes,
-    window_euler, window_starts, BuildConfig, BuildReport, Built, SkippedTake, SourceReport,
-    SourceTakes, TakeSource,
+    window_euler, window_starts, BadTakes, BuildConfig, BuildReport, Built, SkippedTake,
+    SourceReport, SourceTakes, TakeSource,
 };
 pub use bvh::{Bvh, BvhJoint, Channel, Pose, PositionChannels};
 pub use canonical::canonicalize_character;

@@ -200,7 +200,7 @@ fn a_small_spec_build_splits_by_take_within_each_source_and_cuts_windows_on_read
         layout: Layout::Sequences,
         ..BuildConfig::default()
     };
-    let built = build_sources(&sources, &characters, &config, true, &|| {}).unwrap();
+    let built = build_sources(&sources, &characters, &config, BadTakes::Skip, &|| {}).unwrap();
     assert_eq!(built.report.skipped.len(), 1);
     assert_eq!(built.report.skipped[0].path, bad);
     assert!(built.report.skipped[0].reason.contains("broken.bvh.gz"));
@@ -227,9 +227,15 @@ fn a_small_spec_build_splits_by_take_within_each_source_and_cuts_windows_on_read
     morph.write(dir.path()).unwrap();
     let read = Dataset::read(dir.path()).unwrap();
     assert_eq!(read.manifest.layout, Layout::Sequences);
-    let windowed = build_sources(&sources, &characters, &BuildConfig::default(), true, &|| {})
-        .unwrap()
-        .morph;
+    let windowed = build_sources(
+        &sources,
+        &characters,
+        &BuildConfig::default(),
+        BadTakes::Skip,
+        &|| {},
+    )
+    .unwrap()
+    .morph;
     assert_eq!(windowed.n_windows(), read.n_windows());
     for w in 0..read.n_windows() {
         let (euler, root) = read.wrapped_window(w);
