@@ -184,7 +184,7 @@ fn scale_run_resumes(position_loss: f32) {
             assert!(norm.is_finite() && norm >= 0.0, "{line}");
         }
     }
-    // Where each interval's time went; the resumed run keeps its first sitting's intervals.
+    // Where each interval's time went; the resumed run keeps the intervals of its part before the stop.
     let intervals = |run: &str| -> Vec<(usize, usize)> {
         let timings =
             experiments::read_timings(&dir.path().join(run).join(experiments::TIMING_FILE));
