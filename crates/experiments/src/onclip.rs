@@ -15,7 +15,7 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use glam::{DQuat, DVec3, EulerRot, Quat};
-use motion_data::{Bvh, Channel, Clip, DataProtocol, JointMap, PositionChannels, SourceJoint};
+use motion_data::{Bvh, Channel, Clip, JointMap, PositionChannels, SourceJoint};
 
 use crate::predict::Body;
 
@@ -28,8 +28,9 @@ pub struct ClipSource {
     pub bvh: Bvh,
     /// The mapping it was retargeted with.
     pub map: JointMap,
-    /// The retargeting that made the window.
-    pub protocol: DataProtocol,
+    /// The clip retargeted to the character at its own frame rate (before the resampling the
+    /// window was cut from): the canonical pose of every source frame.
+    pub canonical: Clip,
 }
 
 /// World rotations of a canonical clip's frame (rest orientations are identity).
@@ -151,14 +152,7 @@ pub fn bvh_on_clip_skeleton(
         );
     }
     let rig = source.map.resolve(skeleton, bvh, &source.path)?;
-    // The retargeted clip at the source's own rate: the canonical pose of every source frame.
-    let canonical = motion_data::retarget_as(
-        bvh,
-        &source.path,
-        &source.map,
-        skeleton,
-        source.protocol.roll(),
-    )?;
+    let canonical = &source.canonical;
     let (before, after) = bounding_frames(bvh, start);
     if after >= bvh.frames.len() || after <= before {
         bail!(

@@ -425,17 +425,14 @@ pub fn load_clip_source(
         }
         other => (other?, map),
     };
+    let window_rate = protocol.resample(&clip, contract::WINDOW_FPS);
     let source = crate::onclip::ClipSource {
         path: path.to_path_buf(),
         bvh,
         map,
-        protocol,
+        canonical: clip,
     };
-    Ok((
-        protocol.resample(&clip, contract::WINDOW_FPS),
-        guessed,
-        source,
-    ))
+    Ok((window_rate, guessed, source))
 }
 
 /// The window of a transition from the end of `a` to the start of `b`: `a`'s last 10 frames,
