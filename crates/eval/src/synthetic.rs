@@ -90,6 +90,7 @@ pub fn synthetic_dataset(n_takes: usize, windows_per_take: usize) -> Dataset {
         take: Vec::new(),
         start: Vec::new(),
         frame: Vec::new(),
+        sequences: None,
     };
     for take in 0..n_takes {
         for (c, info) in dataset.manifest.characters.clone().iter().enumerate() {

@@ -450,7 +450,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         splits.test.len(),
         if args.protocol == Protocol::Scale {
             format!(
-                "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, base {}{}{}{}, the best validation checkpoint evaluated",
+                "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, base {}{}{}{}{}{}{}, the best validation checkpoint evaluated",
                 args.options.steps,
                 args.options.batch_size,
                 args.options.warmup,
@@ -481,6 +481,26 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
                     ""
                 } else {
                     ", windows in their heading frame"
+                },
+                if args.options.speed.is_recorded() {
+                    String::new()
+                } else {
+                    format!(
+                        ", each window read at {} to {} times its recorded speed",
+                        args.options.speed.slowest, args.options.speed.fastest
+                    )
+                },
+                match args.options.sampling {
+                    crate::Sampling::Windows => "",
+                    crate::Sampling::Sources => ", batches drawn evenly over the sources",
+                },
+                if args.options.std_floor_deg > 0.0 {
+                    format!(
+                        ", angle statistics' standard deviations at least {} deg",
+                        args.options.std_floor_deg
+                    )
+                } else {
+                    String::new()
                 }
             )
         } else if args.options.patience > 0 {

@@ -21,13 +21,9 @@ pub fn load_dataset(dir: &Path) -> Result<Dataset> {
     }
     let dataset =
         Dataset::read(dir).with_context(|| format!("reading dataset {}", dir.display()))?;
-    Ok(match dataset.manifest.layout {
-        motion_data::Layout::Windows => dataset,
-        motion_data::Layout::Sequences => {
-            let all: Vec<usize> = (0..dataset.n_windows()).collect();
-            dataset.materialise(&all)
-        }
-    })
+    // Windows re-wrapped as the windows layout stores them; the sequences are kept beside them
+    // for reading windows at other speeds (`--speed`).
+    Ok(dataset.materialise_keeping_sequences())
 }
 
 /// Window indices of training, validation and test.

@@ -26,7 +26,7 @@ pub mod view;
 
 pub use data::{load_dataset, make_splits, make_splits_leaving_out, samples, thin_out, Splits};
 pub use meter::{BodyMeter, HullMeter};
-pub use options::{BaseChoice, Protocol, TrainOptions};
+pub use options::{BaseChoice, Protocol, Sampling, SpeedRange, TrainOptions};
 pub use recipe::RECIPE_FILE;
 pub use run::{
     best_epoch, finished_run, loss_series, read_timings, stopped_early, train_run, IntervalTiming,

@@ -95,6 +95,108 @@ pub struct TrainOptions {
     /// its last observed frame ([`tokens::Framing`]; a departure; it reaches the checkpoint's
     /// normalisation, so predict uses it too).
     pub framing: tokens::Framing,
+    /// Scale protocol: each training window read from its take at a speed drawn log-uniformly
+    /// between these two multiples of the recorded one ([`SpeedRange`]; a departure).
+    pub speed: SpeedRange,
+    /// Scale protocol: how each batch draws its windows ([`Sampling`]).
+    pub sampling: Sampling,
+    /// The least standard deviation of an angle channel in the normalisation, degrees
+    /// ([`tokens::Normalisation::with_angle_floor`]; a departure); 0, the statistics as
+    /// measured. It reaches the checkpoint's statistics, so predict uses it too.
+    pub std_floor_deg: f32,
+}
+
+/// Scale protocol: the range of playback speeds a training window is read at, as multiples of
+/// the speed its take was recorded at ([`motion_data::Dataset::window_at_rate`]): a window at
+/// speed 2 spans 80 of the take's frames, at 0.5 twenty. `1:1` (the default) reads every window
+/// as recorded and draws nothing, so a run without it draws the batches it always did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpeedRange {
+    /// The slowest speed, above 0.
+    pub slowest: f32,
+    /// The fastest speed, at least `slowest`.
+    pub fastest: f32,
+}
+
+impl SpeedRange {
+    /// Every window as recorded.
+    pub const RECORDED: SpeedRange = SpeedRange {
+        slowest: 1.0,
+        fastest: 1.0,
+    };
+
+    /// A range from `slowest` to `fastest`, or why it is not one.
+    pub fn new(slowest: f32, fastest: f32) -> Result<SpeedRange, String> {
+        if !(slowest.is_finite() && fastest.is_finite() && slowest > 0.0) {
+            return Err(format!(
+                "speeds must be finite numbers above 0 (got {slowest} and {fastest})"
+            ));
+        }
+        if fastest < slowest {
+            return Err(format!(
+                "the fastest speed ({fastest}) is below the slowest ({slowest})"
+            ));
+        }
+        if fastest > 8.0 || slowest < 0.125 {
+            return Err(format!(
+                "speeds from {slowest} to {fastest} leave the range 0.125 to 8 that a 40-frame window of a take can be read at"
+            ));
+        }
+        Ok(SpeedRange { slowest, fastest })
+    }
+
+    /// Whether every window is read as recorded.
+    pub fn is_recorded(&self) -> bool {
+        self.slowest == 1.0 && self.fastest == 1.0
+    }
+
+    /// The speed at `u` in [0, 1): log-uniform between the two ends.
+    pub fn at(&self, u: f32) -> f32 {
+        let (lo, hi) = (self.slowest.ln(), self.fastest.ln());
+        (lo + (hi - lo) * u).exp()
+    }
+
+    /// `slowest:fastest`, as the command line takes it and the recipe records it.
+    pub fn name(&self) -> String {
+        format!("{}:{}", self.slowest, self.fastest)
+    }
+
+    /// Parses `slowest:fastest` (or one number, for a single speed).
+    pub fn parse(text: &str) -> Result<SpeedRange, String> {
+        let number = |t: &str| {
+            t.trim()
+                .parse::<f32>()
+                .map_err(|_| format!("'{t}' is not a speed (a number such as 0.8)"))
+        };
+        match text.split_once(':') {
+            Some((lo, hi)) => SpeedRange::new(number(lo)?, number(hi)?),
+            None => {
+                let speed = number(text)?;
+                SpeedRange::new(speed, speed)
+            }
+        }
+    }
+}
+
+/// Scale protocol: how a batch draws its windows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum Sampling {
+    /// Every training window equally likely (a source weighs by its windows).
+    Windows,
+    /// A source first, each equally likely, then one of its training windows: every source
+    /// weighs the same however few windows it has (a departure).
+    Sources,
+}
+
+impl Sampling {
+    /// The command line's and the recipe's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Sampling::Windows => "windows",
+            Sampling::Sources => "sources",
+        }
+    }
 }
 
 impl Default for TrainOptions {
@@ -131,6 +233,9 @@ impl Default for TrainOptions {
             radius_input: tokens::RadiusInput::Absolute,
             relative_input: false,
             framing: tokens::Framing::World,
+            speed: SpeedRange::RECORDED,
+            sampling: Sampling::Windows,
+            std_floor_deg: 0.0,
         }
     }
 }

@@ -74,11 +74,14 @@ pub(crate) fn recipe_of(spec: &RunSpec) -> Recipe {
     put("radius-input", o.radius_input.name().into());
     put("relative-input", on_off(o.relative_input));
     put("framing", o.framing.name().into());
+    put("std-floor", o.std_floor_deg.to_string());
     if spec.protocol == Protocol::Scale {
         put("steps", o.steps.to_string());
         put("warmup", o.warmup.to_string());
         put("eval-every", o.eval_every.to_string());
         put("final-lr-ratio", o.final_lr_ratio.to_string());
+        put("speed", o.speed.name());
+        put("sampling", o.sampling.name().into());
     }
     recipe
 }
@@ -146,11 +149,23 @@ fn recorded_by_checkpoint(dir: &Path) -> Result<Recipe> {
 /// checkpoint records. An option only one side knows is not a difference.
 pub(crate) fn differences(spec: &RunSpec) -> Result<Vec<(String, String, String)>> {
     let path = spec.out.join(RECIPE_FILE);
-    let trained: Recipe = match std::fs::read_to_string(&path) {
+    let mut trained: Recipe = match std::fs::read_to_string(&path) {
         Ok(text) => serde_json::from_str(&text)
             .map_err(|e| anyhow!("{}: not a run recipe: {e}", path.display()))?,
         Err(_) => recorded_by_checkpoint(&spec.out)?,
     };
+    // A run recorded before these options existed trained as their defaults did.
+    trained
+        .entry("std-floor".to_string())
+        .or_insert_with(|| "0".to_string());
+    if trained.get("protocol").is_none_or(|p| p == "scale") {
+        for (key, default) in [
+            ("speed", crate::SpeedRange::RECORDED.name()),
+            ("sampling", crate::Sampling::Windows.name().to_string()),
+        ] {
+            trained.entry(key.to_string()).or_insert(default);
+        }
+    }
     let asked = recipe_of(spec);
     Ok(trained
         .iter()

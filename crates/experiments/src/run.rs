@@ -94,6 +94,20 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
     if scale && spec.options.reverse {
         bail!("reverse augmentation (--reverse) is not available with the scale protocol");
     }
+    if !scale && !spec.options.speed.is_recorded() {
+        bail!("speed augmentation (--speed) needs the scale protocol (--protocol scale)");
+    }
+    if !scale && spec.options.sampling != crate::Sampling::Windows {
+        bail!("--sampling sources needs the scale protocol (--protocol scale)");
+    }
+    if !spec.options.speed.is_recorded()
+        && dataset.manifest.layout != motion_data::Layout::Sequences
+        && dataset.sequences.is_none()
+    {
+        bail!(
+            "speed augmentation (--speed) reads frames outside each window, which a dataset in the windows layout does not keep: build it with layout = \"sequences\""
+        );
+    }
     if spec.options.mirror && !scale {
         let map = motion_data::mirror_map(&dataset.manifest.joints)
             .context("mirror augmentation (train without it with --mirror off)")?;
@@ -177,7 +191,8 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
             &train,
             spec.options.radius_input,
             spec.options.framing,
-        )?;
+        )?
+        .with_angle_floor(spec.options.std_floor_deg.to_radians());
         let config = CheckpointConfig {
             model: Config {
                 d_model: spec.options.d_model,
@@ -354,6 +369,30 @@ fn train_scale(
     let first_step = trainer.state().step;
     progress.start(&spec.label, total.saturating_sub(first_step) as u64);
     let train = &spec.splits.train;
+    // Sampling by source: the training windows of each source, sources in the order of the
+    // manifest's takes.
+    let by_source: Vec<Vec<usize>> = match arch.sampling {
+        crate::Sampling::Windows => Vec::new(),
+        crate::Sampling::Sources => {
+            let mut names: Vec<&str> = Vec::new();
+            let mut groups: Vec<Vec<usize>> = Vec::new();
+            for &w in train {
+                let source = dataset.manifest.takes[dataset.take[w] as usize]
+                    .source
+                    .as_str();
+                let at = match names.iter().position(|n| *n == source) {
+                    Some(at) => at,
+                    None => {
+                        names.push(source);
+                        groups.push(Vec::new());
+                        names.len() - 1
+                    }
+                };
+                groups[at].push(w);
+            }
+            groups
+        }
+    };
     let batch_size = arch.batch_size.max(1);
     let (mut loss_sum, mut loss_count) = (0.0f64, 0usize);
     let mut interval_start = Instant::now();
@@ -373,30 +412,55 @@ fn train_scale(
                 .wrapping_mul(0x9E37_79B9_7F4A_7C15)
                 .wrapping_add(step as u64 + 1),
         );
-        let picks: Vec<(usize, bool)> = (0..batch_size)
+        // (window, mirrored, speed): nothing more is drawn for an option left at its default,
+        // so a run without it draws the batches it always did.
+        let picks: Vec<(usize, bool, f32)> = (0..batch_size)
             .map(|_| {
-                let w = train[rng.below(train.len())];
-                (w, map.is_some() && rng.next_f32() < 0.5)
+                let w = if by_source.is_empty() {
+                    train[rng.below(train.len())]
+                } else {
+                    let group = &by_source[rng.below(by_source.len())];
+                    group[rng.below(group.len())]
+                };
+                let flip = map.is_some() && rng.next_f32() < 0.5;
+                let speed = if arch.speed.is_recorded() {
+                    1.0
+                } else {
+                    arch.speed.at(rng.next_f32())
+                };
+                (w, flip, speed)
             })
             .collect();
-        let mirrored: Vec<(Vec<f32>, Vec<f32>)> = picks
+        // The windows that are not read as stored: at another speed, mirrored, or both.
+        let changed: Vec<(Vec<f32>, Vec<f32>)> = picks
             .iter()
-            .filter(|p| p.1)
-            .map(|&(w, _)| {
-                motion_data::mirror_window(
-                    dataset.window_euler(w),
-                    dataset.window_root(w),
-                    map.as_ref().expect("mirror map"),
-                )
+            .filter(|p| p.1 || p.2 != 1.0)
+            .map(|&(w, flip, speed)| {
+                let (euler, root) = if speed == 1.0 {
+                    (
+                        dataset.window_euler(w).to_vec(),
+                        dataset.window_root(w).to_vec(),
+                    )
+                } else {
+                    let (euler, root, _) = dataset
+                        .window_at_rate(w, speed)
+                        .expect("a sequences-layout dataset (checked before training)");
+                    (euler, root)
+                };
+                if flip {
+                    motion_data::mirror_window(&euler, &root, map.as_ref().expect("mirror map"))
+                } else {
+                    (euler, root)
+                }
             })
             .collect();
-        let mut mirrored_iter = mirrored.iter();
+        let mut changed_iter = changed.iter();
         let batch_samples: Vec<Sample> = picks
             .iter()
-            .map(|&(w, flip)| {
+            .map(|&(w, flip, speed)| {
                 let mut sample = Sample::from_dataset(dataset, w);
-                if flip {
-                    let (euler, root) = mirrored_iter.next().expect("one mirror per flip");
+                if flip || speed != 1.0 {
+                    let (euler, root) = changed_iter.next().expect("one window per change");
                     sample.euler = euler;
                     sample.root = root;
                 }
@@ -419,7 +483,7 @@ fn train_scale(
         let loss = if trainer.has_position_loss() {
             let offsets: Vec<f32> = picks
                 .iter()
-                .flat_map(|&(w, _)| {
+                .flat_map(|&(w, _, _)| {
                     dataset.manifest.characters[dataset.character[w] as usize]
                         .rest_offsets_m
                         .iter()

@@ -36,6 +36,9 @@ fn tiny_arch() -> TrainOptions {
         radius_input: tokens::RadiusInput::Absolute,
         relative_input: false,
         framing: tokens::Framing::World,
+        speed: experiments::SpeedRange::RECORDED,
+        sampling: experiments::Sampling::Windows,
+        std_floor_deg: 0.0,
     }
 }
 

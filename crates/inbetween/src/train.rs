@@ -5,7 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use experiments::{
-    load_dataset, thin_out, BaseChoice, Progress, Protocol, RunSpec, Splits, TrainOptions,
+    load_dataset, thin_out, BaseChoice, Progress, Protocol, RunSpec, Sampling, SpeedRange, Splits,
+    TrainOptions,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 use tokens::{TokenConfig, TokenDesign};
@@ -137,6 +138,33 @@ pub struct ArchArgs {
     /// a take travels in never reaches the encoder. Predictions are turned back.
     #[arg(long, value_enum, default_value_t = FramingArg::World)]
     pub framing: FramingArg,
+    /// Scale protocol, a departure from the paper: read each training window from its take at
+    /// a playback speed drawn log-uniformly between SLOWEST and FASTEST times the recorded one
+    /// (`0.7:1.6`; one number for a single speed), each channel interpolated between the take's
+    /// frames, so that the model sees quicker and slower motion than the takes hold. 1:1
+    /// (default): as recorded. Needs a dataset in the sequences layout.
+    #[arg(long, default_value = "1:1", value_parser = SpeedRange::parse, value_name = "SLOWEST:FASTEST")]
+    pub speed: SpeedRange,
+    /// Scale protocol: how each batch draws its windows. windows (default): every training
+    /// window equally likely, so a source weighs by its windows; sources (a departure): a source
+    /// first, each equally likely, then one of its windows.
+    #[arg(long, value_enum, default_value_t = Sampling::Windows)]
+    pub sampling: Sampling,
+    /// A departure from the paper: the least standard deviation, in degrees, of an angle
+    /// channel in the input statistics, so that a channel that barely moves in the training
+    /// windows (a joint one source's rig lacks) does not turn another rig's few degrees there
+    /// into tens of standard deviations. 0 (default): the statistics as measured.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_floor, value_name = "DEGREES")]
+    pub std_floor: f32,
+}
+
+fn parse_floor(text: &str) -> Result<f32, String> {
+    match text.parse::<f32>() {
+        Ok(d) if d.is_finite() && (0.0..=90.0).contains(&d) => Ok(d),
+        _ => Err(format!(
+            "'{text}' is not a standard deviation floor (degrees, 0 to 90)"
+        )),
+    }
 }
 
 /// `--framing` of train and ablation.
@@ -269,6 +297,9 @@ impl ArchArgs {
             radius_input: self.radius_input.input(),
             relative_input: self.relative_input,
             framing: self.framing.framing(),
+            speed: self.speed,
+            sampling: self.sampling,
+            std_floor_deg: self.std_floor,
         }
     }
 }

@@ -573,6 +573,7 @@ pub fn build_sources(
             take,
             start,
             frame,
+            sequences: None,
         }
     };
 

@@ -188,6 +188,21 @@ pub struct Dataset {
     pub start: Vec<u32>,
     /// `[N]` first frame of the window in `euler` / `root` (sequence layout; empty otherwise).
     pub frame: Vec<u32>,
+    /// The take-body sequences a windows-layout dataset was cut from, where it was read with
+    /// [`Dataset::materialise_keeping_sequences`]: what [`Dataset::window_at_rate`] reads.
+    pub sequences: Option<std::sync::Arc<Sequences>>,
+}
+
+/// The frames of every take-body sequence once (as the sequences layout stores them), kept
+/// beside the windows cut from them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sequences {
+    /// `[F, J, 3]` Euler angles, unwrapped along each take.
+    pub euler: Vec<f32>,
+    /// `[F, 3]` root positions.
+    pub root: Vec<f32>,
+    /// `[N]` first frame of each window in them.
+    pub frame: Vec<u32>,
 }
 
 impl Dataset {
@@ -239,6 +254,74 @@ impl Dataset {
         }
     }
 
+    /// One window read from its take at `rate` times the speed it was recorded at: frame `i`
+    /// of the result is the take's frame `start + rate * i`, each channel interpolated linearly
+    /// between the two frames around it (on the take's unwrapped angles, so never across a
+    /// wrap), then re-wrapped as [`Dataset::wrapped_window`] does. `rate` is lowered to the
+    /// fastest that the take's frames after the window's start allow; the rate used is returned
+    /// with the angles (`[40, J, 3]`) and root positions (`[40, 3]`). `None` for a dataset that
+    /// keeps no frame outside its windows (the windows layout, unless read with
+    /// [`Dataset::materialise_keeping_sequences`]) or a rate that is not a positive number.
+    pub fn window_at_rate(
+        &self,
+        window_idx: usize,
+        rate: f32,
+    ) -> Option<(Vec<f32>, Vec<f32>, f32)> {
+        if !(rate.is_finite() && rate > 0.0) {
+            return None;
+        }
+        let (all_euler, all_root, first) = match (&self.manifest.layout, &self.sequences) {
+            (Layout::Sequences, _) => (&self.euler, &self.root, self.frame[window_idx]),
+            (Layout::Windows, Some(kept)) => (&kept.euler, &kept.root, kept.frame[window_idx]),
+            (Layout::Windows, None) => return None,
+        };
+        let first = first as usize;
+        let take = &self.manifest.takes[self.take[window_idx] as usize];
+        // Frames of the sequence from the window's first one on.
+        let available = take
+            .frames
+            .saturating_sub(self.start[window_idx] as usize)
+            .min((all_root.len() / 3).saturating_sub(first));
+        if available < WINDOW {
+            return None;
+        }
+        let rate = rate.min((available - 1) as f32 / (WINDOW - 1) as f32);
+        let width = self.n_joints() * 3;
+        let mut euler = Vec::with_capacity(WINDOW * width);
+        let mut root = Vec::with_capacity(WINDOW * 3);
+        for i in 0..WINDOW {
+            let at = rate * i as f32;
+            let below = (at.floor() as usize).min(available - 1);
+            let above = (below + 1).min(available - 1);
+            let t = at - below as f32;
+            let mix = |values: &[f32], size: usize, out: &mut Vec<f32>| {
+                let a = &values[(first + below) * size..(first + below + 1) * size];
+                let b = &values[(first + above) * size..(first + above + 1) * size];
+                out.extend(a.iter().zip(b).map(|(a, b)| a + (b - a) * t));
+            };
+            mix(all_euler, width, &mut euler);
+            mix(all_root, 3, &mut root);
+        }
+        Some((rewrap_window(&euler, width), root, rate))
+    }
+
+    /// [`Dataset::materialise`] of every window, keeping the sequences beside the windows so
+    /// that [`Dataset::window_at_rate`] can still read frames outside them. A dataset already
+    /// in the windows layout is returned as it is.
+    pub fn materialise_keeping_sequences(self) -> Dataset {
+        if self.manifest.layout.is_windows() {
+            return self;
+        }
+        let all: Vec<usize> = (0..self.n_windows()).collect();
+        let mut out = self.materialise(&all);
+        out.sequences = Some(std::sync::Arc::new(Sequences {
+            euler: self.euler,
+            root: self.root,
+            frame: self.frame,
+        }));
+        out
+    }
+
     /// A dataset in the windows layout holding only `windows` (in that order), re-wrapped; the
     /// manifest is the same but for its layout.
     pub fn materialise(&self, windows: &[usize]) -> Dataset {
@@ -253,6 +336,7 @@ impl Dataset {
             take: Vec::with_capacity(windows.len()),
             start: Vec::with_capacity(windows.len()),
             frame: Vec::new(),
+            sequences: None,
         };
         for &w in windows {
             let (euler, root) = self.wrapped_window(w);
@@ -563,6 +647,7 @@ impl Dataset {
                 Layout::Windows => Vec::new(),
                 Layout::Sequences => get_u32("frame")?,
             },
+            sequences: None,
             manifest,
         };
         dataset.validate(&tensors_path)?;

@@ -40,8 +40,8 @@ pub use spec::{DatasetSpec, SpecSource};
 pub type Clip = makehuman::Animation;
 
 pub use dataset::{
-    rewrap_window, CharacterInfo, CorrectionStats, Dataset, JointInfo, Layout, Manifest, Split,
-    TakeInfo, EULER_ORDER, WINDOW,
+    rewrap_window, CharacterInfo, CorrectionStats, Dataset, JointInfo, Layout, Manifest, Sequences,
+    Split, TakeInfo, EULER_ORDER, WINDOW,
 };
 
 /// Errors of this crate.

@@ -531,6 +531,21 @@ impl Normalisation {
         })
     }
 
+    /// The statistics with every angle channel's standard deviation raised to at least
+    /// `floor` radians (the root channels keep theirs). A channel that barely moves in the
+    /// training windows (a joint one source's rig lacks, placed on a straight bone: its
+    /// spread is a degree or less) would otherwise turn another rig's few degrees there into
+    /// tens of standard deviations, far outside anything the encoder trained on. The loss is
+    /// unchanged by it (its weights undo the scale); what changes is how far the encoder's
+    /// inputs reach on such channels. `floor` 0 leaves the statistics as they are.
+    pub fn with_angle_floor(mut self, floor: f32) -> Normalisation {
+        let angles = 3 * self.n_joints();
+        for std in &mut self.frame_std[..angles] {
+            *std = std.max(floor);
+        }
+        self
+    }
+
     /// Identity statistics for `n_joints` (mean 0, std 1).
     pub fn identity(n_joints: usize) -> Normalisation {
         let width = frame_values_width(n_joints);

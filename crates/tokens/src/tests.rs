@@ -360,3 +360,52 @@ fn the_framing_is_kept_in_the_statistics_and_decides_the_batch() {
     assert_eq!(in_heading.headings, expected);
     assert_ne!(in_world.frames, in_heading.frames);
 }
+
+#[test]
+fn the_angle_floor_raises_only_the_angle_spreads_below_it() {
+    let owned = [
+        Owned::smooth(0, J),
+        Owned::smooth(1, J),
+        Owned::smooth(2, J),
+    ];
+    let measured = stats(&owned);
+    let angles = 3 * J;
+    let floor = 0.2875;
+    assert!(
+        measured.frame_std[..angles].iter().any(|&s| s < floor)
+            && measured.frame_std[..angles].iter().any(|&s| s > floor),
+        "the test needs spreads on both sides of the floor: {:?}",
+        measured.frame_std
+    );
+    let floored = measured.clone().with_angle_floor(floor);
+    for (i, (a, b)) in floored
+        .frame_std
+        .iter()
+        .zip(&measured.frame_std)
+        .enumerate()
+    {
+        let want = if i < angles { b.max(floor) } else { *b };
+        assert_eq!(*a, want, "channel {i}");
+    }
+    assert_eq!(floored.frame_mean, measured.frame_mean);
+    assert_eq!(floored.morph_std, measured.morph_std);
+    assert_eq!(measured.clone().with_angle_floor(0.0), measured);
+    // What reaches the encoder on a narrow channel shrinks by its spread over the floor.
+    let samples: Vec<Sample> = owned.iter().map(Owned::sample).collect();
+    let config = TokenConfig {
+        design: TokenDesign::One,
+        radius: true,
+    };
+    let narrow = (0..angles)
+        .find(|&i| measured.frame_std[i] < floor)
+        .unwrap();
+    let as_measured = make_batch(config, &measured, &samples).unwrap();
+    let with_floor = make_batch(config, &floored, &samples).unwrap();
+    let width = as_measured.frame_width();
+    let (a, b) = (as_measured.frames[narrow], with_floor.frames[narrow]);
+    assert!(
+        (b - a * measured.frame_std[narrow] / floor).abs() < 1e-5,
+        "{a} {b}"
+    );
+    assert_eq!(as_measured.frames[width - 1], with_floor.frames[width - 1]);
+}
