@@ -192,13 +192,17 @@ pub fn guess_clip_mapping(bvh: &Bvh, path: &Path) -> Result<(JointMap, String)> 
 /// a file's several skins.
 pub fn load_body(path: &Path, mapping: Option<&Path>, skin: Option<usize>) -> Result<Body> {
     let config = rig_proxy::LoadConfig { skin };
-    let (character, _) = rig_proxy::load_character(path, &config)?;
+    let (character, report) = rig_proxy::load_character(path, &config)?;
     let mut guessed = None;
     let map = match mapping {
         Some(m) => Some(JointMap::read(m)?),
         None if has_canonical_names(&character.skeleton.names()) => None,
         None => {
-            let (map, line) = guess_character_mapping(&character, path)?;
+            let (map, mut line) = guess_character_mapping(&character, path)?;
+            for note in &report.notes {
+                line.push_str("; ");
+                line.push_str(note);
+            }
             guessed = Some((map.clone(), line));
             Some(map)
         }

@@ -52,6 +52,9 @@ pub fn run(args: Args) -> Result<()> {
                 report.weights_normalised
             );
         }
+        for note in &report.notes {
+            eprintln!("note: {}: {note}", file.display());
+        }
         let morphology = rig_proxy::fit_proxies(&character);
         if !args.markdown {
             print_one(&args, file, &character, &morphology)?;

@@ -25,6 +25,9 @@ pub struct LoadReport {
     pub weights_normalised: usize,
     /// Vertices that had more than four influences (only the four largest are kept).
     pub influences_dropped: usize,
+    /// What the loader chose that the file did not say, one sentence each (a root joint added
+    /// above several trees of joints).
+    pub notes: Vec<String>,
 }
 
 fn err(path: &Path, problem: impl Into<String>) -> Error {
@@ -210,7 +213,7 @@ pub fn load_character_from(
     };
 
     // Joint hierarchy: each joint's parent is its nearest ancestor node that is also a joint.
-    let joint_nodes: Vec<usize> = skin.joints().map(|node| node.index()).collect();
+    let mut joint_nodes: Vec<usize> = skin.joints().map(|node| node.index()).collect();
     if joint_nodes.len() > contract::limits::MAX_JOINTS {
         return Err(err(
             path,
@@ -235,7 +238,7 @@ pub fn load_character_from(
     // The nearest joint above each node, found once per node (a chain of non-joint nodes above
     // many joints is walked once, not once per joint; `check` has refused cycles).
     let mut nearest_joint: BTreeMap<usize, Option<usize>> = BTreeMap::new();
-    let parent_of: Vec<Option<usize>> = joint_nodes
+    let mut parent_of: Vec<Option<usize>> = joint_nodes
         .iter()
         .map(|node| {
             let mut path_up = Vec::new();
@@ -260,22 +263,14 @@ pub fn load_character_from(
     if joint_nodes.is_empty() {
         return Err(err(path, "the skin lists no joints"));
     }
-    let roots: Vec<usize> = (0..joint_nodes.len())
+    let mut report = LoadReport::default();
+    let mut roots: Vec<usize> = (0..joint_nodes.len())
         .filter(|&i| parent_of[i].is_none())
         .collect();
-    if roots.len() != 1 {
-        return Err(err(
-            path,
-            format!(
-                "the skin's joints must form one tree, found {} roots",
-                roots.len()
-            ),
-        ));
-    }
 
     // Bind pose of each joint: the inverse of its inverse bind matrix (identity when absent).
     let reader = skin.reader(|buffer| buffers.get(buffer.index()).map(|d| &d[..]));
-    let inverse_binds: Vec<Mat4> = match reader.read_inverse_bind_matrices() {
+    let mut inverse_binds: Vec<Mat4> = match reader.read_inverse_bind_matrices() {
         Some(iter) => iter.map(|m| Mat4::from_cols_array_2d(&m)).collect(),
         None => vec![Mat4::IDENTITY; joint_nodes.len()],
     };
@@ -285,7 +280,7 @@ pub fn load_character_from(
             "the skin has a different number of inverse bind matrices than joints",
         ));
     }
-    let names: Vec<String> = skin
+    let mut names: Vec<String> = skin
         .joints()
         .map(|node| {
             node.name()
@@ -293,6 +288,70 @@ pub fn load_character_from(
                 .unwrap_or_else(|| format!("joint{}", node.index()))
         })
         .collect();
+    // The joints the vertices may refer to (a root added below is not one of them).
+    let skin_joints = joint_nodes.len();
+    if roots.len() > 1 {
+        // Several trees (IK targets or a prop beside the body, each its own top joint): the
+        // node above them all joins them as the skeleton's root, placed where the scene puts
+        // it at rest.
+        let ancestors = |node: usize| {
+            let mut chain = Vec::new();
+            let mut current = node_parent.get(&node).copied();
+            while let Some(a) = current {
+                chain.push(a);
+                current = node_parent.get(&a).copied();
+            }
+            chain
+        };
+        let chains: Vec<Vec<usize>> = roots.iter().map(|&r| ancestors(joint_nodes[r])).collect();
+        let Some(&common) = chains[0]
+            .iter()
+            .find(|a| chains[1..].iter().all(|c| c.contains(a)))
+        else {
+            let listing: Vec<&str> = roots.iter().map(|&r| names[r].as_str()).collect();
+            return Err(err(
+                path,
+                format!(
+                    "the skin's joints form {} trees (top joints {}) and no node holds them all: \
+                     join them under one root joint",
+                    roots.len(),
+                    listing.join(", ")
+                ),
+            ));
+        };
+        let mut world = Mat4::IDENTITY;
+        for &a in std::iter::once(&common).chain(ancestors(common).iter()) {
+            let local = document
+                .nodes()
+                .nth(a)
+                .map(|n| Mat4::from_cols_array_2d(&n.transform().matrix()))
+                .unwrap_or(Mat4::IDENTITY);
+            world = local * world;
+        }
+        let added = joint_nodes.len();
+        for &r in &roots {
+            parent_of[r] = Some(added);
+        }
+        parent_of.push(None);
+        joint_nodes.push(common);
+        inverse_binds.push(world.inverse());
+        let name = document
+            .nodes()
+            .nth(common)
+            .and_then(|n| n.name().map(str::to_string))
+            .unwrap_or_else(|| format!("node{common}"));
+        report.notes.push(format!(
+            "the skin's joints form {} trees ({}): the node '{name}' above them joins them as the root",
+            roots.len(),
+            roots
+                .iter()
+                .map(|&r| names[r].as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+        names.push(name);
+        roots = vec![added];
+    }
 
     // A joint named twice would be found by name as the wrong one.
     let mut seen = std::collections::BTreeSet::new();
@@ -378,7 +437,6 @@ pub fn load_character_from(
     let skeleton = Skeleton::new(joints).map_err(|e| err(path, e.to_string()))?;
 
     // Meshes bound to this skin.
-    let mut report = LoadReport::default();
     let mut mesh = SkinnedMesh {
         positions: vec![],
         normals: vec![],
@@ -491,8 +549,8 @@ pub fn load_character_from(
                         }
                         if weight > 0.0 {
                             let skin_idx = joint_set[slot] as usize;
-                            if skin_idx >= joint_nodes.len() {
-                                return Err(err(path, format!("vertex {vertex} refers to joint {skin_idx}, but the skin has {}", joint_nodes.len())));
+                            if skin_idx >= skin_joints {
+                                return Err(err(path, format!("vertex {vertex} refers to joint {skin_idx}, but the skin has {skin_joints}")));
                             }
                             influences.push((new_of_skin[skin_idx], weight));
                         }

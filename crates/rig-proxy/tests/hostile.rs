@@ -321,3 +321,74 @@ fn a_bind_matrix_that_scales_its_axes_unequally_is_named() {
         "{err}"
     );
 }
+
+/// The fixture with `thigh_l` taken from under the hips and put under `holder` (a node index)
+/// or, with `None`, among the scene's top nodes: the skin's joints then form two trees.
+fn with_thigh_moved(holder: Option<usize>) -> (Value, Vec<u8>) {
+    let (mut json, bin) = parts();
+    let nodes = json["nodes"].as_array().unwrap().clone();
+    let find = |name: &str| nodes.iter().position(|n| n["name"] == name).unwrap();
+    let (hips, thigh) = (find("hips"), find("thigh_l"));
+    let children: Vec<Value> = json["nodes"][hips]["children"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c.as_u64() != Some(thigh as u64))
+        .cloned()
+        .collect();
+    json["nodes"][hips]["children"] = json!(children);
+    let list = match holder {
+        Some(node) => &mut json["nodes"][node]["children"],
+        None => &mut json["scenes"][0]["nodes"],
+    };
+    list.as_array_mut().unwrap().push(json!(thigh));
+    (json, bin)
+}
+
+#[test]
+fn several_trees_of_joints_are_joined_by_the_node_above_them_or_named() {
+    let (original, _) = rig_proxy::load_character(&fixture(), &Default::default()).unwrap();
+    // The node above the hips (the character's own) holds both trees: it becomes the root.
+    let (mut json, bin) = with_thigh_moved(Some(0));
+    let holder = json["nodes"][0]["name"].as_str().unwrap().to_string();
+    json["nodes"][0]["translation"] = json!([0.1, 0.0, 0.2]);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("trees.glb");
+    std::fs::write(&path, glb(&json, &bin)).unwrap();
+    let (joined, report) = rig_proxy::load_character(&path, &Default::default()).unwrap();
+    let joints = joined.skeleton.joints();
+    assert_eq!(joints.len(), original.skeleton.len() + 1);
+    assert_eq!(joints[0].name, holder);
+    assert_eq!(joints[0].parent, None);
+    assert!((joints[0].rest_position - glam::Vec3::new(0.1, 0.0, 0.2)).length() < 1e-6);
+    let index = |c: &makehuman::Character, name: &str| {
+        c.skeleton
+            .joints()
+            .iter()
+            .position(|j| j.name == name)
+            .unwrap()
+    };
+    for name in ["hips", "thigh_l"] {
+        assert_eq!(joints[index(&joined, name)].parent, Some(0), "{name}");
+    }
+    // Every joint of the file stands where it did: the bind matrices say where.
+    for joint in original.skeleton.joints() {
+        let moved = &joints[index(&joined, &joint.name)];
+        assert!(
+            (moved.rest_position - joint.rest_position).length() < 1e-6,
+            "{}",
+            joint.name
+        );
+    }
+    assert_eq!(joined.mesh.positions.len(), original.mesh.positions.len());
+    assert!(
+        report.notes.len() == 1 && report.notes[0].contains("2 trees"),
+        "{:?}",
+        report.notes
+    );
+    // Two trees with no node above both are refused, naming their top joints.
+    refused_with(
+        |json| *json = with_thigh_moved(None).0,
+        "form 2 trees (top joints hips, thigh_l)",
+    );
+}
