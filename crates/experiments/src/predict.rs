@@ -429,6 +429,10 @@ pub fn load_clip_source(
         }
         other => (other?, map),
     };
+    // On the character's own floor (a body proportioned otherwise than the source's floats or
+    // sinks by the difference); what goes back onto the clip's skeleton fits its own offset.
+    let mut clip = clip;
+    motion_data::stand_on_rest_floor(&mut clip, &body.character.skeleton);
     let window_rate = protocol.resample(&clip, contract::WINDOW_FPS);
     let source = crate::onclip::ClipSource {
         path: path.to_path_buf(),

@@ -58,17 +58,17 @@ fn round_trip(
             "frame {f} is outside the gap"
         );
     }
-    let again = protocol.resample(
-        &motion_data::retarget_as(
-            &written,
-            clip_path,
-            &source.map,
-            &body.character.skeleton,
-            protocol.roll(),
-        )
-        .unwrap(),
-        30.0,
-    );
+    // Read again as predict reads a clip: retargeted, stood on the character's floor.
+    let mut again = motion_data::retarget_as(
+        &written,
+        clip_path,
+        &source.map,
+        &body.character.skeleton,
+        protocol.roll(),
+    )
+    .unwrap();
+    motion_data::stand_on_rest_floor(&mut again, &body.character.skeleton);
+    let again = protocol.resample(&again, 30.0);
     // Joint angles (protocol 1 keeps every turn; protocol 2 places each joint with a child
     // from positions alone, so a turn of a bone about itself is not its to keep) and joint
     // positions, which both keep.

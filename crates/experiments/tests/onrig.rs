@@ -76,7 +76,7 @@ fn chain_is_the_rigs(
     true
 }
 
-fn check(character: &str, round_trip: bool) {
+fn check(character: &str) {
     let path = root().join(character);
     let body = experiments::predict::load_body(&path, None, None).unwrap();
     let clip = experiments::predict::load_clip(
@@ -184,9 +184,6 @@ fn check(character: &str, round_trip: bool) {
         }
     }
     assert!(checked_positions >= 3 * 9, "{checked_positions}");
-    if !round_trip {
-        return;
-    }
 
     // Retargeted forward again from the written file (read as a clip, mapped by its guess), the
     // motion is ours: every joint whose chain the rig has fully within 1 cm of where the canonical
@@ -224,20 +221,17 @@ fn check(character: &str, round_trip: bool) {
 
 #[test]
 fn a_z_up_rig_with_numbered_joints_gets_the_motion_on_its_own_skeleton() {
-    check("fixtures/public/CesiumMan.glb", true);
+    check("fixtures/public/CesiumMan.glb");
 }
 
 #[test]
 fn a_game_asset_under_a_scaled_armature_gets_the_motion_on_its_own_skeleton() {
-    // No round trip: the CMU walk retargeted onto this cartoon floats
-    // above the floor (0.57 m at its lowest), which reading the written file back as a clip
-    // refuses as implausible.
-    check("fixtures/public/Quaternius_HumanoidRig.glb", false);
+    check("fixtures/public/Quaternius_HumanoidRig.glb");
 }
 
 #[test]
 fn a_character_on_the_canonical_skeleton_gets_the_motion_on_its_own_skeleton() {
-    check("fixtures/characters/heavy.glb", true);
+    check("fixtures/characters/heavy.glb");
 }
 
 #[test]
@@ -286,4 +280,50 @@ fn a_transition_keeps_both_ends_and_places_the_second_clip_where_the_first_leave
         err.contains("short.bvh") && err.contains("keeps 10"),
         "{err}"
     );
+}
+
+/// The lowest of the feet and toes over a clip, and in the skeleton's rest pose.
+fn lowest_contact(skeleton: &makehuman::Skeleton, clip: &motion_data::Clip) -> (f32, f32) {
+    let contacts: Vec<usize> = ["foot_l", "foot_r", "toe_l", "toe_r"]
+        .iter()
+        .filter_map(|n| skeleton.find(n))
+        .collect();
+    let mut lowest = f32::INFINITY;
+    for (rotations, root) in clip.rotations.iter().zip(&clip.root_positions) {
+        let (_, positions) = motion_data::forward_kinematics(skeleton, rotations, *root);
+        for &c in &contacts {
+            lowest = lowest.min(positions[c].y);
+        }
+    }
+    let rest = contacts
+        .iter()
+        .map(|&c| skeleton.joints()[c].rest_position.y)
+        .fold(f32::INFINITY, f32::min);
+    (lowest, rest)
+}
+
+#[test]
+fn a_cartoon_walks_on_its_own_floor_not_above_it() {
+    let path = root().join("fixtures/public/Quaternius_HumanoidRig.glb");
+    let body = experiments::predict::load_body(&path, None, None).unwrap();
+    let take = root().join("fixtures/mocap/cmu/002_01.bvh.gz");
+    let skeleton = &body.character.skeleton;
+    // Retargeted alone, the root scaled by the ratio of leg lengths, this body's short legs under
+    // a long pelvis leave the walk well above the floor its rest pose stands on.
+    let bvh = motion_data::Bvh::read(&take).unwrap();
+    let raw = motion_data::retarget_as(
+        &bvh,
+        &take,
+        &motion_data::JointMap::cmu(),
+        skeleton,
+        motion_data::Roll::Canonical,
+    )
+    .unwrap();
+    let (lowest, rest) = lowest_contact(skeleton, &raw);
+    assert!(lowest - rest > 0.1, "{lowest} against {rest}");
+    // As predict reads it, the feet come down to where the rest pose has them.
+    let clip =
+        experiments::predict::load_clip(&take, None, &body, motion_data::DataProtocol::V2).unwrap();
+    let (lowest, rest) = lowest_contact(skeleton, &clip);
+    assert!((lowest - rest).abs() < 2e-3, "{lowest} against {rest}");
 }

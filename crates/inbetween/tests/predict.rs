@@ -156,16 +156,25 @@ fn truth() -> (makehuman::Character, motion_data::Clip) {
     let (heavy, _) = rig_proxy::load_character(&heavy(), &Default::default()).unwrap();
     let source = motion_data::Bvh::read(&take()).unwrap();
     let clip = motion_data::resample(
-        &motion_data::retarget(
-            &source,
-            &take(),
-            &motion_data::JointMap::cmu(),
+        &on_floor(
+            motion_data::retarget(
+                &source,
+                &take(),
+                &motion_data::JointMap::cmu(),
+                &heavy.skeleton,
+            )
+            .unwrap(),
             &heavy.skeleton,
-        )
-        .unwrap(),
+        ),
         30.0,
     );
     (heavy, clip)
+}
+
+/// A retargeted clip stood on the character's floor, as predict reads it.
+fn on_floor(mut clip: motion_data::Clip, skeleton: &makehuman::Skeleton) -> motion_data::Clip {
+    motion_data::stand_on_rest_floor(&mut clip, skeleton);
+    clip
 }
 
 #[test]
@@ -264,13 +273,16 @@ fn predict_writes_the_clip_back_on_its_own_skeleton_at_its_own_rate() {
     let (_, predicted) = motion_data::read_gltf_animation(&out, None).unwrap();
     let (heavy, _) = truth();
     let again = motion_data::resample(
-        &motion_data::retarget(
-            &written,
-            &back,
-            &motion_data::JointMap::cmu(),
+        &on_floor(
+            motion_data::retarget(
+                &written,
+                &back,
+                &motion_data::JointMap::cmu(),
+                &heavy.skeleton,
+            )
+            .unwrap(),
             &heavy.skeleton,
-        )
-        .unwrap(),
+        ),
         30.0,
     );
     let mut worst = 0.0f32;

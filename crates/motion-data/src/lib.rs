@@ -11,6 +11,7 @@ mod bvh;
 mod canonical;
 mod collide;
 mod dataset;
+mod floor;
 mod gltf_anim;
 mod mirror;
 mod retarget;
@@ -27,6 +28,7 @@ pub use build::{
 pub use bvh::{Bvh, BvhJoint, Channel, Pose, PositionChannels};
 pub use canonical::canonicalize_character;
 pub use collide::{BodyHulls, CollisionConfig};
+pub use floor::stand_on_rest_floor;
 pub use gltf_anim::{read_gltf_animation, read_gltf_animation_bytes};
 pub use mirror::{mirror_map, mirror_window, reverse_window};
 pub use retarget::{
