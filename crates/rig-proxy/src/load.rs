@@ -60,6 +60,29 @@ pub fn read_document(path: &Path, bytes: &[u8]) -> Result<gltf::Gltf, Error> {
     };
     let json: serde_json::Value = serde_json::from_slice(&json_bytes)
         .map_err(|e| err(path, format!("its glTF JSON does not parse: {e}")))?;
+    // Extensions a reader must know to read the file at all: the ones that change what the
+    // accessors hold (compressed meshes) are named instead of their symptom.
+    let required: Vec<&str> = json
+        .get("extensionsRequired")
+        .and_then(|r| r.as_array())
+        .map(|r| r.iter().filter_map(|e| e.as_str()).collect())
+        .unwrap_or_default();
+    for (extension, what) in [
+        ("KHR_draco_mesh_compression", "Draco-compressed meshes"),
+        ("EXT_meshopt_compression", "meshopt-compressed buffers"),
+        ("KHR_mesh_quantization", "quantized vertex attributes"),
+    ] {
+        if required.contains(&extension) {
+            return Err(err(
+                path,
+                format!(
+                    "it needs {extension} ({what}), which this reader does not decode: export it \
+                     without that compression (in Blender's glTF exporter, leave \
+                     \"Compression\" off)"
+                ),
+            ));
+        }
+    }
     let problems = crate::check::problems(&json, blob_len);
     if !problems.is_empty() {
         let shown: Vec<&str> = problems.iter().take(5).map(String::as_str).collect();

@@ -392,3 +392,14 @@ fn several_trees_of_joints_are_joined_by_the_node_above_them_or_named() {
         "form 2 trees (top joints hips, thigh_l)",
     );
 }
+
+#[test]
+fn a_file_that_needs_mesh_compression_is_refused_naming_the_extension() {
+    refused_with(
+        |json| {
+            json["extensionsUsed"] = json!(["KHR_draco_mesh_compression"]);
+            json["extensionsRequired"] = json!(["KHR_draco_mesh_compression"]);
+        },
+        "needs KHR_draco_mesh_compression (Draco-compressed meshes)",
+    );
+}
