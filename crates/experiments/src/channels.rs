@@ -294,7 +294,7 @@ pub fn measure_matching(
                         bone_lengths_m: &no_morphology,
                         radii_m: &no_morphology,
                     };
-                    let values = sample.frame_values();
+                    let values = sample.frame_values_in(norm.framing);
                     let width = norm.frame_mean.len();
                     for frame in values.chunks_exact(width) {
                         for ((v, mean), std) in

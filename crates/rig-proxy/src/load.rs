@@ -153,6 +153,28 @@ pub fn load_character_from(
     document: &gltf::Gltf,
     config: &LoadConfig,
 ) -> Result<(Character, LoadReport), Error> {
+    let buffers = read_buffers(path, document)?;
+    let skin = pick_skin(path, document, config, &buffers)?;
+    let mut report = LoadReport::default();
+    let tree = joint_tree(path, document, &skin, &buffers, &mut report)?;
+    let mesh = bound_mesh(path, document, config, &skin, &buffers, &tree, &mut report)?;
+    let name = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    Ok((
+        Character {
+            name,
+            skeleton: tree.skeleton,
+            mesh,
+        },
+        report,
+    ))
+}
+
+/// The document's buffers: the binary chunk and external `.bin` files beside it, each checked
+/// against its declared length and the input limits.
+fn read_buffers(path: &Path, document: &gltf::Gltf) -> Result<Vec<Vec<u8>>, Error> {
     let mut buffers = Vec::new();
     for buffer in document.buffers() {
         let data = match buffer.source() {
@@ -189,6 +211,17 @@ pub fn load_character_from(
         return Err(err(path, problem));
     }
 
+    Ok(buffers)
+}
+
+/// The skin to load: the one asked for, the only one, or the first of several that bind the
+/// same joints in one bind pose (one per mesh of a game asset); otherwise the skins are listed.
+fn pick_skin<'a>(
+    path: &Path,
+    document: &'a gltf::Gltf,
+    config: &LoadConfig,
+    buffers: &[Vec<u8>],
+) -> Result<gltf::Skin<'a>, Error> {
     let skins: Vec<gltf::Skin> = document.skins().collect();
     let skin = match (skins.len(), config.skin) {
         (0, _) => {
@@ -211,7 +244,7 @@ pub fn load_character_from(
         (_, None)
             if skins
                 .iter()
-                .all(|s| bind_space_map(&skins[0], s, &buffers).is_some()) =>
+                .all(|s| bind_space_map(&skins[0], s, buffers).is_some()) =>
         {
             skins[0].clone()
         }
@@ -235,6 +268,28 @@ pub fn load_character_from(
         }
     };
 
+    Ok(skin)
+}
+
+/// The skeleton of a skin, and how its joints map to the skin's own indices.
+struct JointTree {
+    skeleton: Skeleton,
+    /// The skeleton index of each of the skin's joints (and of a root added above its trees).
+    new_of_skin: Vec<usize>,
+    /// The joints the vertices may refer to (a root added above several trees is not one).
+    skin_joints: usize,
+}
+
+/// The skin's joints as a skeleton, parents first: each joint's parent is its nearest ancestor
+/// node that is also a joint; several trees are joined by the node above them all; rest
+/// positions from the inverse bind matrices.
+fn joint_tree(
+    path: &Path,
+    document: &gltf::Gltf,
+    skin: &gltf::Skin,
+    buffers: &[Vec<u8>],
+    report: &mut LoadReport,
+) -> Result<JointTree, Error> {
     // Joint hierarchy: each joint's parent is its nearest ancestor node that is also a joint.
     let mut joint_nodes: Vec<usize> = skin.joints().map(|node| node.index()).collect();
     if joint_nodes.len() > contract::limits::MAX_JOINTS {
@@ -286,7 +341,6 @@ pub fn load_character_from(
     if joint_nodes.is_empty() {
         return Err(err(path, "the skin lists no joints"));
     }
-    let mut report = LoadReport::default();
     let mut roots: Vec<usize> = (0..joint_nodes.len())
         .filter(|&i| parent_of[i].is_none())
         .collect();
@@ -314,43 +368,8 @@ pub fn load_character_from(
     // The joints the vertices may refer to (a root added below is not one of them).
     let skin_joints = joint_nodes.len();
     if roots.len() > 1 {
-        // Several trees (IK targets or a prop beside the body, each its own top joint): the
-        // node above them all joins them as the skeleton's root, placed where the scene puts
-        // it at rest.
-        let ancestors = |node: usize| {
-            let mut chain = Vec::new();
-            let mut current = node_parent.get(&node).copied();
-            while let Some(a) = current {
-                chain.push(a);
-                current = node_parent.get(&a).copied();
-            }
-            chain
-        };
-        let chains: Vec<Vec<usize>> = roots.iter().map(|&r| ancestors(joint_nodes[r])).collect();
-        let Some(&common) = chains[0]
-            .iter()
-            .find(|a| chains[1..].iter().all(|c| c.contains(a)))
-        else {
-            let listing: Vec<&str> = roots.iter().map(|&r| names[r].as_str()).collect();
-            return Err(err(
-                path,
-                format!(
-                    "the skin's joints form {} trees (top joints {}) and no node holds them all: \
-                     join them under one root joint",
-                    roots.len(),
-                    listing.join(", ")
-                ),
-            ));
-        };
-        let mut world = Mat4::IDENTITY;
-        for &a in std::iter::once(&common).chain(ancestors(common).iter()) {
-            let local = document
-                .nodes()
-                .nth(a)
-                .map(|n| Mat4::from_cols_array_2d(&n.transform().matrix()))
-                .unwrap_or(Mat4::IDENTITY);
-            world = local * world;
-        }
+        let (common, world) =
+            node_above(path, document, &node_parent, &joint_nodes, &roots, &names)?;
         let added = joint_nodes.len();
         for &r in &roots {
             parent_of[r] = Some(added);
@@ -384,73 +403,14 @@ pub fn load_character_from(
             format!("two joints of the skin are named '{name}'"),
         ));
     }
-    // Order joints parents-first (depth-first from the root, children in skin order).
-    let mut children_of: Vec<Vec<usize>> = vec![Vec::new(); joint_nodes.len()];
-    for (c, p) in parent_of.iter().enumerate() {
-        if let Some(p) = p {
-            children_of[*p].push(c);
-        }
-    }
-    let mut order = Vec::with_capacity(joint_nodes.len());
-    let mut stack = vec![roots[0]];
-    while let Some(skin_idx) = stack.pop() {
-        order.push(skin_idx);
-        stack.extend(children_of[skin_idx].iter().rev());
-    }
-    if order.len() != joint_nodes.len() {
-        let lost: Vec<&str> = (0..joint_nodes.len())
-            .filter(|i| !order.contains(i))
-            .map(|i| names[i].as_str())
-            .take(5)
-            .collect();
-        return Err(err(
-            path,
-            format!(
-                "{} of the skin's {} joints are not below its root ({}...)",
-                joint_nodes.len() - order.len(),
-                joint_nodes.len(),
-                lost.join(", ")
-            ),
-        ));
-    }
+    let order = parents_first(path, &parent_of, roots[0], &names)?;
     let mut new_of_skin = vec![0usize; joint_nodes.len()];
     for (new, &skin_idx) in order.iter().enumerate() {
         new_of_skin[skin_idx] = new;
     }
     let mut joints = Vec::with_capacity(order.len());
     for &skin_idx in &order {
-        let bind = inverse_binds[skin_idx].inverse();
-        let position = bind.w_axis.truncate();
-        if !bind.is_finite() || !position.is_finite() {
-            return Err(err(
-                path,
-                format!(
-                    "joint '{}' has a non-finite or singular inverse bind matrix",
-                    names[skin_idx]
-                ),
-            ));
-        }
-        // A bind matrix that scales its axes unequally shears the joint's frame: the rest pose
-        // it describes is not a rigid skeleton, and what it would give is not a motion.
-        let scales = [
-            bind.x_axis.truncate().length(),
-            bind.y_axis.truncate().length(),
-            bind.z_axis.truncate().length(),
-        ];
-        let (low, high) = (
-            scales.iter().copied().fold(f32::INFINITY, f32::min),
-            scales.iter().copied().fold(0.0, f32::max),
-        );
-        if !(low > 0.0 && high <= 1.01 * low) {
-            return Err(err(
-                path,
-                format!(
-                    "joint '{}' has a bind matrix that scales its axes unequally ({:.3}, {:.3}, \
-                     {:.3}); only rigid bind poses (with one uniform scale) are supported",
-                    names[skin_idx], scales[0], scales[1], scales[2]
-                ),
-            ));
-        }
+        let position = rest_position(path, &names[skin_idx], inverse_binds[skin_idx])?;
         joints.push(Joint {
             name: names[skin_idx].clone(),
             parent: parent_of[skin_idx].map(|p| new_of_skin[p]),
@@ -458,7 +418,208 @@ pub fn load_character_from(
         });
     }
     let skeleton = Skeleton::new(joints).map_err(|e| err(path, e.to_string()))?;
+    Ok(JointTree {
+        skeleton,
+        new_of_skin,
+        skin_joints,
+    })
+}
 
+/// The joints ordered parents first (depth first from the root, children in skin order), or
+/// an error naming joints that are not below the root.
+fn parents_first(
+    path: &Path,
+    parent_of: &[Option<usize>],
+    root: usize,
+    names: &[String],
+) -> Result<Vec<usize>, Error> {
+    let n = parent_of.len();
+    let mut children_of: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for (c, p) in parent_of.iter().enumerate() {
+        if let Some(p) = p {
+            children_of[*p].push(c);
+        }
+    }
+    let mut order = Vec::with_capacity(n);
+    let mut stack = vec![root];
+    while let Some(skin_idx) = stack.pop() {
+        order.push(skin_idx);
+        stack.extend(children_of[skin_idx].iter().rev());
+    }
+    if order.len() != n {
+        let lost: Vec<&str> = (0..n)
+            .filter(|i| !order.contains(i))
+            .map(|i| names[i].as_str())
+            .take(5)
+            .collect();
+        return Err(err(
+            path,
+            format!(
+                "{} of the skin's {n} joints are not below its root ({}...)",
+                n - order.len(),
+                lost.join(", ")
+            ),
+        ));
+    }
+    Ok(order)
+}
+
+/// A primitive's triangle indices, offset by `base` (its first vertex in the joined mesh); every
+/// index within its `n_vertices`; none listed: the vertices in order.
+fn primitive_indices(
+    path: &Path,
+    indices: Option<Vec<u32>>,
+    n_vertices: usize,
+    base: u32,
+) -> Result<Vec<u32>, Error> {
+    let Some(indices) = indices else {
+        return Ok((base..base + n_vertices as u32).collect());
+    };
+    indices
+        .into_iter()
+        .map(|index| {
+            if index as usize >= n_vertices {
+                Err(err(
+                    path,
+                    format!("index {index} past the {n_vertices} vertices of its primitive"),
+                ))
+            } else {
+                Ok(base + index)
+            }
+        })
+        .collect()
+}
+
+/// A joint's rest position from its inverse bind matrix, which must be finite, invertible and
+/// rigid (one uniform scale): a bind matrix that scales its axes unequally shears the joint's
+/// frame, so the rest pose it describes is not a rigid skeleton and what it gives not a motion.
+fn rest_position(path: &Path, name: &str, inverse_bind: Mat4) -> Result<Vec3, Error> {
+    let bind = inverse_bind.inverse();
+    let position = bind.w_axis.truncate();
+    if !bind.is_finite() || !position.is_finite() {
+        return Err(err(
+            path,
+            format!("joint '{name}' has a non-finite or singular inverse bind matrix"),
+        ));
+    }
+    let scales = [
+        bind.x_axis.truncate().length(),
+        bind.y_axis.truncate().length(),
+        bind.z_axis.truncate().length(),
+    ];
+    let (low, high) = (
+        scales.iter().copied().fold(f32::INFINITY, f32::min),
+        scales.iter().copied().fold(0.0, f32::max),
+    );
+    if !(low > 0.0 && high <= 1.01 * low) {
+        return Err(err(
+            path,
+            format!(
+                "joint '{name}' has a bind matrix that scales its axes unequally ({:.3}, {:.3}, \
+                 {:.3}); only rigid bind poses (with one uniform scale) are supported",
+                scales[0], scales[1], scales[2]
+            ),
+        ));
+    }
+    Ok(position)
+}
+
+/// A vertex's influences on the skeleton's joints from its influence sets (`JOINTS_n`,
+/// `WEIGHTS_n`): every weight finite and not negative, every joint one of the skin's.
+fn influences_of(
+    path: &Path,
+    vertex: usize,
+    sets: &[(&[u16; 4], &[f32; 4])],
+    tree: &JointTree,
+) -> Result<Vec<(usize, f32)>, Error> {
+    let mut influences = Vec::with_capacity(4 * sets.len());
+    for (joint_set, weight_set) in sets {
+        for slot in 0..4 {
+            let weight = weight_set[slot];
+            if !weight.is_finite() || weight < 0.0 {
+                return Err(err(
+                    path,
+                    format!("vertex {vertex} has an invalid weight {weight}"),
+                ));
+            }
+            if weight > 0.0 {
+                let skin_idx = joint_set[slot] as usize;
+                if skin_idx >= tree.skin_joints {
+                    return Err(err(
+                        path,
+                        format!(
+                            "vertex {vertex} refers to joint {skin_idx}, but the skin has {}",
+                            tree.skin_joints
+                        ),
+                    ));
+                }
+                influences.push((tree.new_of_skin[skin_idx], weight));
+            }
+        }
+    }
+    Ok(influences)
+}
+
+/// The node above several trees of joints that joins them as the skeleton's root (IK targets or
+/// a prop beside the body, each its own top joint), and its global transform at rest, or an
+/// error naming the trees' top joints when no node holds them all.
+fn node_above(
+    path: &Path,
+    document: &gltf::Gltf,
+    node_parent: &BTreeMap<usize, usize>,
+    joint_nodes: &[usize],
+    roots: &[usize],
+    names: &[String],
+) -> Result<(usize, Mat4), Error> {
+    let ancestors = |node: usize| {
+        let mut chain = Vec::new();
+        let mut current = node_parent.get(&node).copied();
+        while let Some(a) = current {
+            chain.push(a);
+            current = node_parent.get(&a).copied();
+        }
+        chain
+    };
+    let chains: Vec<Vec<usize>> = roots.iter().map(|&r| ancestors(joint_nodes[r])).collect();
+    let Some(&common) = chains[0]
+        .iter()
+        .find(|a| chains[1..].iter().all(|c| c.contains(a)))
+    else {
+        let listing: Vec<&str> = roots.iter().map(|&r| names[r].as_str()).collect();
+        return Err(err(
+            path,
+            format!(
+                "the skin's joints form {} trees (top joints {}) and no node holds them all: \
+                 join them under one root joint",
+                roots.len(),
+                listing.join(", ")
+            ),
+        ));
+    };
+    let mut world = Mat4::IDENTITY;
+    for &a in std::iter::once(&common).chain(ancestors(common).iter()) {
+        let local = document
+            .nodes()
+            .nth(a)
+            .map(|n| Mat4::from_cols_array_2d(&n.transform().matrix()))
+            .unwrap_or(Mat4::IDENTITY);
+        world = local * world;
+    }
+    Ok((common, world))
+}
+
+/// The bind-pose mesh of every triangle primitive bound to the skin (or, with no skin asked
+/// for, to another skin over the same joints, brought into this one's bind space), its weights
+/// on the skeleton's joints.
+fn bound_mesh(
+    path: &Path,
+    document: &gltf::Gltf,
+    config: &LoadConfig,
+    skin: &gltf::Skin,
+    buffers: &[Vec<u8>],
+    tree: &JointTree,
+    report: &mut LoadReport,
+) -> Result<SkinnedMesh, Error> {
     // Meshes bound to this skin.
     let mut mesh = SkinnedMesh {
         positions: vec![],
@@ -478,7 +639,7 @@ pub fn load_character_from(
         } else if config.skin.is_some() {
             continue;
         } else {
-            match bind_space_map(&skin, &node_skin, &buffers) {
+            match bind_space_map(skin, &node_skin, buffers) {
                 Some(map) => map,
                 None => continue,
             }
@@ -488,43 +649,22 @@ pub fn load_character_from(
                 continue;
             }
             let reader = primitive.reader(|buffer| buffers.get(buffer.index()).map(|d| &d[..]));
+            let mesh_name = node_mesh.name().unwrap_or("unnamed");
+            let missing =
+                |kind: &str, what: &str| err(path, format!("{kind} '{mesh_name}' has no {what}"));
             let positions: Vec<Vec3> = reader
                 .read_positions()
-                .ok_or_else(|| {
-                    err(
-                        path,
-                        format!(
-                            "mesh '{}' has no POSITION",
-                            node_mesh.name().unwrap_or("unnamed")
-                        ),
-                    )
-                })?
+                .ok_or_else(|| missing("mesh", "POSITION"))?
                 .map(|p| to_bind_space.transform_point3(Vec3::from(p)))
                 .collect();
             let joint_sets: Vec<[u16; 4]> = reader
                 .read_joints(0)
-                .ok_or_else(|| {
-                    err(
-                        path,
-                        format!(
-                            "skinned mesh '{}' has no JOINTS_0",
-                            node_mesh.name().unwrap_or("unnamed")
-                        ),
-                    )
-                })?
+                .ok_or_else(|| missing("skinned mesh", "JOINTS_0"))?
                 .into_u16()
                 .collect();
             let weight_sets: Vec<[f32; 4]> = reader
                 .read_weights(0)
-                .ok_or_else(|| {
-                    err(
-                        path,
-                        format!(
-                            "skinned mesh '{}' has no WEIGHTS_0",
-                            node_mesh.name().unwrap_or("unnamed")
-                        ),
-                    )
-                })?
+                .ok_or_else(|| missing("skinned mesh", "WEIGHTS_0"))?
                 .into_f32()
                 .collect();
             let extra_sets: Option<InfluenceSets> =
@@ -543,8 +683,7 @@ pub fn load_character_from(
                     return Err(err(
                         path,
                         format!(
-                            "mesh '{}': JOINTS_1/WEIGHTS_1 have {} and {} entries, POSITION {}",
-                            node_mesh.name().unwrap_or("unnamed"),
+                            "mesh '{mesh_name}': JOINTS_1/WEIGHTS_1 have {} and {} entries, POSITION {}",
                             j1.len(),
                             w1.len(),
                             positions.len()
@@ -560,30 +699,11 @@ pub fn load_character_from(
                         format!("vertex {vertex} has a non-finite position {position:?}"),
                     ));
                 }
-                let mut influences: Vec<(usize, f32)> = Vec::with_capacity(8);
-                let mut add = |joint_set: &[u16; 4], weight_set: &[f32; 4]| -> Result<(), Error> {
-                    for slot in 0..4 {
-                        let weight = weight_set[slot];
-                        if !weight.is_finite() || weight < 0.0 {
-                            return Err(err(
-                                path,
-                                format!("vertex {vertex} has an invalid weight {weight}"),
-                            ));
-                        }
-                        if weight > 0.0 {
-                            let skin_idx = joint_set[slot] as usize;
-                            if skin_idx >= skin_joints {
-                                return Err(err(path, format!("vertex {vertex} refers to joint {skin_idx}, but the skin has {skin_joints}")));
-                            }
-                            influences.push((new_of_skin[skin_idx], weight));
-                        }
-                    }
-                    Ok(())
-                };
-                add(&joint_sets[vertex], &weight_sets[vertex])?;
+                let mut sets = vec![(&joint_sets[vertex], &weight_sets[vertex])];
                 if let Some((j1, w1)) = &extra_sets {
-                    add(&j1[vertex], &w1[vertex])?;
+                    sets.push((&j1[vertex], &w1[vertex]));
                 }
+                let mut influences = influences_of(path, vertex, &sets, tree)?;
                 let total: f32 = influences.iter().map(|(_, w)| w).sum();
                 if total <= 0.0 {
                     return Err(err(
@@ -614,23 +734,11 @@ pub fn load_character_from(
                 mesh.joints.push(js);
                 mesh.weights.push(ws);
             }
-            match reader.read_indices() {
-                Some(indices) => {
-                    for index in indices.into_u32() {
-                        if index as usize >= positions.len() {
-                            return Err(err(
-                                path,
-                                format!(
-                                    "index {index} past the {} vertices of its primitive",
-                                    positions.len()
-                                ),
-                            ));
-                        }
-                        mesh.indices.push(base + index);
-                    }
-                }
-                None => mesh.indices.extend(base..base + positions.len() as u32),
-            }
+            let indices = reader
+                .read_indices()
+                .map(|i| i.into_u32().collect::<Vec<u32>>());
+            mesh.indices
+                .extend(primitive_indices(path, indices, positions.len(), base)?);
         }
     }
     if mesh.positions.is_empty() {
@@ -640,16 +748,5 @@ pub fn load_character_from(
         ));
     }
     mesh.normals = vertex_normals(&mesh.positions, &mesh.indices);
-    let name = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    Ok((
-        Character {
-            name,
-            skeleton,
-            mesh,
-        },
-        report,
-    ))
+    Ok(mesh)
 }
