@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use eval::{MeanStd, Metrics, Motion, PositionStats, Summary, SummaryRow};
 use tokens::{TokenConfig, TokenDesign};
 
@@ -173,36 +173,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         splits.test.retain(|&w| dataset.character[w] as usize == c);
     }
     if let Some(path) = &args.test_windows {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading the test window list {}", path.display()))?;
-        let mut wanted = std::collections::BTreeSet::new();
-        for (idx, line) in text.lines().enumerate() {
-            let line = line.trim();
-            if line.is_empty() || line.starts_with('#') {
-                continue;
-            }
-            let fields: Vec<&str> = line.split_whitespace().collect();
-            let start = fields.get(2).and_then(|s| s.parse::<u32>().ok());
-            match (fields.len(), start) {
-                (3, Some(start)) => {
-                    wanted.insert((fields[0].to_string(), fields[1].to_string(), start));
-                }
-                _ => bail!(
-                    "{}:{}: expected 'take character start', found '{line}'",
-                    path.display(),
-                    idx + 1
-                ),
-            }
-        }
-        splits.test.retain(|&w| {
-            wanted.contains(&(
-                dataset.manifest.takes[dataset.take[w] as usize].id.clone(),
-                dataset.manifest.characters[dataset.character[w] as usize]
-                    .name
-                    .clone(),
-                dataset.start[w],
-            ))
-        });
+        crate::WindowList::read(path)?.retain_listed(&dataset, &mut splits.test);
     }
     if splits.test.is_empty() {
         bail!("the dataset has no test windows for this protocol");

@@ -209,17 +209,13 @@ pub fn body_dependent_subset(
         .collect();
     scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
     let keep = test.len().div_ceil(5);
-    let mut text = String::from(
-        "# body-dependent test subset: take character start (the fifth of the test windows with the largest in-gap adaptation unexplained by frames 9 and 30)\n",
-    );
-    for &(_, w) in &scored[..keep] {
-        text.push_str(&format!(
-            "{} {} {}\n",
-            morph.manifest.takes[morph.take[w] as usize].id,
-            morph.manifest.characters[morph.character[w] as usize].name,
-            morph.start[w]
-        ));
-    }
+    let kept: Vec<usize> = scored[..keep].iter().map(|&(_, w)| w).collect();
+    let text = crate::WindowList::of(
+        morph,
+        &kept,
+        "body-dependent test subset: take character start (the fifth of the test windows with the largest in-gap adaptation unexplained by frames 9 and 30)",
+    )
+    .to_text();
     (text, keep, test.len())
 }
 

@@ -23,6 +23,7 @@ pub mod predict;
 mod recipe;
 mod run;
 pub mod view;
+mod windows;
 
 pub use data::{load_dataset, make_splits, make_splits_leaving_out, samples, thin_out, Splits};
 pub use meter::{BodyMeter, HullMeter};
@@ -32,3 +33,4 @@ pub use run::{
     best_epoch, finished_run, loss_series, read_timings, stopped_early, train_run, IntervalTiming,
     Progress, RunResult, RunSpec, Silent, TIMING_FILE,
 };
+pub use windows::WindowList;
