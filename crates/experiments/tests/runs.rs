@@ -1,6 +1,8 @@
 //! The experiments library end to end on small data: one run (scale protocol resume, the
 //! overfitting guard, epoch resume and mismatch), the splits, and a tiny ablation.
 
+mod common;
+
 use std::path::PathBuf;
 
 use experiments::ablation::Plan;
@@ -219,25 +221,22 @@ fn the_radius_input_is_kept_and_checked_on_reuse_and_resume() {
     let dataset = eval::synthetic_dataset(8, 3);
     let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let spec = |radius_input, resume| RunSpec {
-        dataset: &dataset,
-        splits: &splits,
-        tokens: TokenConfig {
-            design: TokenDesign::One,
-            radius: true,
-        },
-        seed: 1,
-        epochs: 1,
-        options: TrainOptions {
+    let spec = |radius_input, resume| {
+        let options = TrainOptions {
             reverse: false,
             steps: 10,
             radius_input,
             ..tiny_arch()
-        },
-        out: dir.path().join("run"),
-        resume,
-        label: "ratio".into(),
-        protocol: Protocol::Scale,
+        };
+        common::one_token_scale(
+            &dataset,
+            &splits,
+            1,
+            options,
+            dir.path().join("run"),
+            resume,
+            "ratio",
+        )
     };
     let ratio = tokens::RadiusInput::OverLength;
     let result = train_run(&spec(ratio, false), &Silent).unwrap();
@@ -272,25 +271,22 @@ fn the_framing_is_kept_and_checked_on_reuse_and_resume() {
     let dataset = eval::synthetic_dataset(8, 3);
     let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let spec = |framing, resume| RunSpec {
-        dataset: &dataset,
-        splits: &splits,
-        tokens: TokenConfig {
-            design: TokenDesign::One,
-            radius: true,
-        },
-        seed: 1,
-        epochs: 1,
-        options: TrainOptions {
+    let spec = |framing, resume| {
+        let options = TrainOptions {
             reverse: false,
             steps: 10,
             framing,
             ..tiny_arch()
-        },
-        out: dir.path().join("run"),
-        resume,
-        label: "heading".into(),
-        protocol: Protocol::Scale,
+        };
+        common::one_token_scale(
+            &dataset,
+            &splits,
+            1,
+            options,
+            dir.path().join("run"),
+            resume,
+            "heading",
+        )
     };
     let heading = tokens::Framing::Heading;
     let result = train_run(&spec(heading, false), &Silent).unwrap();
@@ -533,20 +529,8 @@ fn a_folder_trained_otherwise_is_neither_reused_nor_resumed() {
     let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let spec = |options: TrainOptions, resume: bool| RunSpec {
-        dataset: &dataset,
-        splits: &splits,
-        tokens: TokenConfig {
-            design: TokenDesign::One,
-            radius: true,
-        },
-        seed: 2,
-        epochs: 1,
-        options,
-        out: out.clone(),
-        resume,
-        label: "recipe".into(),
-        protocol: Protocol::Scale,
+    let spec = |options: TrainOptions, resume: bool| {
+        common::one_token_scale(&dataset, &splits, 2, options, out.clone(), resume, "recipe")
     };
     let asked = TrainOptions {
         reverse: false,

@@ -2,12 +2,13 @@
 //! sources (`--sampling sources`): what a window read at a rate holds, and that both options
 //! reach the run's recipe, resume exactly and are refused where they cannot work.
 
+mod common;
+
 use experiments::{
     make_splits, train_run, BaseChoice, Protocol, RunSpec, Sampling, Silent, SpeedRange,
     TrainOptions,
 };
 use motion_data::{Dataset, Layout, WINDOW};
-use tokens::{TokenConfig, TokenDesign};
 
 /// The synthetic dataset in the sequences layout: its windows of a take and body are
 /// consecutive frames, so each window's first frame in the arrays is its index times 40.
@@ -140,20 +141,16 @@ fn speed_and_sampling_reach_the_recipe_resume_exactly_and_are_refused_where_they
     let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let fast = SpeedRange::parse("0.5:2").unwrap();
-    let spec = |out: &str, options: TrainOptions, resume: bool| RunSpec {
-        dataset: &dataset,
-        splits: &splits,
-        tokens: TokenConfig {
-            design: TokenDesign::One,
-            radius: true,
-        },
-        seed: 2,
-        epochs: 1,
-        options,
-        out: dir.path().join(out),
-        resume,
-        label: "speed".into(),
-        protocol: Protocol::Scale,
+    let spec = |out: &str, options: TrainOptions, resume: bool| {
+        common::one_token_scale(
+            &dataset,
+            &splits,
+            2,
+            options,
+            dir.path().join(out),
+            resume,
+            "speed",
+        )
     };
     let both = options(fast, Sampling::Sources);
     let whole = train_run(&spec("whole", both.clone(), false), &Silent).unwrap();
@@ -245,24 +242,21 @@ fn the_std_floor_reaches_the_checkpoint_and_is_checked_on_reuse_and_resume() {
     let dataset = eval::synthetic_dataset(8, 3);
     let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let spec = |floor: f32, resume: bool| RunSpec {
-        dataset: &dataset,
-        splits: &splits,
-        tokens: TokenConfig {
-            design: TokenDesign::One,
-            radius: true,
-        },
-        seed: 1,
-        epochs: 1,
-        options: TrainOptions {
+    let spec = |floor: f32, resume: bool| {
+        let options = TrainOptions {
             steps: 10,
             std_floor_deg: floor,
             ..options(SpeedRange::RECORDED, Sampling::Windows)
-        },
-        out: dir.path().join("run"),
-        resume,
-        label: "floor".into(),
-        protocol: Protocol::Scale,
+        };
+        common::one_token_scale(
+            &dataset,
+            &splits,
+            1,
+            options,
+            dir.path().join("run"),
+            resume,
+            "floor",
+        )
     };
     let floor_deg = 20.0f32;
     let result = train_run(&spec(floor_deg, false), &Silent).unwrap();
