@@ -142,42 +142,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
     } else {
         args.designs.clone()
     };
-    let mut splits = crate::data::make_splits_leaving_out(
-        &dataset,
-        args.protocol,
-        args.holdout_character.as_deref(),
-        args.leave_out_source.as_deref(),
-    )?;
-    if args.protocol == Protocol::Scale {
-        splits.val = crate::data::thin_out(&splits.val, args.options.val_windows);
-    }
-    if let Some(source) = &args.test_source {
-        if !dataset.manifest.takes.iter().any(|t| &t.source == source) {
-            bail!(
-                "--test-source {source}: no take of the dataset comes from a source of that name"
-            );
-        }
-        splits
-            .test
-            .retain(|&w| &dataset.manifest.takes[dataset.take[w] as usize].source == source);
-    }
-    if let Some(name) = &args.test_character {
-        let Some(c) = dataset
-            .manifest
-            .characters
-            .iter()
-            .position(|c| &c.name == name)
-        else {
-            bail!("--test-character {name}: the dataset has no character of that name");
-        };
-        splits.test.retain(|&w| dataset.character[w] as usize == c);
-    }
-    if let Some(path) = &args.test_windows {
-        crate::WindowList::read(path)?.retain_listed(&dataset, &mut splits.test);
-    }
-    if splits.test.is_empty() {
-        bail!("the dataset has no test windows for this protocol");
-    }
+    let splits = plan_splits(args, &dataset)?;
     // Tables and runs of other protocols and held-out characters live beside the default ones.
     let suffix = format!(
         "{}{}",
@@ -383,6 +348,116 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         let metrics = eval::evaluate(&dataset, &splits.test, &predictions, &position_stats, meter)?;
         rows.push(summarise(name.into(), &[metrics]));
     }
+    let protocol = protocol_text(args, &splits, &designs);
+    let summary = Summary {
+        dataset: name.clone(),
+        protocol,
+        rows,
+        notes: vec![
+            "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Position: mean distance of global joint positions; Root: of the root (hips) position alone. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm.".into(),
+            if args.protocol == Protocol::Scale {
+                format!(
+                    "Best validation step / steps trained: {}.",
+                    trained_epochs.join(", ")
+                )
+            } else {
+                format!(
+                    "Best validation epoch / epochs trained: {}.",
+                    trained_epochs.join(", ")
+                )
+            },
+            if n_reused > 0 {
+                format!(
+                    "Total wall time {:.1} min; {n_reused} of {n_runs} runs were reused from earlier training (`--reuse`; their logged epochs took {:.1} min).",
+                    started.elapsed().as_secs_f64() / 60.0,
+                    reused_seconds / 60.0
+                )
+            } else {
+                format!("Total wall time {:.1} min.", started.elapsed().as_secs_f64() / 60.0)
+            },
+        ],
+    };
+    let stem = format!(
+        "ablation{suffix}{}{}{}{}",
+        args.test_source
+            .as_ref()
+            .map(|s| format!("-source-{s}"))
+            .unwrap_or_default(),
+        args.test_character
+            .as_ref()
+            .map(|c| format!("-character-{c}"))
+            .unwrap_or_default(),
+        args.test_windows
+            .as_ref()
+            .and_then(|p| p.file_stem())
+            .map(|s| format!("-windows-{}", s.to_string_lossy()))
+            .unwrap_or_default(),
+        if args.quick { "-quick" } else { "" }
+    );
+    let mut paths = eval::write_tables(&out, &stem, &summary)?;
+    let mut markdown = summary.markdown();
+    if let Some(report) = &swap_report {
+        markdown.push('\n');
+        markdown.push_str(&report.markdown());
+        let path = out.join(format!("{stem}-swap.json"));
+        makehuman::write_atomically(&path, serde_json::to_string_pretty(report)?.as_bytes())?;
+        paths.push(path);
+    }
+    Ok(Report {
+        summary,
+        swap: swap_report,
+        markdown,
+        section: format!("{stem}-{name}"),
+        paths,
+    })
+}
+
+/// The plan's splits: its protocol's, less a held-out character or a left-out source, the
+/// validation windows thinned at scale, the test windows narrowed to a source, a character or a
+/// listed few.
+fn plan_splits(args: &Plan, dataset: &motion_data::Dataset) -> Result<crate::Splits> {
+    let mut splits = crate::data::make_splits_leaving_out(
+        dataset,
+        args.protocol,
+        args.holdout_character.as_deref(),
+        args.leave_out_source.as_deref(),
+    )?;
+    if args.protocol == Protocol::Scale {
+        splits.val = crate::data::thin_out(&splits.val, args.options.val_windows);
+    }
+    if let Some(source) = &args.test_source {
+        if !dataset.manifest.takes.iter().any(|t| &t.source == source) {
+            bail!(
+                "--test-source {source}: no take of the dataset comes from a source of that name"
+            );
+        }
+        splits
+            .test
+            .retain(|&w| &dataset.manifest.takes[dataset.take[w] as usize].source == source);
+    }
+    if let Some(name) = &args.test_character {
+        let Some(c) = dataset
+            .manifest
+            .characters
+            .iter()
+            .position(|c| &c.name == name)
+        else {
+            bail!("--test-character {name}: the dataset has no character of that name");
+        };
+        splits.test.retain(|&w| dataset.character[w] as usize == c);
+    }
+    if let Some(path) = &args.test_windows {
+        crate::WindowList::read(path)?.retain_listed(dataset, &mut splits.test);
+    }
+    if splits.test.is_empty() {
+        bail!("the dataset has no test windows for this protocol");
+    }
+    Ok(splits)
+}
+
+/// The table's protocol line: windows, budget, recipe and departures of the plan.
+fn protocol_text(args: &Plan, splits: &crate::Splits, designs: &[TokenDesign]) -> String {
+    let (epochs, n_seeds) = (args.epochs, args.seeds);
     let seeds_text = if args.seeds_of.is_empty() {
         format!("{n_seeds} seed(s)")
     } else {
@@ -392,7 +467,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
             .collect();
         format!("seeds per design: {}", overrides.join(", "))
     };
-    let protocol = format!(
+    format!(
         "protocol {:?}{}{}{}{}, {} train / {} validation / {} test windows, {}, {}, d_model {}, {} layers",
         args.protocol,
         args.holdout_character
@@ -486,68 +561,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         args.options.d_model,
         args.options.layers,
     )
-    .to_lowercase();
-    let summary = Summary {
-        dataset: name.clone(),
-        protocol,
-        rows,
-        notes: vec![
-            "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Position: mean distance of global joint positions; Root: of the root (hips) position alone. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm.".into(),
-            if args.protocol == Protocol::Scale {
-                format!(
-                    "Best validation step / steps trained: {}.",
-                    trained_epochs.join(", ")
-                )
-            } else {
-                format!(
-                    "Best validation epoch / epochs trained: {}.",
-                    trained_epochs.join(", ")
-                )
-            },
-            if n_reused > 0 {
-                format!(
-                    "Total wall time {:.1} min; {n_reused} of {n_runs} runs were reused from earlier training (`--reuse`; their logged epochs took {:.1} min).",
-                    started.elapsed().as_secs_f64() / 60.0,
-                    reused_seconds / 60.0
-                )
-            } else {
-                format!("Total wall time {:.1} min.", started.elapsed().as_secs_f64() / 60.0)
-            },
-        ],
-    };
-    let stem = format!(
-        "ablation{suffix}{}{}{}{}",
-        args.test_source
-            .as_ref()
-            .map(|s| format!("-source-{s}"))
-            .unwrap_or_default(),
-        args.test_character
-            .as_ref()
-            .map(|c| format!("-character-{c}"))
-            .unwrap_or_default(),
-        args.test_windows
-            .as_ref()
-            .and_then(|p| p.file_stem())
-            .map(|s| format!("-windows-{}", s.to_string_lossy()))
-            .unwrap_or_default(),
-        if args.quick { "-quick" } else { "" }
-    );
-    let mut paths = eval::write_tables(&out, &stem, &summary)?;
-    let mut markdown = summary.markdown();
-    if let Some(report) = &swap_report {
-        markdown.push('\n');
-        markdown.push_str(&report.markdown());
-        let path = out.join(format!("{stem}-swap.json"));
-        makehuman::write_atomically(&path, serde_json::to_string_pretty(report)?.as_bytes())?;
-        paths.push(path);
-    }
-    Ok(Report {
-        summary,
-        swap: swap_report,
-        markdown,
-        section: format!("{stem}-{name}"),
-        paths,
-    })
+    .to_lowercase()
 }
 
 /// The characters of the radius-swap report: heavy's test windows predicted with slim's radii.
