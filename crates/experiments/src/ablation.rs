@@ -8,7 +8,7 @@ use anyhow::{bail, Result};
 use eval::{MeanStd, Metrics, Motion, PositionStats, Summary, SummaryRow};
 use tokens::{TokenConfig, TokenDesign};
 
-use crate::data::{load_dataset, samples};
+use crate::data::{load_dataset_for_speed, samples};
 use crate::run::{best_epoch, finished_run, train_run, Progress, RunSpec};
 use crate::{Protocol, TrainOptions};
 
@@ -117,7 +117,7 @@ fn summarise(name: String, metrics: &[Metrics]) -> SummaryRow {
 /// swap report and the loss curves) to the plan's output folder.
 pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
     let args = plan;
-    let dataset = load_dataset(&args.dataset)?;
+    let dataset = load_dataset_for_speed(&args.dataset, args.options.speed)?;
     let meter = match crate::meter::HullMeter::for_dataset(&dataset, &args.characters) {
         Ok(meter) => Some(meter),
         Err(err) => {

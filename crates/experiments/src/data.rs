@@ -13,6 +13,16 @@ use crate::Protocol;
 /// into its windows here (each re-wrapped as the windows layout stores it), so that everything
 /// downstream sees one layout; at 3.6 hours on six bodies that is about 2.5 GB of windows.
 pub fn load_dataset(dir: &Path) -> Result<Dataset> {
+    read_dataset(dir, false)
+}
+
+/// [`load_dataset`], keeping the take sequences beside the windows when `speed` reads windows
+/// at other speeds than recorded (about a quarter more memory at a stride of 10, so only then).
+pub fn load_dataset_for_speed(dir: &Path, speed: crate::SpeedRange) -> Result<Dataset> {
+    read_dataset(dir, !speed.is_recorded())
+}
+
+fn read_dataset(dir: &Path, keep_sequences: bool) -> Result<Dataset> {
     if !dir.join("manifest.json").exists() {
         bail!(
             "no dataset at {} (expected manifest.json and dataset.safetensors); build it with `inbetween dataset`",
@@ -21,9 +31,14 @@ pub fn load_dataset(dir: &Path) -> Result<Dataset> {
     }
     let dataset =
         Dataset::read(dir).with_context(|| format!("reading dataset {}", dir.display()))?;
-    // Windows re-wrapped as the windows layout stores them; the sequences are kept beside them
-    // for reading windows at other speeds (`--speed`).
-    Ok(dataset.materialise_keeping_sequences())
+    Ok(match dataset.manifest.layout {
+        motion_data::Layout::Windows => dataset,
+        motion_data::Layout::Sequences if keep_sequences => dataset.materialise_keeping_sequences(),
+        motion_data::Layout::Sequences => {
+            let all: Vec<usize> = (0..dataset.n_windows()).collect();
+            dataset.materialise(&all)
+        }
+    })
 }
 
 /// Window indices of training, validation and test.

@@ -25,7 +25,10 @@ mod run;
 pub mod view;
 mod windows;
 
-pub use data::{load_dataset, make_splits, make_splits_leaving_out, samples, thin_out, Splits};
+pub use data::{
+    load_dataset, load_dataset_for_speed, make_splits, make_splits_leaving_out, samples, thin_out,
+    Splits,
+};
 pub use meter::{BodyMeter, HullMeter};
 pub use options::{BaseChoice, Protocol, Sampling, SpeedRange, TrainOptions};
 pub use recipe::RECIPE_FILE;

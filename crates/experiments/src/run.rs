@@ -436,19 +436,18 @@ fn train_scale(
             .iter()
             .filter(|p| p.1 || p.2 != 1.0)
             .map(|&(w, flip, speed)| {
-                let (euler, root) = if speed == 1.0 {
-                    (
-                        dataset.window_euler(w).to_vec(),
-                        dataset.window_root(w).to_vec(),
-                    )
-                } else {
-                    let (euler, root, _) = dataset
-                        .window_at_rate(w, speed)
-                        .expect("a sequences-layout dataset (checked before training)");
-                    (euler, root)
+                let mirror = |euler: &[f32], root: &[f32]| {
+                    motion_data::mirror_window(euler, root, map.as_ref().expect("mirror map"))
                 };
+                if speed == 1.0 {
+                    // Only mirrored: straight from the stored window.
+                    return mirror(dataset.window_euler(w), dataset.window_root(w));
+                }
+                let (euler, root, _) = dataset
+                    .window_at_rate(w, speed)
+                    .expect("a sequences-layout dataset (checked before training)");
                 if flip {
-                    motion_data::mirror_window(&euler, &root, map.as_ref().expect("mirror map"))
+                    mirror(&euler, &root)
                 } else {
                     (euler, root)
                 }

@@ -272,3 +272,20 @@ fn the_std_floor_reaches_the_checkpoint_and_is_checked_on_reuse_and_resume() {
     };
     assert!(format!("{err:#}").contains("std-floor 20"), "{err:#}");
 }
+
+/// Read for a run at other speeds, a sequences-layout dataset keeps its sequences beside its
+/// windows; read otherwise, it keeps only the windows.
+#[test]
+fn the_sequences_are_kept_only_for_a_run_at_other_speeds() {
+    let dataset = sequences(2, 3);
+    let dir = tempfile::tempdir().unwrap();
+    dataset.write(dir.path()).unwrap();
+    let plain = experiments::load_dataset(dir.path()).unwrap();
+    assert!(plain.sequences.is_none() && plain.window_at_rate(0, 2.0).is_none());
+    let fast = SpeedRange::parse("0.5:2").unwrap();
+    let kept = experiments::load_dataset_for_speed(dir.path(), fast).unwrap();
+    assert_eq!(kept.window_euler(1), plain.window_euler(1));
+    assert_eq!(kept.window_at_rate(0, 2.0), dataset.window_at_rate(0, 2.0));
+    let recorded = experiments::load_dataset_for_speed(dir.path(), SpeedRange::RECORDED).unwrap();
+    assert!(recorded.sequences.is_none());
+}

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use experiments::{
-    load_dataset, thin_out, BaseChoice, Progress, Protocol, RunSpec, Sampling, SpeedRange, Splits,
-    TrainOptions,
+    load_dataset_for_speed, thin_out, BaseChoice, Progress, Protocol, RunSpec, Sampling,
+    SpeedRange, Splits, TrainOptions,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 use tokens::{TokenConfig, TokenDesign};
@@ -387,7 +387,7 @@ pub fn run(args: Args) -> Result<()> {
             config.parent().unwrap_or(&args.out).display()
         );
     }
-    let dataset = load_dataset(&args.dataset)?;
+    let dataset = load_dataset_for_speed(&args.dataset, args.arch.speed)?;
     let splits = experiments::make_splits_leaving_out(
         &dataset,
         args.protocol,
