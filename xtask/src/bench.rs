@@ -270,9 +270,10 @@ pub fn run(args: Args) -> Result<()> {
         .collect();
     let (rows, costs) = bench_configs(&configs, args.joints, args.repeats, args.rounds)?;
     let mut table = format!(
-        "threads: {} (RAYON_NUM_THREADS), avx512: {}, precision: {}, {} rounds over the configurations\n\n| configuration | batch 1 (ms/seq) | batch 64 (ms/seq) | train step b32 (ms) | + position term (ms) |\n|---|---:|---:|---:|---:|\n",
+        "CPU: {}, threads: {} (RAYON_NUM_THREADS), packed kernel: {}, precision: {}, {} rounds over the configurations\n\n| configuration | batch 1 (ms/seq) | batch 64 (ms/seq) | train step b32 (ms) | + position term (ms) |\n|---|---:|---:|---:|---:|\n",
+        cpu_name(),
         candle_core::utils::get_num_threads(),
-        has_avx512(),
+        model::kernel_path().name(),
         precision.name(),
         args.rounds.max(1)
     );
@@ -297,7 +298,13 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     if args.json {
-        let json = serde_json::json!({ "precision": precision.name(), "rows": rows, "radius_cost": costs });
+        let json = serde_json::json!({
+            "cpu": cpu_name(),
+            "kernel": model::kernel_path().name(),
+            "precision": precision.name(),
+            "rows": rows,
+            "radius_cost": costs,
+        });
         println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         print!("{table}");
@@ -331,14 +338,36 @@ fn bench_parents(n_joints: usize) -> Vec<Option<usize>> {
     }
 }
 
-fn has_avx512() -> bool {
+/// The CPU's model name (Linux's `/proc/cpuinfo`; `unknown` elsewhere) and its vector
+/// extensions that matter here.
+fn cpu_name() -> String {
+    let name = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".to_string());
+    let mut features = Vec::new();
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx512f")
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            features.push("AVX2+FMA");
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            features.push("AVX-512");
+        }
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
+    if model::bf16_available() {
+        features.push("AMX");
+    }
+    if features.is_empty() {
+        name
+    } else {
+        format!("{name} ({})", features.join(", "))
     }
 }
 

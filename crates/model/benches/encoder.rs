@@ -1,5 +1,6 @@
 //! Criterion benchmarks of the paper-sized encoder: inference at batch 1 and 64, and one training
-//! step at batch 32, for the One-token design with radius (`cargo bench -p model`).
+//! step at batch 32, for the One-token and Bone-token designs with radius, batch 1 on each version
+//! of the packed kernel the CPU runs and on gemm (`cargo bench -p model`).
 
 mod common;
 
@@ -35,9 +36,21 @@ fn bench_encoder(c: &mut Criterion) {
         )
         .unwrap();
         let train = tokens::make_batch(tokens, &norm, &samples[..32]).unwrap();
-        c.bench_function(&format!("{}/batch1", tokens.name()), |b| {
-            b.iter(|| model.forward(&one).unwrap())
-        });
+        // Batch 1 on each version of the packed kernel this CPU runs, and without it (gemm).
+        for path in [
+            model::KernelPath::Avx512,
+            model::KernelPath::Avx2,
+            model::KernelPath::General,
+        ] {
+            if path > model::detected_kernel_path() {
+                continue;
+            }
+            model::cap_kernel_path(path);
+            c.bench_function(&format!("{}/batch1/{}", tokens.name(), path.name()), |b| {
+                b.iter(|| model.forward(&one).unwrap())
+            });
+        }
+        model::cap_kernel_path(model::KernelPath::Avx512);
         c.bench_function(&format!("{}/batch64", tokens.name()), |b| {
             b.iter(|| model.forward(&many).unwrap())
         });

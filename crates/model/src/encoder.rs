@@ -115,7 +115,7 @@ struct Linear {
     bias: Tensor,
     /// `[in, out]` copy of the weight for inference, made by [`Encoder::freeze`].
     weight_t: Option<Tensor>,
-    /// The weight in 64-column panels with its bias, for inference on CPUs with AVX-512 (made by
+    /// The weight in 64-column panels with its bias, for inference on CPUs with the packed kernel (made by
     /// [`Encoder::freeze`]; `crate::packed`).
     packed: Option<(
         std::sync::Arc<crate::packed::PackedWeight>,
@@ -155,6 +155,7 @@ impl Linear {
             if xs.device().is_cpu()
                 && xs.dtype() == candle_core::DType::F32
                 && crate::packed::handles(rows, weight.in_dim())
+                && crate::packed::PackedWeight::available()
             {
                 return xs
                     .contiguous()?
@@ -439,7 +440,7 @@ impl Encoder {
 
     /// The layers' frozen weights when the model is frozen and every product of its layer stack
     /// on `b` sequences of `t` tokens (`n_queries` of them in the last layer) goes to the packed
-    /// kernel (small batches on a CPU with AVX-512 F); `None` otherwise.
+    /// kernel (small batches on a CPU with the packed kernel); `None` otherwise.
     fn frozen_weights(
         &self,
         (b, t): (usize, usize),

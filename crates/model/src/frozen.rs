@@ -158,7 +158,8 @@ pub(crate) struct Embedding<'a> {
 /// sequence (`[b * last_queries.len(), n_out]`, before the base curve): the frame layer, the
 /// tokens (frames, then morphology), every layer (the last on `last_queries` only, every token
 /// still serving as key and value), the head. Every product must be one the packed kernel takes
-/// (`crate::packed::handles`), and the CPU must have AVX-512 F.
+/// (`crate::packed::handles`), and the CPU must run the packed kernel
+/// (`crate::packed::PackedWeight::available`).
 pub(crate) fn forward(
     embedding: &Embedding,
     layers: &[FrozenLayer],
@@ -168,9 +169,11 @@ pub(crate) fn forward(
     last_queries: Range<usize>,
     helpers: usize,
 ) -> Vec<f32> {
+    // One version of the kernel for the whole pass (the cap may change meanwhile).
+    let path = crate::packed::kernel_path();
     assert!(
-        crate::packed::PackedWeight::available(),
-        "frozen forward: needs AVX-512"
+        path != crate::packed::KernelPath::General,
+        "frozen forward: needs the packed kernel (AVX-512, or AVX2 with FMA)"
     );
     let window = tokens::WINDOW;
     let (frame_in, frame_bias) = embedding.frame_in;
@@ -269,6 +272,7 @@ pub(crate) fn forward(
                     let frames = embedding.frames;
                     let rows = b * window;
                     dense_panel(
+                        path,
                         frames,
                         rows,
                         frame_in,
@@ -296,7 +300,16 @@ pub(crate) fn forward(
                 }
                 p if p == head_phase => {
                     let x = layer_output(n);
-                    dense_panel(x, head_rows, head.0, chunk, head.1, false, ptr.add(out));
+                    dense_panel(
+                        path,
+                        x,
+                        head_rows,
+                        head.0,
+                        chunk,
+                        head.1,
+                        false,
+                        ptr.add(out),
+                    );
                 }
                 p => {
                     let (l, stage) = ((p - 2) / STAGES, (p - 2) % STAGES);
@@ -309,7 +322,7 @@ pub(crate) fn forward(
                     match stage {
                         0 => {
                             let (w, bias) = layer.qkv;
-                            dense_panel(input, b * t, w, chunk, bias, false, ptr.add(at.qkv));
+                            dense_panel(path, input, b * t, w, chunk, bias, false, ptr.add(at.qkv));
                         }
                         1 => {
                             let mut probs = vec![0.0f32; nq * t];
@@ -326,7 +339,16 @@ pub(crate) fn forward(
                         2 => {
                             let (w, bias) = layer.out;
                             let context = read(at.context, rows * d);
-                            dense_panel(context, rows, w, chunk, bias, false, ptr.add(at.attended));
+                            dense_panel(
+                                path,
+                                context,
+                                rows,
+                                w,
+                                chunk,
+                                bias,
+                                false,
+                                ptr.add(at.attended),
+                            );
                         }
                         3 => {
                             // Rows `r0..r1` of sequence `bi`: the input's rows of the queries
@@ -355,12 +377,12 @@ pub(crate) fn forward(
                         4 => {
                             let (w, bias) = layer.ff1;
                             let x1 = read(at.x1, rows * d);
-                            dense_panel(x1, rows, w, chunk, bias, true, ptr.add(at.hidden));
+                            dense_panel(path, x1, rows, w, chunk, bias, true, ptr.add(at.hidden));
                         }
                         5 => {
                             let (w, bias) = layer.ff2;
                             let hidden = read(at.hidden, rows * d_ff);
-                            dense_panel(hidden, rows, w, chunk, bias, false, ptr.add(at.ff));
+                            dense_panel(path, hidden, rows, w, chunk, bias, false, ptr.add(at.ff));
                         }
                         _ => {
                             let r0 = chunk * NORM_ROWS;

@@ -1,5 +1,8 @@
 //! Dense layers of a frozen model from weights packed once into panels of 64 output columns, with
-//! an AVX-512 kernel that reads them in place and adds the bias (and the ReLU) as it stores.
+//! a kernel that reads them in place and adds the bias (and the ReLU) as it stores, in two
+//! versions picked at run time ([`kernel_path`]): AVX-512 (a tile of 6 rows by the panel's 64
+//! columns) and AVX2 with FMA (6 rows by 16 columns, four of them across a panel). Both compute
+//! each output as the same chain of fused multiply-adds, so they agree bit for bit.
 //!
 //! `gemm` packs the weight of every product whose rows outnumber 48 (so at batch 1 for the
 //! Bone-token design's 62 tokens, where the packing was 14% of the samples): a frozen weight never
@@ -22,47 +25,160 @@ pub(crate) fn handles(rows: usize, in_dim: usize) -> bool {
     (2..=MAX_ROWS).contains(&rows) && in_dim > 2
 }
 
-/// Rows per tile of the kernel (6 x 4 accumulators, 4 weight vectors, 1 broadcast: 29 of the
-/// 32 vector registers).
+/// Rows per tile of the kernel (AVX-512: 6 x 4 accumulators, 4 weight vectors, 1 broadcast: 29
+/// of the 32 vector registers; AVX2: 6 x 2, 2 and 1, 15 of 16).
 const TILE_ROWS: usize = 6;
 
-/// A weight `[out, in]` as panels: value `(o, i)` at `(o / 64) * 64 * in + i * 64 + o % 64`,
-/// zero past `out` in the last panel.
+/// Columns of a panel one AVX2 tile covers (two vectors of 8).
+const AVX2_COLUMNS: usize = 16;
+
+/// Which version of the packed kernel runs, the widest this CPU has unless capped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum KernelPath {
+    /// No packed kernel: every product goes to gemm (a CPU without AVX2 and FMA, or not x86-64).
+    General = 0,
+    /// AVX2 with FMA.
+    Avx2 = 1,
+    /// AVX-512 F.
+    Avx512 = 2,
+}
+
+impl KernelPath {
+    /// Name in benchmarks and in `INBETWEEN_KERNEL`: `general`, `avx2`, `avx512`.
+    pub fn name(self) -> &'static str {
+        match self {
+            KernelPath::General => "general",
+            KernelPath::Avx2 => "avx2",
+            KernelPath::Avx512 => "avx512",
+        }
+    }
+
+    fn from_u8(v: u8) -> KernelPath {
+        match v {
+            0 => KernelPath::General,
+            1 => KernelPath::Avx2,
+            _ => KernelPath::Avx512,
+        }
+    }
+}
+
+/// The widest version this CPU runs.
+pub fn detected_kernel_path() -> KernelPath {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static DETECTED: std::sync::OnceLock<KernelPath> = std::sync::OnceLock::new();
+        *DETECTED.get_or_init(|| {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                KernelPath::Avx512
+            } else if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                KernelPath::Avx2
+            } else {
+                KernelPath::General
+            }
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        KernelPath::General
+    }
+}
+
+/// The cap on the version (`u8::MAX`: not read yet from `INBETWEEN_KERNEL`).
+static CAP: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(u8::MAX);
+
+/// The version that runs: the widest this CPU has, at most the cap ([`cap_kernel_path`], else
+/// the environment variable `INBETWEEN_KERNEL` = `general`, `avx2` or `avx512`, read once; an
+/// unknown value caps nothing).
+pub fn kernel_path() -> KernelPath {
+    use std::sync::atomic::Ordering;
+    let mut cap = CAP.load(Ordering::Relaxed);
+    if cap == u8::MAX {
+        let from_env = match std::env::var("INBETWEEN_KERNEL").as_deref() {
+            Ok("general") => KernelPath::General,
+            Ok("avx2") => KernelPath::Avx2,
+            _ => KernelPath::Avx512,
+        };
+        // A cap set meanwhile by `cap_kernel_path` wins.
+        let _ = CAP.compare_exchange(
+            u8::MAX,
+            from_env as u8,
+            Ordering::Relaxed,
+            Ordering::Relaxed,
+        );
+        cap = CAP.load(Ordering::Relaxed);
+    }
+    detected_kernel_path().min(KernelPath::from_u8(cap))
+}
+
+/// Caps the version that runs from now on (a benchmark's or a test's choice; the versions give
+/// the same values bit for bit, so a model frozen under one cap runs under another). A model
+/// frozen with the cap at `General` has no packed weights and keeps to gemm.
+pub fn cap_kernel_path(cap: KernelPath) {
+    CAP.store(cap as u8, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// A weight `[out, in]` as panels of 64 columns, in one of two layouts: rows of the panel
+/// (value `(o, i)` at `(o / 64) * 64 * in + i * 64 + o % 64`, the AVX-512 kernel's: one 256-byte
+/// row per input) or four parts of 16 columns, each `[in, 16]` in turn (value `(o, i)` at
+/// `(o / 64) * 64 * in + (o % 64 / 16) * 16 * in + i * 16 + o % 16`, the AVX2 kernel's: each of
+/// its tiles reads one contiguous stream). Zero past `out` in the last panel.
 #[derive(Debug)]
 pub(crate) struct PackedWeight {
     in_dim: usize,
     out_dim: usize,
+    /// The layout of parts of 16 columns.
+    parts: bool,
     panels: Vec<f32>,
 }
 
 impl PackedWeight {
-    /// Whether this CPU runs the kernel (x86-64 with AVX-512 F).
+    /// Whether this CPU runs the kernel: [`kernel_path`] is AVX-512 or AVX2.
     pub(crate) fn available() -> bool {
-        #[cfg(target_arch = "x86_64")]
-        {
-            static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-            *AVAILABLE.get_or_init(|| std::arch::is_x86_feature_detected!("avx512f"))
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            false
-        }
+        kernel_path() != KernelPath::General
     }
 
-    /// Packs a row-major `[out, in]` weight.
+    /// Packs a row-major `[out, in]` weight in the layout of the widest kernel this CPU runs.
     pub(crate) fn new(weight: &[f32], out_dim: usize, in_dim: usize) -> PackedWeight {
+        Self::with_layout(
+            weight,
+            out_dim,
+            in_dim,
+            detected_kernel_path() != KernelPath::Avx512,
+        )
+    }
+
+    /// Packs a row-major `[out, in]` weight in rows of the panel, or in parts of 16 columns
+    /// when `parts`.
+    pub(crate) fn with_layout(
+        weight: &[f32],
+        out_dim: usize,
+        in_dim: usize,
+        parts: bool,
+    ) -> PackedWeight {
         assert_eq!(weight.len(), out_dim * in_dim, "packed weight: size");
         let n_panels = out_dim.div_ceil(PANEL);
         let mut panels = vec![0.0; n_panels * PANEL * in_dim];
         for o in 0..out_dim {
-            let base = (o / PANEL) * PANEL * in_dim + o % PANEL;
+            let (panel, column) = (o / PANEL, o % PANEL);
+            let (base, stride) = if parts {
+                let (part, lane) = (column / AVX2_COLUMNS, column % AVX2_COLUMNS);
+                (
+                    panel * PANEL * in_dim + part * AVX2_COLUMNS * in_dim + lane,
+                    AVX2_COLUMNS,
+                )
+            } else {
+                (panel * PANEL * in_dim + column, PANEL)
+            };
             for i in 0..in_dim {
-                panels[base + i * PANEL] = weight[o * in_dim + i];
+                panels[base + i * stride] = weight[o * in_dim + i];
             }
         }
         PackedWeight {
             in_dim,
             out_dim,
+            parts,
             panels,
         }
     }
@@ -87,7 +203,21 @@ impl PackedWeight {
 /// Panels are shared out between threads when the product is large enough (as
 /// `ops::gemm_blocks` shares columns). Panics if [`PackedWeight::available`] is false.
 pub(crate) fn dense(x: &[f32], w: &PackedWeight, bias: &[f32], relu: bool) -> Vec<f32> {
-    assert!(PackedWeight::available(), "packed dense: needs AVX-512");
+    dense_at(kernel_path(), x, w, bias, relu)
+}
+
+/// [`dense`] with the given version of the kernel. Panics if it is `General` or wider than this
+/// CPU runs.
+fn dense_at(path: KernelPath, x: &[f32], w: &PackedWeight, bias: &[f32], relu: bool) -> Vec<f32> {
+    assert!(
+        path <= detected_kernel_path(),
+        "packed dense: {} is not on this CPU",
+        path.name()
+    );
+    assert!(
+        path != KernelPath::General,
+        "packed dense: needs AVX-512 or AVX2 with FMA"
+    );
     let (k, out) = (w.in_dim, w.out_dim);
     assert!(
         k > 0 && x.len().is_multiple_of(k) && bias.len() == out,
@@ -111,7 +241,7 @@ pub(crate) fn dense(x: &[f32], w: &PackedWeight, bias: &[f32], relu: bool) -> Ve
         for panel in first..end {
             // Safety: the asserts above checked the kernel and the sizes; this block writes only
             // the columns of its own panels, of every row of `y`, which has room for `[rows, out]`.
-            unsafe { dense_panel(x, rows, w, panel, bias, relu, { y_ptr }.0) };
+            unsafe { dense_panel(path, x, rows, w, panel, bias, relu, { y_ptr }.0) };
         }
     };
     if blocks.len() > 1 {
@@ -131,10 +261,12 @@ pub(crate) fn dense(x: &[f32], w: &PackedWeight, bias: &[f32], relu: bool) -> Ve
 ///
 /// # Safety
 ///
-/// [`PackedWeight::available`] is true; `x` holds `rows * in` values, `bias` `out` values, `y`
-/// has room for `[rows, out]`, `panel < out.div_ceil(64)`, and no other thread touches this
-/// panel's columns of `y` meanwhile.
+/// `path` is not `General` and at most [`detected_kernel_path`]; `x` holds `rows * in` values,
+/// `bias` `out` values, `y` has room for `[rows, out]`, `panel < out.div_ceil(64)`, and no other
+/// thread touches this panel's columns of `y` meanwhile.
+#[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn dense_panel(
+    path: KernelPath,
     x: &[f32],
     rows: usize,
     w: &PackedWeight,
@@ -145,9 +277,16 @@ pub(crate) unsafe fn dense_panel(
 ) {
     debug_assert!(x.len() == rows * w.in_dim && bias.len() == w.out_dim);
     #[cfg(target_arch = "x86_64")]
-    panel_all_rows(x, rows, w, panel, bias, relu, y);
+    match path {
+        // Weights in parts (packed for the AVX2 kernel) go to it on any CPU that has AVX-512.
+        KernelPath::Avx512 if !w.parts => panel_all_rows_avx512(x, rows, w, panel, bias, relu, y),
+        KernelPath::Avx512 | KernelPath::Avx2 => {
+            panel_all_rows_avx2(x, rows, w, panel, bias, relu, y)
+        }
+        KernelPath::General => unreachable!("packed dense: no kernel on this CPU"),
+    }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (x, rows, w, panel, bias, relu, y);
+    let _ = (path, x, rows, w, panel, bias, relu, y);
 }
 
 /// Depth of a block of the input (64 x 128 weights, 32 KiB, stay in the first-level cache while
@@ -168,20 +307,21 @@ const SUM_BLOCK: usize = 512;
 /// chain of fused multiply-adds in input order (the stored values are exact). After a sum block
 /// that is not the last, its values are added to a running total.
 ///
+/// `tile(n, args, block)` computes `n` rows (at most [`TILE_ROWS`]) of the panel over one block.
+///
 /// # Safety
 ///
-/// AVX-512 F is available; `x` holds `[rows, w.in_dim]`, `y` has room for `[rows, w.out_dim]`,
-/// and nothing else writes this panel's columns meanwhile.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+/// `tile` is safe to call on this CPU with arguments as documented at [`tile_avx512`]; `x` holds
+/// `[rows, w.in_dim]`, `y` has room for `[rows, w.out_dim]`, and nothing else writes this
+/// panel's columns meanwhile.
+#[inline(always)]
 unsafe fn panel_all_rows(
-    x: &[f32],
-    rows: usize,
+    (x, rows): (&[f32], usize),
     w: &PackedWeight,
     panel: usize,
-    bias: &[f32],
-    relu: bool,
+    (bias, relu): (&[f32], bool),
     y: *mut f32,
+    tile: impl Fn(usize, TileArgs, Block),
 ) {
     let k = w.in_dim;
     let out = w.out_dim;
@@ -219,6 +359,7 @@ unsafe fn panel_all_rows(
                     weights,
                     bias,
                     relu,
+                    w_stride: PANEL,
                     ys: y.add(row * out + col0),
                     y_stride: out,
                     valid,
@@ -237,14 +378,7 @@ unsafe fn panel_all_rows(
                     total: block.total.map(|t| t.add(row * PANEL)),
                     ..block
                 };
-                match n {
-                    6 => tile::<6>(args, block),
-                    5 => tile::<5>(args, block),
-                    4 => tile::<4>(args, block),
-                    3 => tile::<3>(args, block),
-                    2 => tile::<2>(args, block),
-                    _ => tile::<1>(args, block),
-                }
+                tile(n, args, block);
                 row += n;
             }
             depth += len;
@@ -262,7 +396,106 @@ unsafe fn panel_all_rows(
     }
 }
 
-/// The part of the input one pass of [`tile`] covers.
+/// [`panel_all_rows`] with the AVX-512 tile.
+///
+/// # Safety
+///
+/// AVX-512 F is available; otherwise as [`panel_all_rows`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn panel_all_rows_avx512(
+    x: &[f32],
+    rows: usize,
+    w: &PackedWeight,
+    panel: usize,
+    bias: &[f32],
+    relu: bool,
+    y: *mut f32,
+) {
+    panel_all_rows((x, rows), w, panel, (bias, relu), y, |n, args, block| {
+        // Safety: as this function's.
+        unsafe {
+            match n {
+                6 => tile_avx512::<6>(args, block),
+                5 => tile_avx512::<5>(args, block),
+                4 => tile_avx512::<4>(args, block),
+                3 => tile_avx512::<3>(args, block),
+                2 => tile_avx512::<2>(args, block),
+                _ => tile_avx512::<1>(args, block),
+            }
+        }
+    });
+}
+
+/// [`panel_all_rows`] with the AVX2 tile, once per 16 columns of the panel's valid ones.
+///
+/// # Safety
+///
+/// AVX2 and FMA are available; otherwise as [`panel_all_rows`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn panel_all_rows_avx2(
+    x: &[f32],
+    rows: usize,
+    w: &PackedWeight,
+    panel: usize,
+    bias: &[f32],
+    relu: bool,
+    y: *mut f32,
+) {
+    let k = w.in_dim;
+    panel_all_rows((x, rows), w, panel, (bias, relu), y, |n, args, block| {
+        let mut col = 0;
+        while col < args.valid {
+            let (weights, w_stride, prefetch) = if w.parts {
+                // The part's own stream, and the next block of it.
+                let weights = args.weights.wrapping_add(col * k);
+                let next = block.depth + block.len;
+                let prefetch = if args.prefetch.1 > 0 {
+                    (
+                        weights.wrapping_add(next * AVX2_COLUMNS),
+                        (k - next).min(DEPTH_BLOCK),
+                    )
+                } else {
+                    (std::ptr::null(), 0)
+                };
+                (weights, AVX2_COLUMNS, prefetch)
+            } else if col == 0 {
+                // One part fetches the next block for the whole panel.
+                (args.weights, PANEL, args.prefetch)
+            } else {
+                (args.weights.wrapping_add(col), PANEL, (std::ptr::null(), 0))
+            };
+            let part = TileArgs {
+                weights,
+                w_stride,
+                bias: &args.bias[col..],
+                ys: args.ys.wrapping_add(col),
+                valid: (args.valid - col).min(AVX2_COLUMNS),
+                prefetch,
+                ..args
+            };
+            let block = Block {
+                total: block.total.map(|t| t.wrapping_add(col)),
+                ..block
+            };
+            // Safety: as this function's; the part's pointers stay inside the panel's rows.
+            unsafe {
+                match n {
+                    6 => tile_avx2::<6>(part, block),
+                    5 => tile_avx2::<5>(part, block),
+                    4 => tile_avx2::<4>(part, block),
+                    3 => tile_avx2::<3>(part, block),
+                    2 => tile_avx2::<2>(part, block),
+                    _ => tile_avx2::<1>(part, block),
+                }
+            }
+            col += AVX2_COLUMNS;
+        }
+    });
+}
+
+/// The part of the input one pass of a tile covers.
 #[derive(Clone, Copy)]
 struct Block {
     /// First input index.
@@ -286,8 +519,10 @@ struct TileArgs<'a> {
     xs: *const f32,
     /// Input width.
     k: usize,
-    /// The panel, `[k, 64]`.
+    /// The panel, `[k, 64]` (rows of `w_stride` values: 64, or 16 in parts).
     weights: *const f32,
+    /// Values between one input's weights and the next's.
+    w_stride: usize,
     /// Bias of the panel's valid columns.
     bias: &'a [f32],
     /// Through a ReLU.
@@ -308,17 +543,18 @@ struct TileArgs<'a> {
 ///
 /// # Safety
 ///
-/// As [`panel_all_rows`]; `xs` holds `R` rows of `k`, `weights` a panel of `k x 64`, `ys` has room
-/// for `R` rows (stride `y_stride`) of `valid <= 64` columns, `bias` holds `valid` values, and
-/// `total`, when given, `R` rows of 64.
+/// AVX-512 F is available; `xs` holds `R` rows of `k`, `weights` a panel of `k x 64`, `ys` has
+/// room for `R` rows (stride `y_stride`) of `valid <= 64` columns, `bias` holds `valid` values,
+/// and `total`, when given, `R` rows of 64.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-unsafe fn tile<const R: usize>(args: TileArgs, block: Block) {
+unsafe fn tile_avx512<const R: usize>(args: TileArgs, block: Block) {
     use std::arch::x86_64::*;
     let TileArgs {
         xs,
         k,
         weights,
+        w_stride,
         bias,
         relu,
         ys,
@@ -336,6 +572,7 @@ unsafe fn tile<const R: usize>(args: TileArgs, block: Block) {
             (1u16 << (valid - start)) - 1
         }
     };
+    debug_assert_eq!(w_stride, PANEL);
     let masks = [mask_of(0), mask_of(1), mask_of(2), mask_of(3)];
     let mut acc = [[_mm512_setzero_ps(); 4]; R];
     if !block.first {
@@ -392,6 +629,96 @@ unsafe fn tile<const R: usize>(args: TileArgs, block: Block) {
                 }
             }
             _mm512_mask_storeu_ps(dst.add(j * 16), masks[j], v);
+        }
+    }
+}
+
+/// [`tile_avx512`]'s work on 16 columns with AVX2: `R x 2` accumulators of 8 lanes, the same
+/// chain of fused multiply-adds for each output, so the same values bit for bit.
+///
+/// # Safety
+///
+/// AVX2 and FMA are available; `xs` holds `R` rows of `k`, `weights` points at the part's first
+/// column in a panel of `k` rows of 64, `ys` has room for `R` rows (stride `y_stride`) of
+/// `valid <= 16` columns, `bias` holds at least `valid` values, and `total`, when given, points at
+/// the part's first column of `R` rows of 64.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn tile_avx2<const R: usize>(args: TileArgs, block: Block) {
+    use std::arch::x86_64::*;
+    let TileArgs {
+        xs,
+        k,
+        weights,
+        w_stride,
+        bias,
+        relu,
+        ys,
+        y_stride,
+        valid,
+        prefetch,
+    } = args;
+    debug_assert!(valid > 0 && valid <= AVX2_COLUMNS && bias.len() >= valid);
+    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    // Lane masks of the two vectors (all set: a full vector) and how many vectors hold columns.
+    let masks = [
+        _mm256_cmpgt_epi32(_mm256_set1_epi32(valid as i32), lanes),
+        _mm256_cmpgt_epi32(_mm256_set1_epi32(valid as i32 - 8), lanes),
+    ];
+    let full = [valid >= 8, valid >= 16];
+    let vectors = valid.div_ceil(8);
+    let load = |p: *const f32, j: usize| {
+        if full[j] {
+            _mm256_loadu_ps(p)
+        } else {
+            _mm256_maskload_ps(p, masks[j])
+        }
+    };
+    let mut acc = [[_mm256_setzero_ps(); 2]; R];
+    if !block.first {
+        for (r, acc) in acc.iter_mut().enumerate() {
+            for (j, a) in acc.iter_mut().enumerate().take(vectors) {
+                *a = load(ys.add(r * y_stride + j * 8), j);
+            }
+        }
+    }
+    for i in block.depth..block.depth + block.len {
+        let wp = weights.add(i * w_stride);
+        let (next_block, next_rows) = prefetch;
+        if i - block.depth < next_rows {
+            // The next block's row of this input: 4 lines of a panel's row, 1 of a part's.
+            let next = next_block.add((i - block.depth) * w_stride) as *const i8;
+            for line in 0..w_stride / 16 {
+                _mm_prefetch::<_MM_HINT_T0>(next.add(line * 64));
+            }
+        }
+        let w = [_mm256_loadu_ps(wp), _mm256_loadu_ps(wp.add(8))];
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let b = _mm256_broadcast_ss(&*xs.add(r * k + i));
+            for (a, w) in acc.iter_mut().zip(&w) {
+                *a = _mm256_fmadd_ps(*w, b, *a);
+            }
+        }
+    }
+    let zero = _mm256_setzero_ps();
+    for (r, acc) in acc.iter().enumerate() {
+        let dst = ys.add(r * y_stride);
+        for (j, a) in acc.iter().enumerate().take(vectors) {
+            let mut v = *a;
+            if block.last {
+                if let Some(total) = block.total {
+                    v = _mm256_add_ps(load(total.add(r * PANEL + j * 8), j), v);
+                }
+                v = _mm256_add_ps(v, load(bias.as_ptr().add(j * 8), j));
+                if relu {
+                    v = _mm256_max_ps(v, zero);
+                }
+            }
+            if full[j] {
+                _mm256_storeu_ps(dst.add(j * 8), v);
+            } else {
+                _mm256_maskstore_ps(dst.add(j * 8), masks[j], v);
+            }
         }
     }
 }
@@ -470,35 +797,59 @@ mod tests {
             .collect()
     }
 
+    /// The versions of the kernel this CPU runs (the narrower ones too).
+    fn paths() -> Vec<KernelPath> {
+        let paths: Vec<KernelPath> = [KernelPath::Avx512, KernelPath::Avx2]
+            .into_iter()
+            .filter(|&p| p <= detected_kernel_path())
+            .collect();
+        if paths.is_empty() {
+            eprintln!(
+                "no AVX2 with FMA on this CPU: the packed kernel is not used, nothing to test"
+            );
+        }
+        paths
+    }
+
     #[test]
     fn packed_products_match_the_definition() {
-        if !PackedWeight::available() {
-            eprintln!("no AVX-512 on this CPU: the packed kernel is not used, nothing to test");
-            return;
-        }
-        // Odd rows (every tile height), a partial last panel, both ReLU settings, serial and
-        // (large enough to split) parallel.
-        for (rows, out, k) in [(1, 69, 256), (13, 130, 40), (62, 768, 256), (20, 256, 1024)] {
-            let x = values(rows * k, 1);
-            let w = values(out * k, 2);
-            let bias = values(out, 3);
-            let packed = PackedWeight::new(&w, out, k);
-            for relu in [false, true] {
-                let got = dense(&x, &packed, &bias, relu);
-                let want = reference(&x, &w, &bias, out, k, relu);
-                assert_eq!(got.len(), want.len());
-                let worst = got
-                    .iter()
-                    .zip(&want)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0f32, f32::max);
-                assert!(
-                    worst < 1e-4 * (k as f32).sqrt(),
-                    "{rows}x{out}x{k}: {worst}"
-                );
-                if relu {
-                    assert!(got.iter().all(|&v| v >= 0.0));
-                    assert!(got.contains(&0.0));
+        // Odd rows (every tile height), a partial last panel (of 5 and of 2 columns past a
+        // vector), both ReLU settings, serial and (large enough to split) parallel.
+        for path in paths() {
+            for (rows, out, k) in [
+                (1, 69, 256),
+                (13, 130, 40),
+                (62, 768, 256),
+                (20, 256, 1024),
+                (7, 74, 9),
+            ] {
+                let x = values(rows * k, 1);
+                let w = values(out * k, 2);
+                let bias = values(out, 3);
+                for parts in [false, true] {
+                    if path == KernelPath::Avx512 && parts {
+                        // Runs the AVX2 kernel, checked with the AVX2 path.
+                        continue;
+                    }
+                    let packed = PackedWeight::with_layout(&w, out, k, parts);
+                    for relu in [false, true] {
+                        let got = dense_at(path, &x, &packed, &bias, relu);
+                        let want = reference(&x, &w, &bias, out, k, relu);
+                        assert_eq!(got.len(), want.len());
+                        let worst = got
+                            .iter()
+                            .zip(&want)
+                            .map(|(a, b)| (a - b).abs())
+                            .fold(0.0f32, f32::max);
+                        assert!(
+                            worst < 1e-4 * (k as f32).sqrt(),
+                            "{path:?} parts {parts} {rows}x{out}x{k}: {worst}"
+                        );
+                        if relu {
+                            assert!(got.iter().all(|&v| v >= 0.0));
+                            assert!(got.contains(&0.0));
+                        }
+                    }
                 }
             }
         }
@@ -506,8 +857,8 @@ mod tests {
 
     #[test]
     fn packed_products_equal_gemms_bit_for_bit() {
-        if !PackedWeight::available() {
-            eprintln!("no AVX-512 on this CPU: the packed kernel is not used, nothing to test");
+        let paths = paths();
+        if paths.is_empty() {
             return;
         }
         // The encoder's layers (inputs: 3, 44, a frame of 69 values, Time-Bone's 91 and 113, the
@@ -529,22 +880,31 @@ mod tests {
                     let wt = candle_core::Tensor::from_vec(w.clone(), (out, k), &dev).unwrap();
                     let wt_t = wt.t().unwrap().contiguous().unwrap();
                     let bt = candle_core::Tensor::from_vec(bias.clone(), out, &dev).unwrap();
-                    let packed_w = PackedWeight::new(&w, out, k);
+                    let layouts =
+                        [false, true].map(|parts| PackedWeight::with_layout(&w, out, k, parts));
                     for relu in [false, true] {
-                        let packed = dense(&x, &packed_w, &bias, relu);
                         let gemm = crate::ops::linear_transposed(&xt, &wt_t, &bt, relu)
                             .unwrap()
                             .flatten_all()
                             .unwrap()
                             .to_vec1::<f32>()
                             .unwrap();
-                        // Equal values (a ReLU's zero may carry either sign).
-                        let differing = packed.iter().zip(&gemm).filter(|(a, b)| a != b).count();
-                        assert_eq!(
-                            differing, 0,
-                            "{rows}x{out}x{k}, relu {relu}: {differing} values differ"
-                        );
-                        checked += 1;
+                        // Each version on each layout (AVX-512 on weights in parts runs AVX2).
+                        for (&path, packed_w) in paths
+                            .iter()
+                            .flat_map(|p| layouts.iter().map(move |l| (p, l)))
+                        {
+                            let packed = dense_at(path, &x, packed_w, &bias, relu);
+                            // Equal values (a ReLU's zero may carry either sign).
+                            let differing =
+                                packed.iter().zip(&gemm).filter(|(a, b)| a != b).count();
+                            assert_eq!(
+                                differing, 0,
+                                "{path:?} parts {} {rows}x{out}x{k}, relu {relu}: {differing} values differ",
+                                packed_w.parts
+                            );
+                            checked += 1;
+                        }
                     }
                 }
             }

@@ -156,12 +156,24 @@ fn the_frozen_forward_computes_the_kernels_values_bit_for_bit() {
             let single = values(model.encoder().forward_whole(&part, Mode::Predict).unwrap());
             assert_eq!(stacked.len(), n * WINDOW * (3 * J + 3), "{tokens:?}");
             assert!(stacked.iter().all(|v| v.is_finite()), "{tokens:?}");
-            if crate::packed::PackedWeight::available() {
-                // The frozen pass itself, not a fallback, must take these shapes.
-                let frozen = crate::ops::on_worker(|| model.encoder().forward_frozen(&part))
-                    .unwrap()
-                    .unwrap_or_else(|| panic!("{tokens:?}: no frozen pass for {n} sequences"));
-                assert_eq!(values(frozen), kernels, "{tokens:?}, {base:?}, {n}, direct");
+            // The frozen pass itself, not a fallback, must take these shapes, in each version
+            // of the kernel this CPU runs (the narrower with the wider capped; the versions give
+            // the same values, so a test running meanwhile sees no difference).
+            for path in [crate::KernelPath::Avx512, crate::KernelPath::Avx2] {
+                if path > crate::detected_kernel_path() {
+                    continue;
+                }
+                crate::cap_kernel_path(path);
+                let frozen = crate::ops::on_worker(|| model.encoder().forward_frozen(&part));
+                crate::cap_kernel_path(crate::KernelPath::Avx512);
+                let frozen = frozen.unwrap().unwrap_or_else(|| {
+                    panic!("{tokens:?}: no frozen pass for {n} sequences on {path:?}")
+                });
+                assert_eq!(
+                    values(frozen),
+                    kernels,
+                    "{tokens:?}, {base:?}, {n}, {path:?}"
+                );
             }
             assert_eq!(stacked, kernels, "{tokens:?}, {base:?}, {n} sequences");
             assert_eq!(
