@@ -33,6 +33,11 @@ pub struct Args {
     /// Precision of the matrix products (bf16: on AMX, where the CPU has it).
     #[arg(long, value_enum, default_value_t = inbetween::train::PrecisionArg::Fp32)]
     precision: inbetween::train::PrecisionArg,
+    /// Instead of the encoder, time the project's own dense kernel on large products (the
+    /// training step's largest and 4096^3) in each precision this CPU runs: the limit the
+    /// encoder's timings are held to.
+    #[arg(long)]
+    limit: bool,
 }
 
 /// Timings of one configuration.
@@ -258,6 +263,9 @@ pub struct RadiusCost {
 
 /// Runs `cargo xtask bench`.
 pub fn run(args: Args) -> Result<()> {
+    if args.limit {
+        return limit(args.json);
+    }
     let precision = args.precision.apply();
     let designs = if args.designs.is_empty() {
         TokenDesign::ALL.to_vec()
@@ -318,6 +326,84 @@ pub fn run(args: Args) -> Result<()> {
         );
         if inbetween::results::update_section(results, "bench", &body)? {
             eprintln!("updated {}", results.display());
+        }
+    }
+    Ok(())
+}
+
+/// One large product's throughput.
+#[derive(Serialize)]
+pub struct LimitRow {
+    /// Precision of the product.
+    pub precision: String,
+    /// `m x k x n`: `[m, k] · [k, n]`.
+    pub shape: String,
+    /// Milliseconds per product (median).
+    pub ms: f64,
+    /// Multiply-adds counted twice, per second, in billions.
+    pub gflops: f64,
+}
+
+/// `cargo xtask bench --limit`: the dense kernel (`model::kernels::linear`, which the training
+/// step's products run) on a feed-forward product of the encoder's widths (`[2624, 256] ·
+/// [256, 1024]`: 64 sequences of 41 tokens) and on 4096^3, in fp32 and, where the CPU has AMX,
+/// bf16.
+fn limit(json: bool) -> Result<()> {
+    let device = Device::Cpu;
+    let mut precisions = vec![model::Precision::Fp32];
+    if model::bf16_available() {
+        precisions.push(model::Precision::Bf16);
+    }
+    let shapes = [(2 * 32 * 41, 256, 1024), (4096, 4096, 4096)];
+    let mut rows = Vec::new();
+    for precision in precisions {
+        model::set_precision(precision);
+        for (m, k, n) in shapes {
+            let values = |len: usize, seed: usize| -> Vec<f32> {
+                (0..len)
+                    .map(|i| ((i * 2654435761 + seed) % 2001) as f32 / 1000.0 - 1.0)
+                    .collect()
+            };
+            let x = candle_core::Tensor::from_vec(values(m * k, 1), (m, k), &device)?;
+            let w = candle_core::Tensor::from_vec(values(n * k, 2), (n, k), &device)?;
+            let b = candle_core::Tensor::zeros(n, candle_core::DType::F32, &device)?;
+            let flops = 2.0 * (m * k * n) as f64;
+            // About two seconds of products, at least three.
+            let probe = time_calls(1, || {
+                Ok(model::kernels::linear(&x, &w, &b, false).map(|_| ())?)
+            })?;
+            let repeats = ((2000.0 / probe[0].max(1e-3)) as usize).clamp(3, 200);
+            let times = time_calls(repeats, || {
+                Ok(model::kernels::linear(&x, &w, &b, false).map(|_| ())?)
+            })?;
+            let ms = median(times);
+            rows.push(LimitRow {
+                precision: precision.name().to_string(),
+                shape: format!("{m} x {k} x {n}"),
+                ms,
+                gflops: flops / (ms * 1e-3) / 1e9,
+            });
+        }
+    }
+    model::set_precision(model::Precision::Fp32);
+    if json {
+        let json = serde_json::json!({
+            "cpu": cpu_name(),
+            "threads": candle_core::utils::get_num_threads(),
+            "limit": rows,
+        });
+        println!("{}", serde_json::to_string_pretty(&json)?);
+    } else {
+        println!(
+            "CPU: {}, threads: {} (RAYON_NUM_THREADS)\n\n| precision | product m x k x n | ms | GFLOP/s |\n|---|---|---:|---:|",
+            cpu_name(),
+            candle_core::utils::get_num_threads()
+        );
+        for row in &rows {
+            println!(
+                "| {} | {} | {:.2} | {:.0} |",
+                row.precision, row.shape, row.ms, row.gflops
+            );
         }
     }
     Ok(())

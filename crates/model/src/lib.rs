@@ -43,6 +43,11 @@ pub use checkpoint::{
     read_tensors, CheckpointConfig, Model, MorphologyRange, Prediction, CONFIG_FILE, WEIGHTS_FILE,
 };
 pub use encoder::{loss_weight_tensor, masked_l1, Base, BatchTensors, Config, Encoder, Mode};
+/// The CPU kernels' public face: the dense layer the encoder and the training step run (for
+/// benchmarks that time it on other shapes).
+pub mod kernels {
+    pub use crate::ops::dense::{linear, linear_transposed};
+}
 pub use packed::{cap_kernel_path, detected_kernel_path, kernel_path, KernelPath};
 pub use precision::{bf16_available, precision, set_precision, Precision};
 pub use rng::Rng;

@@ -246,6 +246,18 @@ multiversion! {
     }
 }
 
+multiversion! {
+    /// The gradient through a ReLU: `dx = g` where `y > 0`, else `+0.0` (as
+    /// `if y > 0.0 { g } else { 0.0 }`, NaN and infinite gradients included), written so that it
+    /// vectorises (a mask of the comparison and-ed with `g`'s bits).
+    fn relu_gate(y: &[f32], g: &[f32], dx: &mut [f32]) {
+        for ((o, y), g) in dx.iter_mut().zip(y).zip(g) {
+            let keep = if *y > 0.0 { u32::MAX } else { 0 };
+            *o = f32::from_bits(g.to_bits() & keep);
+        }
+    }
+}
+
 // Only the softmax op that tests the row kernels against candle uses it.
 #[cfg(test)]
 multiversion! {
@@ -411,6 +423,31 @@ multiversion! {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_relu_gate_passes_the_gradient_where_the_output_is_positive() {
+        let y = [
+            1.0,
+            0.0,
+            -0.0,
+            -2.0,
+            f32::NAN,
+            3.0,
+            f32::MIN_POSITIVE,
+            5.0,
+            0.5,
+        ];
+        let g = [0.5, 1.0, 2.0, 3.0, 4.0, f32::INFINITY, f32::NAN, -0.0, -7.0];
+        // Long enough for the vector loop and its tail, on every level this CPU runs.
+        let y: Vec<f32> = y.iter().cycle().take(9 * 7).copied().collect();
+        let g: Vec<f32> = g.iter().cycle().take(9 * 7).copied().collect();
+        let mut dx = vec![1.0f32; y.len()];
+        relu_gate(&y, &g, &mut dx);
+        for ((d, y), g) in dx.iter().zip(&y).zip(&g) {
+            let want = if *y > 0.0 { *g } else { 0.0 };
+            assert_eq!(d.to_bits(), want.to_bits(), "y {y}, g {g}");
+        }
+    }
 
     #[test]
     fn exp_is_within_two_ulp_of_the_double_precision_exp() {

@@ -57,11 +57,7 @@ impl CustomOp2 for BiasOp {
         let dx = if self.relu {
             let values = with_values(res, self.name(), |y| {
                 with_values(grad, self.name(), |g| {
-                    map_rows2(y, g, d, |y, g, dx| {
-                        for ((o, yi), gi) in dx.iter_mut().zip(y).zip(g) {
-                            *o = if *yi > 0.0 { *gi } else { 0.0 };
-                        }
-                    })
+                    map_rows2(y, g, d, crate::simd::relu_gate)
                 })
             })??;
             Tensor::from_vec(values, res.shape(), res.device())?

@@ -349,11 +349,7 @@ impl CustomOp3 for LinearOp {
         let grad = if self.relu {
             let values = with_values(res, self.name(), |y| {
                 with_values(grad, self.name(), |g| {
-                    map_rows2(y, g, out, |y, g, dx| {
-                        for ((o, yi), gi) in dx.iter_mut().zip(y).zip(g) {
-                            *o = if *yi > 0.0 { *gi } else { 0.0 };
-                        }
-                    })
+                    map_rows2(y, g, out, crate::simd::relu_gate)
                 })
             })??;
             gated = Tensor::from_vec(values, res.shape(), res.device())?;

@@ -18,7 +18,7 @@ use rayon::prelude::*;
 pub(crate) mod amx;
 mod attention;
 mod bias;
-mod dense;
+pub(crate) mod dense;
 mod layer_norm;
 #[cfg(test)]
 mod softmax;
