@@ -139,14 +139,11 @@ impl PackedWeight {
         kernel_path() != KernelPath::General
     }
 
-    /// Packs a row-major `[out, in]` weight in the layout of the widest kernel this CPU runs.
+    /// Packs a row-major `[out, in]` weight in the layout of the kernel that runs now
+    /// ([`kernel_path`]), so that a process capped to AVX2 on an AVX-512 CPU
+    /// (`INBETWEEN_KERNEL=avx2`) runs the AVX2 kernel on its own layout, as an AVX2 CPU does.
     pub(crate) fn new(weight: &[f32], out_dim: usize, in_dim: usize) -> PackedWeight {
-        Self::with_layout(
-            weight,
-            out_dim,
-            in_dim,
-            detected_kernel_path() != KernelPath::Avx512,
-        )
+        Self::with_layout(weight, out_dim, in_dim, kernel_path() != KernelPath::Avx512)
     }
 
     /// Packs a row-major `[out, in]` weight in rows of the panel, or in parts of 16 columns

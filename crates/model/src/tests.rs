@@ -130,6 +130,7 @@ fn the_frozen_forward_computes_the_kernels_values_bit_for_bit() {
     let data = owned(3);
     let samples = samples(&data);
     let bases = [Base::None, Base::cubic_default()];
+    let frozen_packed = crate::kernel_path() != crate::KernelPath::General;
     for (tokens, base) in TokenConfig::all()
         .into_iter()
         .flat_map(|t| bases.iter().map(move |b| (t, *b)))
@@ -160,7 +161,9 @@ fn the_frozen_forward_computes_the_kernels_values_bit_for_bit() {
             // of the kernel this CPU runs (the narrower with the wider capped; the versions give
             // the same values, so a test running meanwhile sees no difference).
             for path in [crate::KernelPath::Avx512, crate::KernelPath::Avx2] {
-                if path > crate::detected_kernel_path() {
+                // A model frozen with the kernel capped off (`INBETWEEN_KERNEL=general`) has no
+                // packed weights and no frozen pass.
+                if path > crate::detected_kernel_path() || !frozen_packed {
                     continue;
                 }
                 crate::cap_kernel_path(path);
