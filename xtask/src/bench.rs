@@ -281,7 +281,7 @@ pub fn run(args: Args) -> Result<()> {
         "CPU: {}, threads: {} (RAYON_NUM_THREADS), packed kernel: {}, precision: {}, {} rounds over the configurations\n\n| configuration | batch 1 (ms/seq) | batch 64 (ms/seq) | train step b32 (ms) | + position term (ms) |\n|---|---:|---:|---:|---:|\n",
         cpu_name(),
         candle_core::utils::get_num_threads(),
-        model::kernel_path().name(),
+        kernels::kernel_path().name(),
         precision.name(),
         args.rounds.max(1)
     );
@@ -308,7 +308,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.json {
         let json = serde_json::json!({
             "cpu": cpu_name(),
-            "kernel": model::kernel_path().name(),
+            "kernel": kernels::kernel_path().name(),
             "precision": precision.name(),
             "rows": rows,
             "radius_cost": costs,
@@ -344,20 +344,20 @@ pub struct LimitRow {
     pub gflops: f64,
 }
 
-/// `cargo xtask bench --limit`: the dense kernel (`model::kernels::linear`, which the training
+/// `cargo xtask bench --limit`: the dense kernel (`kernels::ops::linear`, which the training
 /// step's products run) on a feed-forward product of the encoder's widths (`[2624, 256] ·
 /// [256, 1024]`: 64 sequences of 41 tokens) and on 4096^3, in fp32 and, where the CPU has AMX,
 /// bf16.
 fn limit(json: bool) -> Result<()> {
     let device = Device::Cpu;
-    let mut precisions = vec![model::Precision::Fp32];
-    if model::bf16_available() {
-        precisions.push(model::Precision::Bf16);
+    let mut precisions = vec![kernels::Precision::Fp32];
+    if kernels::bf16_available() {
+        precisions.push(kernels::Precision::Bf16);
     }
     let shapes = [(2 * 32 * 41, 256, 1024), (4096, 4096, 4096)];
     let mut rows = Vec::new();
     for precision in precisions {
-        model::set_precision(precision);
+        kernels::set_precision(precision);
         for (m, k, n) in shapes {
             let values = |len: usize, seed: usize| -> Vec<f32> {
                 (0..len)
@@ -370,11 +370,11 @@ fn limit(json: bool) -> Result<()> {
             let flops = 2.0 * (m * k * n) as f64;
             // About two seconds of products, at least three.
             let probe = time_calls(1, || {
-                Ok(model::kernels::linear(&x, &w, &b, false).map(|_| ())?)
+                Ok(kernels::ops::linear(&x, &w, &b, false).map(|_| ())?)
             })?;
             let repeats = ((2000.0 / probe[0].max(1e-3)) as usize).clamp(3, 200);
             let times = time_calls(repeats, || {
-                Ok(model::kernels::linear(&x, &w, &b, false).map(|_| ())?)
+                Ok(kernels::ops::linear(&x, &w, &b, false).map(|_| ())?)
             })?;
             let ms = median(times);
             rows.push(LimitRow {
@@ -385,7 +385,7 @@ fn limit(json: bool) -> Result<()> {
             });
         }
     }
-    model::set_precision(model::Precision::Fp32);
+    kernels::set_precision(kernels::Precision::Fp32);
     if json {
         let json = serde_json::json!({
             "cpu": cpu_name(),
@@ -447,7 +447,7 @@ fn cpu_name() -> String {
             features.push("AVX-512");
         }
     }
-    if model::bf16_available() {
+    if kernels::bf16_available() {
         features.push("AMX");
     }
     if features.is_empty() {

@@ -43,7 +43,7 @@ enum Command {
     Channels(channels::Args),
 }
 
-/// mimalloc instead of glibc's malloc: see `model::configure_process` and docs/DECISIONS.md.
+/// mimalloc instead of glibc's malloc: see `kernels::configure_process` and docs/DECISIONS.md.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

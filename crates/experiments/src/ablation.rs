@@ -212,8 +212,8 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
                         "{}-seed{seed}{}",
                         tokens.name(),
                         match args.options.precision {
-                            model::Precision::Fp32 => "",
-                            model::Precision::Bf16 => "-bf16",
+                            kernels::Precision::Fp32 => "",
+                            kernels::Precision::Bf16 => "-bf16",
                         }
                     )),
                     resume: false,

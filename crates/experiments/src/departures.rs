@@ -424,7 +424,7 @@ mod tests {
         let state = serde_json::json!({
             "train": serde_json::to_value(model::TrainConfig::default()).unwrap(),
             "epoch": 0, "step": vals.last().map_or(0, |v| v.0),
-            "rng": serde_json::to_value(model::Rng::new(1)).unwrap(),
+            "rng": serde_json::to_value(kernels::Rng::new(1)).unwrap(),
             "history": history,
         });
         std::fs::write(dir.join(model::TRAINER_FILE), state.to_string()).unwrap();

@@ -80,7 +80,7 @@ pub struct TrainOptions {
     /// training takes).
     pub val_windows: usize,
     /// Precision of the matrix products (bf16 on AMX where the CPU has it; fp32 otherwise).
-    pub precision: model::Precision,
+    pub precision: kernels::Precision,
     /// Scale protocol: weight of the position term of the loss (the mean distance in metres
     /// between predicted and true global joint positions over the masked frames, by forward
     /// kinematics through each window's rest offsets); 0, the paper's loss alone.
@@ -228,7 +228,7 @@ impl Default for TrainOptions {
             final_lr_ratio: 0.05,
             stop_at: None,
             val_windows: 1024,
-            precision: model::Precision::Fp32,
+            precision: kernels::Precision::Fp32,
             position_loss: 0.0,
             radius_input: tokens::RadiusInput::Absolute,
             relative_input: false,

@@ -69,7 +69,7 @@ pub struct RunResult {
 pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
     let device = Device::Cpu;
     // The products' precision is the process's; a run asks for its own.
-    let precision = model::set_precision(spec.options.precision);
+    let precision = kernels::set_precision(spec.options.precision);
     if precision != spec.options.precision {
         progress.note(&format!(
             "{} products need AMX bf16, which this machine does not offer: training in {}",
@@ -407,7 +407,7 @@ fn train_scale(
         trainer.set_learning_rate(schedule.at(step));
         // The batch of this step depends only on the seed and the step: a resumed run draws the
         // same batches.
-        let mut rng = model::Rng::new(
+        let mut rng = kernels::Rng::new(
             spec.seed
                 .wrapping_mul(0x9E37_79B9_7F4A_7C15)
                 .wrapping_add(step as u64 + 1),

@@ -46,18 +46,18 @@ fn bf16_predictions_of_the_shipped_model_stay_within_a_hundredth_of_a_radian_of_
         .collect();
 
     assert_eq!(
-        model::set_precision(model::Precision::Fp32),
-        model::Precision::Fp32
+        kernels::set_precision(kernels::Precision::Fp32),
+        kernels::Precision::Fp32
     );
     let fp32 = model.predict(&samples).unwrap();
-    let effective = model::set_precision(model::Precision::Bf16);
+    let effective = kernels::set_precision(kernels::Precision::Bf16);
     let bf16 = model.predict(&samples).unwrap();
-    model::set_precision(model::Precision::Fp32);
-    if !model::bf16_available() {
+    kernels::set_precision(kernels::Precision::Fp32);
+    if !kernels::bf16_available() {
         eprintln!("no AMX bf16 here: bf16 falls back to fp32, which must then agree exactly");
-        assert_eq!(effective, model::Precision::Fp32);
+        assert_eq!(effective, kernels::Precision::Fp32);
     } else {
-        assert_eq!(effective, model::Precision::Bf16);
+        assert_eq!(effective, kernels::Precision::Bf16);
     }
     let (mut worst, mut sum, mut count) = (0.0f32, 0.0f64, 0usize);
     for (a, b) in fp32.iter().zip(&bf16) {
@@ -73,7 +73,7 @@ fn bf16_predictions_of_the_shipped_model_stay_within_a_hundredth_of_a_radian_of_
         sum / count as f64
     );
     assert!(worst < 1e-2, "largest difference {worst} rad");
-    if model::bf16_available() {
+    if kernels::bf16_available() {
         // The products really ran in bf16 (a difference exists), yet small.
         assert!(worst > 0.0, "bf16 gave fp32's predictions bit for bit");
     } else {

@@ -33,7 +33,7 @@ fn tiny_arch() -> TrainOptions {
         final_lr_ratio: 0.05,
         stop_at: None,
         val_windows: 1024,
-        precision: model::Precision::Fp32,
+        precision: kernels::Precision::Fp32,
         position_loss: 0.0,
         radius_input: tokens::RadiusInput::Absolute,
         relative_input: false,

@@ -76,9 +76,9 @@ impl Cli {
 }
 
 /// What every binary of the project does first: the process settings
-/// (`model::configure_process`) and log lines on stderr (`RUST_LOG`, default `info`).
+/// (`kernels::configure_process`) and log lines on stderr (`RUST_LOG`, default `info`).
 pub fn start_process() {
-    model::configure_process();
+    kernels::configure_process();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),

@@ -2,7 +2,7 @@
 
 use clap::Parser;
 
-/// mimalloc instead of glibc's malloc: see `model::configure_process` and docs/DECISIONS.md.
+/// mimalloc instead of glibc's malloc: see `kernels::configure_process` and docs/DECISIONS.md.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

@@ -250,16 +250,16 @@ pub enum PrecisionArg {
 
 impl PrecisionArg {
     /// The model's precision.
-    pub fn precision(self) -> model::Precision {
+    pub fn precision(self) -> kernels::Precision {
         match self {
-            PrecisionArg::Fp32 => model::Precision::Fp32,
-            PrecisionArg::Bf16 => model::Precision::Bf16,
+            PrecisionArg::Fp32 => kernels::Precision::Fp32,
+            PrecisionArg::Bf16 => kernels::Precision::Bf16,
         }
     }
 
     /// Sets it for this process, saying so when bf16 is not available here.
-    pub fn apply(self) -> model::Precision {
-        let effective = model::set_precision(self.precision());
+    pub fn apply(self) -> kernels::Precision {
+        let effective = kernels::set_precision(self.precision());
         if effective != self.precision() {
             eprintln!(
                 "note: --precision {} needs AMX bf16, which this CPU or OS does not offer; the products run in {}",

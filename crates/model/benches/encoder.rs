@@ -12,7 +12,7 @@ use tokens::{Normalisation, TokenConfig, TokenDesign};
 use common::J;
 
 fn bench_encoder(c: &mut Criterion) {
-    model::configure_process();
+    kernels::configure_process();
     let device = Device::Cpu;
     let windows = common::Windows::new(64);
     let samples = windows.samples();
@@ -38,19 +38,19 @@ fn bench_encoder(c: &mut Criterion) {
         let train = tokens::make_batch(tokens, &norm, &samples[..32]).unwrap();
         // Batch 1 on each version of the packed kernel this CPU runs, and without it (gemm).
         for path in [
-            model::KernelPath::Avx512,
-            model::KernelPath::Avx2,
-            model::KernelPath::General,
+            kernels::KernelPath::Avx512,
+            kernels::KernelPath::Avx2,
+            kernels::KernelPath::General,
         ] {
-            if path > model::detected_kernel_path() {
+            if path > kernels::detected_kernel_path() {
                 continue;
             }
-            model::cap_kernel_path(path);
+            kernels::cap_kernel_path(path);
             c.bench_function(&format!("{}/batch1/{}", tokens.name(), path.name()), |b| {
                 b.iter(|| model.forward(&one).unwrap())
             });
         }
-        model::cap_kernel_path(model::KernelPath::Avx512);
+        kernels::cap_kernel_path(kernels::KernelPath::Avx512);
         c.bench_function(&format!("{}/batch64", tokens.name()), |b| {
             b.iter(|| model.forward(&many).unwrap())
         });

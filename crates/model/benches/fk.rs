@@ -33,7 +33,7 @@ const PARENTS: [Option<usize>; 22] = [
 ];
 
 fn bench_fk(c: &mut Criterion) {
-    model::configure_process();
+    kernels::configure_process();
     let device = Device::Cpu;
     let (b, f, j) = (32, 20, PARENTS.len());
     let angles = Var::from_tensor(

@@ -10,19 +10,20 @@ mod common;
 use std::time::Instant;
 
 use candle_core::Device;
-use model::{BatchTensors, KernelPath, TrainConfig, Trainer};
+use kernels::KernelPath;
+use model::{BatchTensors, TrainConfig, Trainer};
 use tokens::{Normalisation, TokenConfig, TokenDesign};
 
 use common::J;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    model::configure_process();
+    kernels::configure_process();
     let args: Vec<String> = std::env::args().collect();
     let rounds: usize = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(20);
     let batch: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(1);
     let paths: Vec<KernelPath> = [KernelPath::Avx512, KernelPath::Avx2, KernelPath::General]
         .into_iter()
-        .filter(|&p| p <= model::detected_kernel_path())
+        .filter(|&p| p <= kernels::detected_kernel_path())
         .collect();
     let device = Device::Cpu;
     let windows = common::Windows::new(batch);
@@ -56,7 +57,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut times = vec![Vec::with_capacity(rounds); paths.len()];
         for _ in 0..rounds {
             for (p, &path) in paths.iter().enumerate() {
-                model::cap_kernel_path(path);
+                kernels::cap_kernel_path(path);
                 model.forward(&batch)?;
                 let start = Instant::now();
                 for _ in 0..calls {
@@ -65,7 +66,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 times[p].push(start.elapsed().as_secs_f64() * 1e3 / calls as f64);
             }
         }
-        model::cap_kernel_path(KernelPath::Avx512);
+        kernels::cap_kernel_path(KernelPath::Avx512);
         let medians: Vec<String> = times
             .into_iter()
             .map(|mut t| {

@@ -15,11 +15,11 @@ use tokens::{Normalisation, TokenConfig, TokenDesign};
 use common::J;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    model::configure_process();
+    kernels::configure_process();
     if std::env::var("PRECISION").as_deref() == Ok("bf16") {
         eprintln!(
             "precision: {}",
-            model::set_precision(model::Precision::Bf16).name()
+            kernels::set_precision(kernels::Precision::Bf16).name()
         );
     }
     let args: Vec<String> = std::env::args().collect();

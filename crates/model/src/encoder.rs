@@ -3,13 +3,13 @@
 //!
 //! The layers follow PyTorch's `TransformerEncoderLayer` defaults (post-norm, ReLU), which the
 //! paper most likely used. Layer norm, softmax and the bias adds (with the feed-forward ReLU) are
-//! the fused kernels of [`crate::ops`], which have backward passes, in training and inference.
+//! the fused kernels of [`kernels::ops`], which have backward passes, in training and inference.
 
 use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::VarBuilder;
 use tokens::{TokenBatch, WINDOW};
 
-use crate::rng::Rng;
+use kernels::Rng;
 
 pub use crate::config::{Base, Config};
 
@@ -116,9 +116,9 @@ struct Linear {
     /// `[in, out]` copy of the weight for inference, made by [`Encoder::freeze`].
     weight_t: Option<Tensor>,
     /// The weight in 64-column panels with its bias, for inference on CPUs with the packed kernel (made by
-    /// [`Encoder::freeze`]; `crate::packed`).
+    /// [`Encoder::freeze`]; `kernels::packed`).
     packed: Option<(
-        std::sync::Arc<crate::packed::PackedWeight>,
+        std::sync::Arc<kernels::packed::PackedWeight>,
         std::sync::Arc<Vec<f32>>,
     )>,
 }
@@ -137,12 +137,12 @@ impl Linear {
         self.weight_t = Some(self.weight.t()?.contiguous()?);
         if self.weight.device().is_cpu()
             && self.weight.dtype() == candle_core::DType::F32
-            && crate::packed::PackedWeight::available()
+            && kernels::packed::PackedWeight::available()
         {
             let (out, k) = self.weight.dims2()?;
             let values = self.weight.flatten_all()?.to_vec1::<f32>()?;
             self.packed = Some((
-                std::sync::Arc::new(crate::packed::PackedWeight::new(&values, out, k)),
+                std::sync::Arc::new(kernels::packed::PackedWeight::new(&values, out, k)),
                 std::sync::Arc::new(self.bias.to_vec1::<f32>()?),
             ));
         }
@@ -154,12 +154,12 @@ impl Linear {
             let rows = xs.elem_count() / weight.in_dim().max(1);
             if xs.device().is_cpu()
                 && xs.dtype() == candle_core::DType::F32
-                && crate::packed::handles(rows, weight.in_dim())
-                && crate::packed::PackedWeight::available()
+                && kernels::packed::handles(rows, weight.in_dim())
+                && kernels::packed::PackedWeight::available()
             {
                 return xs
                     .contiguous()?
-                    .apply_op1_no_bwd(&crate::packed::PackedLinearOp {
+                    .apply_op1_no_bwd(&kernels::packed::PackedLinearOp {
                         weight: weight.clone(),
                         bias: bias.clone(),
                         relu,
@@ -167,8 +167,8 @@ impl Linear {
             }
         }
         match &self.weight_t {
-            Some(weight_t) => crate::ops::linear_transposed(xs, weight_t, &self.bias, relu),
-            None => crate::ops::linear(xs, &self.weight, &self.bias, relu),
+            Some(weight_t) => kernels::ops::linear_transposed(xs, weight_t, &self.bias, relu),
+            None => kernels::ops::linear(xs, &self.weight, &self.bias, relu),
         }
     }
 }
@@ -221,7 +221,7 @@ impl LayerNorm {
 
     /// `norm(xs + residual)`, the residual add fused into the normalisation.
     fn forward_residual(&self, xs: &Tensor, residual: &Tensor) -> Result<Tensor> {
-        crate::ops::add_layer_norm(xs, residual, &self.weight, &self.bias, self.eps as f32)
+        kernels::ops::add_layer_norm(xs, residual, &self.weight, &self.bias, self.eps as f32)
     }
 }
 
@@ -254,7 +254,7 @@ impl SelfAttention {
         // Dropout on the attention weights, drawn as before the fused op: `[B, H, T, T]`.
         let dropout = mode.mask(b * h * t * t, self.dropout);
         let qkv = self.qkv.forward(xs)?;
-        let context = crate::ops::attention_queries(&qkv, b, t, h, queries, dropout)?;
+        let context = kernels::ops::attention_queries(&qkv, b, t, h, queries, dropout)?;
         self.out.forward(&context)
     }
 }
@@ -453,9 +453,9 @@ impl Encoder {
         }
         let (d, d_ff) = (self.cfg.d_model, self.cfg.d_ff);
         let takes =
-            |rows: usize| crate::packed::handles(rows, d) && crate::packed::handles(rows, d_ff);
+            |rows: usize| kernels::packed::handles(rows, d) && kernels::packed::handles(rows, d_ff);
         if self.layers.is_empty()
-            || !crate::packed::PackedWeight::available()
+            || !kernels::packed::PackedWeight::available()
             || !takes(b * t)
             || !takes(b * n_queries)
         {
@@ -506,9 +506,9 @@ impl Encoder {
         let (Some(frame_in), Some(head)) = (self.frame_in.dense(), self.head.dense()) else {
             return Ok(None);
         };
-        if !crate::packed::handles(b * WINDOW, frame_width)
+        if !kernels::packed::handles(b * WINDOW, frame_width)
             || frame_in.0.in_dim() != frame_width
-            || !crate::packed::handles(b * masked.len(), d)
+            || !kernels::packed::handles(b * masked.len(), d)
         {
             return Ok(None);
         }
@@ -533,8 +533,8 @@ impl Encoder {
                 self.cfg.tokens.name()
             ),
         };
-        let helpers = if crate::ops::may_parallelise() {
-            crate::ops::num_threads().saturating_sub(1)
+        let helpers = if kernels::ops::may_parallelise() {
+            kernels::ops::num_threads().saturating_sub(1)
         } else {
             0
         };
@@ -618,11 +618,11 @@ impl Encoder {
     /// [`crate::Trainer::train_step`] does the splitting for training, with [`Mode::TrainShard`].
     pub fn forward(&self, batch: &BatchTensors, mode: Mode) -> Result<Tensor> {
         if let Mode::Predict = mode {
-            let shards = crate::ops::batch_shards(batch.frames.dim(0)?, batch.frames.device());
+            let shards = kernels::ops::batch_shards(batch.frames.dim(0)?, batch.frames.device());
             if shards.len() > 1 {
                 return self.predict_in_shards(batch, &shards);
             }
-            return crate::ops::on_worker(|| self.forward_whole(batch, Mode::Predict));
+            return kernels::ops::on_worker(|| self.forward_whole(batch, Mode::Predict));
         }
         self.forward_whole(batch, mode)
     }
@@ -639,7 +639,7 @@ impl Encoder {
             .par_iter()
             .map(|&(start, len)| {
                 let shard = batch.narrow(start, len)?;
-                crate::ops::serially(|| self.forward_whole(&shard, Mode::Predict))
+                kernels::ops::serially(|| self.forward_whole(&shard, Mode::Predict))
             })
             .collect::<Result<Vec<_>>>()?;
         Tensor::cat(&outputs, 0)

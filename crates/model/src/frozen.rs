@@ -13,7 +13,7 @@
 use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use crate::packed::{dense_panel, PackedWeight};
+use kernels::packed::{dense_panel, PackedWeight};
 
 /// Runs `work(phase, chunk)` for every chunk of every phase (`chunks[phase]` of them), a phase's
 /// chunks only after every chunk of the phases before it has finished, on the calling thread and
@@ -158,8 +158,8 @@ pub(crate) struct Embedding<'a> {
 /// sequence (`[b * last_queries.len(), n_out]`, before the base curve): the frame layer, the
 /// tokens (frames, then morphology), every layer (the last on `last_queries` only, every token
 /// still serving as key and value), the head. Every product must be one the packed kernel takes
-/// (`crate::packed::handles`), and the CPU must run the packed kernel
-/// (`crate::packed::PackedWeight::available`).
+/// (`kernels::packed::handles`), and the CPU must run the packed kernel
+/// (`kernels::packed::PackedWeight::available`).
 pub(crate) fn forward(
     embedding: &Embedding,
     layers: &[FrozenLayer],
@@ -170,9 +170,9 @@ pub(crate) fn forward(
     helpers: usize,
 ) -> Vec<f32> {
     // One version of the kernel for the whole pass (the cap may change meanwhile).
-    let path = crate::packed::kernel_path();
+    let path = kernels::packed::kernel_path();
     assert!(
-        path != crate::packed::KernelPath::General,
+        path != kernels::packed::KernelPath::General,
         "frozen forward: needs the packed kernel (AVX-512, or AVX2 with FMA)"
     );
     let window = tokens::WINDOW;
@@ -326,7 +326,7 @@ pub(crate) fn forward(
                         }
                         1 => {
                             let mut probs = vec![0.0f32; nq * t];
-                            crate::ops::attention_head(
+                            kernels::ops::attention_head(
                                 ptr.add(at.qkv),
                                 (t, heads, dh),
                                 (q.start, nq),
@@ -365,7 +365,7 @@ pub(crate) fn forward(
                                 (r1 - r0) * d,
                             );
                             let (weight, bias) = layer.norm1;
-                            crate::simd::layer_norm_rows(
+                            kernels::simd::layer_norm_rows(
                                 x,
                                 Some(attended),
                                 weight,
@@ -394,7 +394,7 @@ pub(crate) fn forward(
                                 (r1 - r0) * d,
                             );
                             let (weight, bias) = layer.norm2;
-                            crate::simd::layer_norm_rows(
+                            kernels::simd::layer_norm_rows(
                                 x1,
                                 Some(ff),
                                 weight,

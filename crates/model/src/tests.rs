@@ -6,6 +6,20 @@ use crate::checkpoint::write_tensors;
 
 const J: usize = 4;
 
+/// The largest absolute difference of two tensors of the same shape.
+fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
 use tokens::synthetic::OwnedWindow as Owned;
 
 fn owned(n: usize) -> Vec<Owned> {
@@ -130,7 +144,7 @@ fn the_frozen_forward_computes_the_kernels_values_bit_for_bit() {
     let data = owned(3);
     let samples = samples(&data);
     let bases = [Base::None, Base::cubic_default()];
-    let frozen_packed = crate::kernel_path() != crate::KernelPath::General;
+    let frozen_packed = kernels::kernel_path() != kernels::KernelPath::General;
     for (tokens, base) in TokenConfig::all()
         .into_iter()
         .flat_map(|t| bases.iter().map(move |b| (t, *b)))
@@ -147,7 +161,7 @@ fn the_frozen_forward_computes_the_kernels_values_bit_for_bit() {
                 |t: candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
             let stacked = values(model.forward(&part).unwrap());
             let kernels = values(
-                crate::ops::on_worker(|| {
+                kernels::ops::on_worker(|| {
                     model
                         .encoder()
                         .forward_whole_with(&part, Mode::Predict, false)
@@ -160,15 +174,15 @@ fn the_frozen_forward_computes_the_kernels_values_bit_for_bit() {
             // The frozen pass itself, not a fallback, must take these shapes, in each version
             // of the kernel this CPU runs (the narrower with the wider capped; the versions give
             // the same values, so a test running meanwhile sees no difference).
-            for path in [crate::KernelPath::Avx512, crate::KernelPath::Avx2] {
+            for path in [kernels::KernelPath::Avx512, kernels::KernelPath::Avx2] {
                 // A model frozen with the kernel capped off (`INBETWEEN_KERNEL=general`) has no
                 // packed weights and no frozen pass.
-                if path > crate::detected_kernel_path() || !frozen_packed {
+                if path > kernels::detected_kernel_path() || !frozen_packed {
                     continue;
                 }
-                crate::cap_kernel_path(path);
-                let frozen = crate::ops::on_worker(|| model.encoder().forward_frozen(&part));
-                crate::cap_kernel_path(crate::KernelPath::Avx512);
+                kernels::cap_kernel_path(path);
+                let frozen = kernels::ops::on_worker(|| model.encoder().forward_frozen(&part));
+                kernels::cap_kernel_path(kernels::KernelPath::Avx512);
                 let frozen = frozen.unwrap().unwrap_or_else(|| {
                     panic!("{tokens:?}: no frozen pass for {n} sequences on {path:?}")
                 });
@@ -246,13 +260,13 @@ fn inference_in_shards_equals_the_whole_batch_at_once() {
         let model = trainer(tokens, &samples, 1).to_model().unwrap();
         let batch = tokens::make_batch(tokens, &model.config.normalisation, &samples).unwrap();
         let tensors = BatchTensors::new(&batch, &Device::Cpu).unwrap();
-        let whole = crate::ops::serially(|| model.forward(&tensors)).unwrap();
+        let whole = kernels::ops::serially(|| model.forward(&tensors)).unwrap();
         let sharded = model
             .encoder()
             .predict_in_shards(&tensors, &[(0, 2), (2, 1), (3, 2)])
             .unwrap();
         assert_eq!(sharded.dims(), whole.dims());
-        let diff = crate::ops::tests::max_diff(&sharded, &whole);
+        let diff = max_diff(&sharded, &whole);
         assert!(diff < 1e-5, "{tokens:?}: shards differ by {diff}");
         // The second shard is really the third sequence: not a copy of another one.
         let third = whole
@@ -295,16 +309,16 @@ fn inference_of_the_masked_frames_alone_in_the_last_layer_equals_the_full_pass()
             .unwrap();
         let batch = tokens::make_batch(tokens, &model.config.normalisation, &samples).unwrap();
         let tensors = BatchTensors::new(&batch, &Device::Cpu).unwrap();
-        let predicted = crate::ops::serially(|| model.forward(&tensors)).unwrap();
+        let predicted = kernels::ops::serially(|| model.forward(&tensors)).unwrap();
         // A training pass without dropout computes every token of every layer.
-        let mut rng = crate::Rng::new(0);
+        let mut rng = kernels::Rng::new(0);
         let full = model
             .encoder()
             .forward_whole(&tensors, Mode::Train(&mut rng))
             .unwrap();
         assert_eq!(predicted.dims(), full.dims());
         let masked = |t: &candle_core::Tensor| t.narrow(1, first, n_masked).unwrap();
-        let diff = crate::ops::tests::max_diff(&masked(&predicted), &masked(&full));
+        let diff = max_diff(&masked(&predicted), &masked(&full));
         assert!(diff < 1e-5, "{tokens:?}: differs by {diff}");
         // The observed frames are the input's values; the training pass's head output there is
         // something else (it is never read).
@@ -315,11 +329,8 @@ fn inference_of_the_masked_frames_alone_in_the_last_layer_equals_the_full_pass()
             (first + n_masked, tokens::WINDOW - first - n_masked),
         ] {
             let observed = |t: &candle_core::Tensor| t.narrow(1, start, len).unwrap();
-            assert_eq!(
-                crate::ops::tests::max_diff(&observed(&predicted), &observed(&input)),
-                0.0
-            );
-            assert!(crate::ops::tests::max_diff(&observed(&full), &observed(&input)) > 1e-3);
+            assert_eq!(max_diff(&observed(&predicted), &observed(&input)), 0.0);
+            assert!(max_diff(&observed(&full), &observed(&input)) > 1e-3);
         }
     }
 }

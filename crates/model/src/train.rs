@@ -14,8 +14,8 @@ use crate::checkpoint::{
     CONFIG_FILE, WEIGHTS_FILE,
 };
 use crate::encoder::{loss_weight_tensor, masked_l1_over, BatchTensors, Encoder, Mode};
-use crate::rng::Rng;
 use crate::Error;
+use kernels::Rng;
 
 /// File name of the optimiser moments in a checkpoint folder.
 pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
@@ -192,7 +192,7 @@ impl candle_core::InplaceOp2 for AdamUpdate<'_> {
         if w.len() != g.len() || m.len() != w.len() || v.len() != w.len() {
             candle_core::bail!("adam-update: sizes differ");
         }
-        crate::simd::adam_update(
+        kernels::simd::adam_update(
             w,
             g,
             &mut m,
@@ -516,7 +516,7 @@ impl Trainer {
     /// dropout masks are the whole batch's (see [`Mode::TrainShard`]), so the result differs
     /// from an unsplit step only by floating-point rounding.
     pub fn train_step(&mut self, batch: &tokens::TokenBatch) -> Result<f32, Error> {
-        let shards = crate::ops::batch_shards(batch.batch_size, &self.device);
+        let shards = kernels::ops::batch_shards(batch.batch_size, &self.device);
         self.train_step_in_shards(batch, &shards)
     }
 
@@ -537,7 +537,7 @@ impl Trainer {
         batch: &tokens::TokenBatch,
         rest_offsets_m: &[f32],
     ) -> Result<f32, Error> {
-        let shards = crate::ops::batch_shards(batch.batch_size, &self.device);
+        let shards = kernels::ops::batch_shards(batch.batch_size, &self.device);
         self.train_step_in_shards_with(batch, &shards, Some(rest_offsets_m))
     }
 
@@ -596,7 +596,7 @@ impl Trainer {
             let parts = shards
                 .par_iter()
                 .map(|&(start, len)| {
-                    crate::ops::serially(|| -> candle_core::Result<_> {
+                    kernels::ops::serially(|| -> candle_core::Result<_> {
                         let shard = tensors.narrow(start, len)?;
                         let mut rng = start_rng.clone();
                         let mode = Mode::TrainShard {

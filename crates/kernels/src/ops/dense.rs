@@ -7,13 +7,13 @@ use super::*;
 /// Matrix products smaller than this many multiply-adds run on the calling thread; larger ones
 /// are split by blocks of output columns, one per thread (each block a serial gemm, so there is
 /// one fork and one join per product, and no synchronisation inside it).
-pub(crate) const GEMM_SPLIT_MIN: usize = 1 << 20;
+pub const GEMM_SPLIT_MIN: usize = 1 << 20;
 /// Output columns per block are a multiple of this (the gemm microkernel's width).
 pub(super) const GEMM_COLUMN_ALIGN: usize = 16;
 
 /// candle's thread count (`RAYON_NUM_THREADS`, else the physical cores), read once: finding the
 /// physical cores parses `/proc/cpuinfo`, which costs more than a small matrix product.
-pub(crate) fn num_threads() -> usize {
+pub fn num_threads() -> usize {
     static THREADS: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
     *THREADS.get_or_init(candle_core::utils::get_num_threads)
 }
@@ -38,7 +38,7 @@ pub(super) fn column_blocks(m: usize, n: usize, k: usize, threads: usize) -> Vec
 
 /// A raw pointer that may cross threads: each task writes a disjoint block of the buffer.
 #[derive(Clone, Copy)]
-pub(crate) struct SharedMut(pub(crate) *mut f32);
+pub struct SharedMut(pub *mut f32);
 // Safety: the tasks that receive it write disjoint blocks only.
 unsafe impl Send for SharedMut {}
 unsafe impl Sync for SharedMut {}

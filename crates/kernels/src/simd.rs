@@ -31,12 +31,12 @@ fn level() -> u8 {
     })
 }
 
-/// Defines `pub(crate) fn NAME(args)` whose body is compiled for each vector level and dispatched
+/// Defines `pub fn NAME(args)` whose body is compiled for each vector level and dispatched
 /// at run time.
 macro_rules! multiversion {
     ($(#[$meta:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$meta])*
-        pub(crate) fn $name($($arg: $ty),*) $(-> $ret)? {
+        pub fn $name($($arg: $ty),*) $(-> $ret)? {
             #[inline(always)]
             fn body($($arg: $ty),*) $(-> $ret)? $body
             #[cfg(target_arch = "x86_64")]
@@ -184,7 +184,7 @@ fn map_in_place(values: &mut [f32], f: impl Fn(f32) -> f32) {
 /// `e^x` to about 1 ulp for `x` in [-87.3, 88]; inputs beyond are clamped there, NaN stays NaN.
 /// Cephes' `expf`: `x = n ln2 + r`, a degree-7 polynomial in `r`, and `2^n` built in the exponent bits.
 #[inline(always)]
-pub(crate) fn exp(x: f32) -> f32 {
+pub fn exp(x: f32) -> f32 {
     // 1.5 * 2^23: adding it rounds to an integer held in the low mantissa bits.
     const SHIFTER: f32 = 12_582_912.0;
     let x = if x < -87.336_54 { -87.336_54 } else { x };

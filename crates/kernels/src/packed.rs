@@ -11,7 +11,7 @@
 //! gemm's kernel for inputs of up to its depth block.
 
 /// Output columns per panel (four AVX-512 vectors of f32).
-pub(crate) const PANEL: usize = 64;
+pub const PANEL: usize = 64;
 
 /// Products with more rows than this go to `gemm`, whose cache blocking is faster on many rows
 /// (at batch 64 the packed kernel was slower: 71 to 89 against 62 to 78 ms per Bone-token batch).
@@ -21,7 +21,7 @@ const MAX_ROWS: usize = 256;
 /// large ones, gemm keeps the shapes it computes by other routes than its kernel (in another
 /// order of operations): two inputs or fewer (Bone-token's morphology layer) and a single row
 /// (One-token's morphology token at batch 1).
-pub(crate) fn handles(rows: usize, in_dim: usize) -> bool {
+pub fn handles(rows: usize, in_dim: usize) -> bool {
     (2..=MAX_ROWS).contains(&rows) && in_dim > 2
 }
 
@@ -125,7 +125,7 @@ pub fn cap_kernel_path(cap: KernelPath) {
 /// `(o / 64) * 64 * in + (o % 64 / 16) * 16 * in + i * 16 + o % 16`, the AVX2 kernel's: each of
 /// its tiles reads one contiguous stream). Zero past `out` in the last panel.
 #[derive(Debug)]
-pub(crate) struct PackedWeight {
+pub struct PackedWeight {
     in_dim: usize,
     out_dim: usize,
     /// The layout of parts of 16 columns.
@@ -135,25 +135,20 @@ pub(crate) struct PackedWeight {
 
 impl PackedWeight {
     /// Whether this CPU runs the kernel: [`kernel_path`] is AVX-512 or AVX2.
-    pub(crate) fn available() -> bool {
+    pub fn available() -> bool {
         kernel_path() != KernelPath::General
     }
 
     /// Packs a row-major `[out, in]` weight in the layout of the kernel that runs now
     /// ([`kernel_path`]), so that a process capped to AVX2 on an AVX-512 CPU
     /// (`INBETWEEN_KERNEL=avx2`) runs the AVX2 kernel on its own layout, as an AVX2 CPU does.
-    pub(crate) fn new(weight: &[f32], out_dim: usize, in_dim: usize) -> PackedWeight {
+    pub fn new(weight: &[f32], out_dim: usize, in_dim: usize) -> PackedWeight {
         Self::with_layout(weight, out_dim, in_dim, kernel_path() != KernelPath::Avx512)
     }
 
     /// Packs a row-major `[out, in]` weight in rows of the panel, or in parts of 16 columns
     /// when `parts`.
-    pub(crate) fn with_layout(
-        weight: &[f32],
-        out_dim: usize,
-        in_dim: usize,
-        parts: bool,
-    ) -> PackedWeight {
+    pub fn with_layout(weight: &[f32], out_dim: usize, in_dim: usize, parts: bool) -> PackedWeight {
         assert_eq!(weight.len(), out_dim * in_dim, "packed weight: size");
         let n_panels = out_dim.div_ceil(PANEL);
         let mut panels = vec![0.0; n_panels * PANEL * in_dim];
@@ -181,17 +176,17 @@ impl PackedWeight {
     }
 
     /// Input width.
-    pub(crate) fn in_dim(&self) -> usize {
+    pub fn in_dim(&self) -> usize {
         self.in_dim
     }
 
     /// Output width.
-    pub(crate) fn out_dim(&self) -> usize {
+    pub fn out_dim(&self) -> usize {
         self.out_dim
     }
 
     /// Panels of 64 output columns.
-    pub(crate) fn n_panels(&self) -> usize {
+    pub fn n_panels(&self) -> usize {
         self.out_dim.div_ceil(PANEL)
     }
 }
@@ -199,7 +194,7 @@ impl PackedWeight {
 /// `x[rows, in] · Wᵀ + bias`, through a ReLU when `relu`, as a fresh row-major `[rows, out]`.
 /// Panels are shared out between threads when the product is large enough (as
 /// `ops::gemm_blocks` shares columns). Panics if [`PackedWeight::available`] is false.
-pub(crate) fn dense(x: &[f32], w: &PackedWeight, bias: &[f32], relu: bool) -> Vec<f32> {
+pub fn dense(x: &[f32], w: &PackedWeight, bias: &[f32], relu: bool) -> Vec<f32> {
     dense_at(kernel_path(), x, w, bias, relu)
 }
 
@@ -262,7 +257,7 @@ fn dense_at(path: KernelPath, x: &[f32], w: &PackedWeight, bias: &[f32], relu: b
 /// `bias` `out` values, `y` has room for `[rows, out]`, `panel < out.div_ceil(64)`, and no other
 /// thread touches this panel's columns of `y` meanwhile.
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn dense_panel(
+pub unsafe fn dense_panel(
     path: KernelPath,
     x: &[f32],
     rows: usize,
@@ -721,10 +716,13 @@ unsafe fn tile_avx2<const R: usize>(args: TileArgs, block: Block) {
 }
 
 /// A frozen dense layer as a candle op on `[..., in]` inputs (forward only).
-pub(crate) struct PackedLinearOp {
-    pub(crate) weight: std::sync::Arc<PackedWeight>,
-    pub(crate) bias: std::sync::Arc<Vec<f32>>,
-    pub(crate) relu: bool,
+pub struct PackedLinearOp {
+    /// The packed `[out, in]` weight.
+    pub weight: std::sync::Arc<PackedWeight>,
+    /// The `out` biases.
+    pub bias: std::sync::Arc<Vec<f32>>,
+    /// Whether a ReLU follows.
+    pub relu: bool,
 }
 
 impl candle_core::CustomOp1 for PackedLinearOp {

@@ -114,7 +114,7 @@ unsafe fn head_probs(
 /// As [`head_probs`]; `out` has room for `[B*nq, h*dh]` and no other thread writes this task's
 /// block meanwhile.
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn attention_head(
+pub unsafe fn attention_head(
     qkv: *const f32,
     (t, h, dh): (usize, usize, usize),
     (first_query, nq): (usize, usize),

@@ -14,7 +14,7 @@ thread_local! {
 }
 
 /// Runs `f` with every kernel on this thread serial (for one shard of a batch split over threads).
-pub(crate) fn serially<R>(f: impl FnOnce() -> R) -> R {
+pub fn serially<R>(f: impl FnOnce() -> R) -> R {
     // Shards run here on rayon's threads: make sure they flush subnormals even where the pool
     // was built without `configure_process`'s start handler (tests, libraries).
     crate::flush_denormals();
@@ -26,7 +26,7 @@ pub(crate) fn serially<R>(f: impl FnOnce() -> R) -> R {
 
 /// `(start, len)` shards of a batch of `batch` sequences, one per thread (a single shard when
 /// the batch, the device or the thread count does not allow more).
-pub(crate) fn batch_shards(batch: usize, device: &candle_core::Device) -> Vec<(usize, usize)> {
+pub fn batch_shards(batch: usize, device: &candle_core::Device) -> Vec<(usize, usize)> {
     let shards = if device.is_cpu() && may_parallelise() {
         num_threads().min(batch).max(1)
     } else {
@@ -46,7 +46,7 @@ pub(crate) fn batch_shards(batch: usize, device: &candle_core::Device) -> Vec<(u
 /// to sleep until they finish: one sleep and wake-up per kernel, which at batch 1 costs as much
 /// as the small products themselves. From a worker, a kernel runs one part itself while the
 /// other workers, still awake from the previous kernel, steal the rest.
-pub(crate) fn on_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+pub fn on_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     if rayon::current_thread_index().is_some() || !may_parallelise() || num_threads() < 2 {
         f()
     } else {
@@ -55,7 +55,7 @@ pub(crate) fn on_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
 }
 
 /// Whether kernels on this thread may spread work over rayon's threads.
-pub(crate) fn may_parallelise() -> bool {
+pub fn may_parallelise() -> bool {
     !SERIAL.with(|s| s.get())
 }
 

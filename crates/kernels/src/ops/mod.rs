@@ -15,24 +15,24 @@ use candle_core::{
 };
 use rayon::prelude::*;
 
-pub(crate) mod amx;
+pub mod amx;
 mod attention;
 mod bias;
-pub(crate) mod dense;
+pub mod dense;
 mod layer_norm;
 #[cfg(test)]
 mod softmax;
 #[cfg(test)]
-pub(crate) mod tests;
+mod tests;
 mod threads;
 
-pub(crate) use attention::*;
-pub(crate) use bias::*;
-pub(crate) use dense::*;
-pub(crate) use layer_norm::*;
+pub use attention::*;
+pub use bias::*;
+pub use dense::*;
+pub use layer_norm::*;
 #[cfg(test)]
-pub(crate) use softmax::*;
-pub(crate) use threads::*;
+pub use softmax::*;
+pub use threads::*;
 
 pub(super) fn cpu_slice<'a>(
     storage: &'a CpuStorage,

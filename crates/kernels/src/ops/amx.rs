@@ -15,7 +15,7 @@ use std::sync::OnceLock;
 const BLOCK: usize = 32;
 
 /// Whether this process may use AMX bf16 (checked once: CPU, OS, permission).
-pub(crate) fn available() -> bool {
+pub fn available() -> bool {
     static AVAILABLE: OnceLock<bool> = OnceLock::new();
     *AVAILABLE.get_or_init(detect)
 }
@@ -301,7 +301,7 @@ unsafe fn store_block(dst: *mut f32, stride: usize) {
 /// inside live allocations, and `dst` must not overlap the inputs or anything another thread
 /// writes meanwhile.
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn gemm_bf16(
+pub unsafe fn gemm_bf16(
     (m, n, k): (usize, usize, usize),
     dst: *mut f32,
     (dst_rs, dst_cs): (usize, usize),
