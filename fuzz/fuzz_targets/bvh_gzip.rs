@@ -1,7 +1,7 @@
 #![no_main]
-//! Fuzz target `bvh_gzip`: see `experiments::fuzzing`.
+//! Fuzz target `bvh_gzip`: see the `fuzzing` crate.
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    experiments::fuzzing::run("bvh_gzip", data);
+    fuzzing::run("bvh_gzip", data);
 });

@@ -1,7 +1,7 @@
 #![no_main]
-//! Fuzz target `bvh_text`: see `experiments::fuzzing`.
+//! Fuzz target `bvh_text`: see the `fuzzing` crate.
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    experiments::fuzzing::run("bvh_text", data);
+    fuzzing::run("bvh_text", data);
 });

@@ -1,7 +1,7 @@
 #![no_main]
-//! Fuzz target `character_spec_toml`: see `experiments::fuzzing`.
+//! Fuzz target `character_spec_toml`: see the `fuzzing` crate.
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    experiments::fuzzing::run("character_spec_toml", data);
+    fuzzing::run("character_spec_toml", data);
 });

@@ -1,7 +1,7 @@
 #![no_main]
-//! Fuzz target `checkpoint_config`: see `experiments::fuzzing`.
+//! Fuzz target `checkpoint_config`: see the `fuzzing` crate.
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    experiments::fuzzing::run("checkpoint_config", data);
+    fuzzing::run("checkpoint_config", data);
 });

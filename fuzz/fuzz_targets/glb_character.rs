@@ -1,7 +1,7 @@
 #![no_main]
-//! Fuzz target `glb_character`: see `experiments::fuzzing`.
+//! Fuzz target `glb_character`: see the `fuzzing` crate.
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    experiments::fuzzing::run("glb_character", data);
+    fuzzing::run("glb_character", data);
 });

@@ -1,7 +1,7 @@
 #![no_main]
-//! Fuzz target `gltf_clip`: see `experiments::fuzzing`.
+//! Fuzz target `gltf_clip`: see the `fuzzing` crate.
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    experiments::fuzzing::run("gltf_clip", data);
+    fuzzing::run("gltf_clip", data);
 });

@@ -1,7 +1,7 @@
 #![no_main]
-//! Fuzz target `http_head`: see `experiments::fuzzing`.
+//! Fuzz target `http_head`: see the `fuzzing` crate.
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    experiments::fuzzing::run("http_head", data);
+    fuzzing::run("http_head", data);
 });

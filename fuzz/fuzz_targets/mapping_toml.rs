@@ -1,7 +1,7 @@
 #![no_main]
-//! Fuzz target `mapping_toml`: see `experiments::fuzzing`.
+//! Fuzz target `mapping_toml`: see the `fuzzing` crate.
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    experiments::fuzzing::run("mapping_toml", data);
+    fuzzing::run("mapping_toml", data);
 });

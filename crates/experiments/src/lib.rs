@@ -1,7 +1,7 @@
 //! The experiments as a library: protocols and splits, augmentation, one training run (the
 //! paper's epoch loop with early stopping, the scale protocol's step loop; checkpoints, logs,
 //! curves, resume), the ablation runner returning its tables, the correction-gap measure, the
-//! self-penetration meter and what the browser viewer shows beside a prediction. The `xtask` binary parses arguments, shows progress and prints.
+//! self-penetration meter and what the browser viewer shows beside a prediction. The `inbetween` and `xtask` binaries parse arguments, show progress and print.
 //!
 //! **Invariant:** no command-line parsing (the optional `clap` feature only derives `ValueEnum`
 //! for the option enums), no printing to the terminal (progress and notes go through
@@ -12,7 +12,6 @@ pub mod asymmetry;
 pub mod channels;
 mod data;
 pub mod departures;
-pub mod fuzzing;
 pub mod gap;
 pub mod http;
 mod meter;

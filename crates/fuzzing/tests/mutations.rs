@@ -250,7 +250,7 @@ fn mutated_animated_gltf_clips_never_panic() {
     )
     .unwrap();
     let slim = motion_data::canonicalize_character(&slim, None).unwrap();
-    let bytes = experiments::fuzzing::animated_glb(&slim, 8);
+    let bytes = fuzzing::animated_glb(&slim, 8);
     let glb_file = gltf::Glb::from_slice(&bytes).unwrap();
     let json: Value = serde_json::from_slice(&glb_file.json).unwrap();
     let bin = glb_file.bin.unwrap().into_owned();
@@ -301,7 +301,7 @@ fn mutated_mappings_specs_and_checkpoint_configs_never_panic() {
         no_panic("checkpoint config", k, || {
             if let Ok(model) = model::Model::load(dir.path(), &candle_core::Device::Cpu) {
                 // A model that loads must also predict one window without panicking.
-                let _ = experiments::fuzzing::predict_one_window(&model);
+                let _ = fuzzing::predict_one_window(&model);
             }
         });
     }

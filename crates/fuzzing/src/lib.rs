@@ -1,5 +1,5 @@
 //! The entry points of the fuzz targets (`fuzz/`, cargo-fuzz on nightly) and of the stable test
-//! that replays their corpora and crash files (`crates/experiments/tests/fuzz_corpus.rs`): each
+//! that replays their corpora and crash files (`crates/fuzzing/tests/fuzz_corpus.rs`): each
 //! takes the bytes of one file a user could hand the project and sends them through the reader
 //! that file reaches, then on through what the commands do next with a value that reads. Errors
 //! are the expected outcome of bad bytes; a panic, an abort or a hang is the bug a target finds.
@@ -237,8 +237,8 @@ fn checkpoint_config(data: &[u8]) -> bool {
 /// parsed.
 fn http_head(data: &[u8]) -> bool {
     let mut stream = std::io::Cursor::new(data);
-    crate::http::read_head(&mut stream)
-        .and_then(|head| crate::http::parse_head(&head))
+    experiments::http::read_head(&mut stream)
+        .and_then(|head| experiments::http::parse_head(&head))
         .is_ok()
 }
 

@@ -1,5 +1,5 @@
 //! Replays the fuzz corpora and crash files (`fuzz/corpus/TARGET/`, `fuzz/artifacts/TARGET/`)
-//! through the fuzz targets' own entry points (`experiments::fuzzing`), on stable Rust, so CI
+//! through the fuzz targets' own entry points (the `fuzzing` crate), on stable Rust, so CI
 //! checks every input a fuzzer run kept without running the fuzzer. Also checks that the
 //! seed files are what the fixtures give today (`WRITE_FUZZ_SEEDS=1` rewrites them).
 
@@ -7,7 +7,7 @@ use std::io::Write;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 
-use experiments::fuzzing::{self, TARGETS};
+use fuzzing::TARGETS;
 
 fn fuzz_dir() -> PathBuf {
     fuzzing::source_root().join("fuzz")
