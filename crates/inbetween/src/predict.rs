@@ -127,21 +127,54 @@ pub fn shipped_model() -> Result<PathBuf> {
     )
 }
 
-/// Runs `inbetween predict`.
+/// Runs `inbetween predict`: checks the paths, loads, predicts, encodes every output, writes them
+/// as one set, then reports.
 pub fn run(args: Args) -> Result<()> {
     args.precision.apply();
     let given = match &args.checkpoint {
         Some(path) => path.clone(),
         None => shipped_model()?,
     };
+    let sidecar = check_paths(&args, &given)?;
+    let loaded = load(&args, &given)?;
+    let truth_known = !(args.no_truth || args.to.is_some());
+    let result = predict::in_between(
+        &loaded.model,
+        &loaded.body,
+        &loaded.clip,
+        &args.clip,
+        loaded.start,
+        loaded.radius_body.as_ref(),
+    )?;
+    let encoded = encode(&args, &loaded, &result, truth_known)?;
+    // One set: every file is written or none is replaced, and two runs writing the same paths at
+    // once leave one run's set.
+    let mut files: Vec<(&Path, &[u8])> = vec![(&args.out, &encoded.glb), (&sidecar, &encoded.view)];
+    for (path, bytes) in [
+        (&args.bvh, &encoded.bvh),
+        (&args.canonical_bvh, &encoded.canonical_bvh),
+        (&args.png, &encoded.png),
+        (&args.on_rig, &encoded.on_rig),
+    ] {
+        if let (Some(path), Some(bytes)) = (path, bytes) {
+            files.push((path, bytes));
+        }
+    }
+    contract::write_set_atomically(&files)?;
+    report(&args, &loaded, &result, truth_known, &sidecar);
+    Ok(())
+}
+
+/// Refuses outputs that are shared or are one of the inputs; returns the viewer's sidecar path.
+fn check_paths(args: &Args, given: &Path) -> Result<PathBuf> {
     let mut inputs = vec![args.character.as_path(), args.clip.as_path()];
     inputs.extend(args.to.as_deref());
     inputs.extend(args.radius_from.as_deref());
     inputs.extend(args.mapping.as_deref());
     inputs.extend(args.character_mapping.as_deref());
     let checkpoint_files = [
-        predict::checkpoint_dir(&given).join(model::WEIGHTS_FILE),
-        predict::checkpoint_dir(&given).join(model::CONFIG_FILE),
+        predict::checkpoint_dir(given).join(model::WEIGHTS_FILE),
+        predict::checkpoint_dir(given).join(model::CONFIG_FILE),
     ];
     inputs.extend(checkpoint_files.iter().map(PathBuf::as_path));
     let sidecar = experiments::view::sidecar_path(&args.out);
@@ -159,7 +192,24 @@ pub fn run(args: Args) -> Result<()> {
     outputs.extend(args.on_rig.as_deref().map(|p| ("--on-rig", p)));
     crate::outputs::refuse_shared_outputs(&outputs)?;
     crate::outputs::refuse_overwriting_inputs(&outputs, &inputs)?;
-    let checkpoint = predict::checkpoint_dir(&given);
+    Ok(sidecar)
+}
+
+/// What `predict` works on: the model, the body (and the radius swap's), the window's clip and
+/// where the window starts in it, and the clip as read (for `--bvh`).
+struct Loaded {
+    model: model::Model,
+    body: predict::Body,
+    radius_body: Option<predict::Body>,
+    clip: motion_data::Clip,
+    start: usize,
+    clip_source: experiments::onclip::ClipSource,
+}
+
+/// Loads the checkpoint, the character (and `--radius-from`'s), the clip (and `--to`'s, for a
+/// transition), printing the mappings it guessed.
+fn load(args: &Args, given: &Path) -> Result<Loaded> {
+    let checkpoint = predict::checkpoint_dir(given);
     let model = model::Model::load(&checkpoint, &candle_core::Device::Cpu).with_context(|| {
         format!(
             "loading the checkpoint {} (train one with `inbetween train`)",
@@ -215,17 +265,43 @@ pub fn run(args: Args) -> Result<()> {
         }
         None => (clip, args.start),
     };
-    let truth_known = !(args.no_truth || args.to.is_some());
-    let result = predict::in_between(
-        &model,
-        &body,
-        &clip,
-        &args.clip,
+    Ok(Loaded {
+        model,
+        body,
+        radius_body,
+        clip,
         start,
-        radius_body.as_ref(),
-    )?;
+        clip_source,
+    })
+}
 
-    // Everything is computed: now write.
+/// Every output's bytes, encoded before anything is written, so that a failure leaves no
+/// partial set.
+struct Encoded {
+    glb: Vec<u8>,
+    view: Vec<u8>,
+    bvh: Option<Vec<u8>>,
+    canonical_bvh: Option<Vec<u8>>,
+    png: Option<Vec<u8>>,
+    on_rig: Option<Vec<u8>>,
+}
+
+/// Encodes the scene (the prediction, and with `--compare` the truth and the baseline beside
+/// it), the viewer's sidecar and the optional outputs.
+fn encode(
+    args: &Args,
+    loaded: &Loaded,
+    result: &predict::InBetween,
+    truth_known: bool,
+) -> Result<Encoded> {
+    let Loaded {
+        model,
+        body,
+        start,
+        clip_source,
+        ..
+    } = loaded;
+    let start = *start;
     // The copies of the scene, once: the GLB's instances and the viewer's sidecar both come from it.
     let mut copies = vec![experiments::view::CopyInput {
         label: "prediction",
@@ -273,18 +349,18 @@ pub fn run(args: Args) -> Result<()> {
     let canonical_bvh = args
         .canonical_bvh
         .as_ref()
-        .map(|_| predict::bvh_of(&body, &result.predicted));
+        .map(|_| predict::bvh_of(body, &result.predicted));
     let bvh_out = args
         .bvh
         .as_ref()
         .map(|_| {
-            experiments::onclip::bvh_on_clip_skeleton(&clip_source, &body, &result.predicted, start)
+            experiments::onclip::bvh_on_clip_skeleton(clip_source, body, &result.predicted, start)
         })
         .transpose()
         .context("putting the prediction back onto the clip's own skeleton")?;
     let png = args.png.as_ref().map(|_| {
         predict::picture_strip(
-            &body,
+            body,
             &result.radii,
             &if truth_known {
                 vec![
@@ -298,12 +374,12 @@ pub fn run(args: Args) -> Result<()> {
                     ("BASELINE", &result.baseline),
                 ]
             },
-            &model,
+            model,
             args.radius_from.is_some(),
         )
     });
     let view = experiments::view::view_data(
-        &body,
+        body,
         truth_known.then_some(&result.truth),
         &copies,
         &format!(
@@ -345,23 +421,34 @@ pub fn run(args: Args) -> Result<()> {
         })
         .transpose()
         .context("putting the prediction back onto the character's own rig")?;
-    // One set: every file is written or none is replaced, and two runs writing the same paths at
-    // once leave one run's set.
-    let mut files: Vec<(&Path, &[u8])> = vec![(&args.out, &glb_bytes), (&sidecar, &view_bytes)];
-    if let (Some(path), Some(text)) = (&args.bvh, &bvh_text) {
-        files.push((path, text.as_bytes()));
-    }
-    if let (Some(path), Some(text)) = (&args.canonical_bvh, &canonical_bvh_text) {
-        files.push((path, text.as_bytes()));
-    }
-    if let (Some(path), Some(bytes)) = (&args.png, &png_bytes) {
-        files.push((path, bytes));
-    }
-    if let (Some(path), Some(bytes)) = (&args.on_rig, &rig_bytes) {
-        files.push((path, bytes));
-    }
-    contract::write_set_atomically(&files)?;
+    Ok(Encoded {
+        glb: glb_bytes,
+        view: view_bytes,
+        bvh: bvh_text.map(String::into_bytes),
+        canonical_bvh: canonical_bvh_text.map(String::into_bytes),
+        png: png_bytes,
+        on_rig: rig_bytes,
+    })
+}
 
+/// Prints what was predicted, the errors against the truth (or what needs none), the arms'
+/// elevation and the files written.
+fn report(
+    args: &Args,
+    loaded: &Loaded,
+    result: &predict::InBetween,
+    truth_known: bool,
+    sidecar: &Path,
+) {
+    let Loaded {
+        model,
+        body,
+        radius_body,
+        clip,
+        start,
+        clip_source,
+    } = loaded;
+    let start = *start;
     let window_line = match &args.to {
         Some(to) => format!(
             "{} to {} on {}: the last 10 frames of one and the first 10 of the other (placed where \
@@ -470,5 +557,4 @@ pub fn run(args: Args) -> Result<()> {
             .map(|p| format!("{} (on the character's own rig)", p.display())),
     );
     println!("wrote {}", wrote.join(", "));
-    Ok(())
 }
