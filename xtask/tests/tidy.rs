@@ -252,3 +252,208 @@ fn the_sources_stay_small_enough_to_read() {
         "xtask/src has {xtask_lines} lines: the developer's task runner holds no application logic"
     );
 }
+
+/// The functions of Rust source `text` longer than `limit` lines, as (name, first line, lines,
+/// whether the comment above it says why it is kept whole: a line with "Kept whole:"). Braces
+/// inside strings, character literals and comments are not counted.
+fn long_functions(text: &str, limit: usize) -> Vec<(String, usize, usize, bool)> {
+    // Each character's line, and whether it is code (not in a string, character or comment).
+    let chars: Vec<char> = text.chars().collect();
+    let mut code = vec![true; chars.len()];
+    let mut i = 0;
+    while i < chars.len() {
+        let rest = &chars[i..];
+        let skip = match rest {
+            ['/', '/', ..] => rest.iter().position(|&c| c == '\n').unwrap_or(rest.len()),
+            ['/', '*', ..] => {
+                let (mut depth, mut j) = (0usize, 0);
+                while j < rest.len() {
+                    match (rest[j], rest.get(j + 1)) {
+                        ('/', Some('*')) => (depth, j) = (depth + 1, j + 2),
+                        ('*', Some('/')) => {
+                            (depth, j) = (depth - 1, j + 2);
+                            if depth == 0 {
+                                break;
+                            }
+                        }
+                        _ => j += 1,
+                    }
+                }
+                j
+            }
+            ['r', '#', ..] | ['r', '"', ..]
+                if i == 0 || !(chars[i - 1].is_alphanumeric() || chars[i - 1] == '_') =>
+            {
+                let hashes = rest[1..].iter().take_while(|&&c| c == '#').count();
+                if rest.get(1 + hashes) != Some(&'"') {
+                    1
+                } else {
+                    let close: String = std::iter::once('"')
+                        .chain(std::iter::repeat_n('#', hashes))
+                        .collect();
+                    let body: String = rest[2 + hashes..].iter().collect();
+                    2 + hashes + body.find(&close).map_or(body.len(), |k| k + close.len())
+                }
+            }
+            ['"', ..] => {
+                let mut j = 1;
+                while j < rest.len() && rest[j] != '"' {
+                    j += if rest[j] == '\\' { 2 } else { 1 };
+                }
+                j + 1
+            }
+            ['\'', '\\', ..] => 2 + rest[2..].iter().position(|&c| c == '\'').unwrap_or(0) + 1,
+            ['\'', _, '\'', ..] => 3,
+            _ => 0,
+        };
+        if skip == 0 {
+            i += 1;
+        } else {
+            let end = (i + skip).min(chars.len());
+            code[i..end].iter_mut().for_each(|c| *c = false);
+            i = end;
+        }
+    }
+    let mut line_of = Vec::with_capacity(chars.len());
+    let mut line = 1;
+    for &c in &chars {
+        line_of.push(line);
+        if c == '\n' {
+            line += 1;
+        }
+    }
+    let lines: Vec<&str> = text.lines().collect();
+    let word = |k: usize| chars[k].is_alphanumeric() || chars[k] == '_';
+    let mut found = Vec::new();
+    for k in 0..chars.len().saturating_sub(3) {
+        if !(code[k] && chars[k] == 'f' && chars[k + 1] == 'n' && chars[k + 2] == ' ')
+            || (k > 0 && word(k - 1))
+        {
+            continue;
+        }
+        let name: String = chars[k + 3..]
+            .iter()
+            .take_while(|c| c.is_alphanumeric() || **c == '_')
+            .collect();
+        let Some(open) = (k..chars.len()).find(|&j| code[j] && matches!(chars[j], '{' | ';'))
+        else {
+            continue;
+        };
+        if chars[open] == ';' {
+            continue;
+        }
+        let mut depth = 0i32;
+        let Some(close) = (open..chars.len()).find(|&j| {
+            if code[j] {
+                depth += match chars[j] {
+                    '{' => 1,
+                    '}' => -1,
+                    _ => 0,
+                };
+            }
+            depth == 0
+        }) else {
+            continue;
+        };
+        let (first, last) = (line_of[k], line_of[close]);
+        if last - first + 1 > limit {
+            let reason = lines[..first - 1]
+                .iter()
+                .rev()
+                .map(|l| l.trim())
+                .take_while(|l| l.starts_with("//") || l.starts_with("#["))
+                .any(|l| l.contains("Kept whole:"));
+            found.push((name, first, last - first + 1, reason));
+        }
+    }
+    found
+}
+
+#[test]
+fn the_function_reader_measures_what_it_is_meant_to() {
+    let body = "    let _ = \"}}}\";\n    let _ = '}';\n    // }\n".repeat(60);
+    let text = format!(
+        "fn short() {{}}\n/// Kept whole: one parser.\nfn long() {{\n{body}}}\nfn after(x: &'static str) {{\n{body}    let _ = r#\"{{\"#;\n}}\ntrait T {{ fn declared(); }}\n"
+    );
+    let found = long_functions(&text, 150);
+    assert_eq!(
+        found,
+        vec![
+            ("long".to_string(), 3, 182, true),
+            ("after".to_string(), 185, 183, false)
+        ]
+    );
+}
+
+/// The functions over 150 lines still to be split, with their length today, which may only
+/// shrink: a function that is not here and has no reason beside it fails the test below, and so
+/// does one of these that grew. Remove a line when its function is split.
+const TO_SPLIT: [(&str, &str, usize); 15] = [
+    ("crates/experiments/src/ablation.rs", "run", 296),
+    (
+        "crates/experiments/src/channels.rs",
+        "measure_matching",
+        172,
+    ),
+    (
+        "crates/experiments/src/onclip.rs",
+        "bvh_on_clip_skeleton",
+        174,
+    ),
+    ("crates/experiments/src/onrig.rs", "glb_on_user_rig", 308),
+    ("crates/experiments/src/run.rs", "train_run", 257),
+    ("crates/experiments/src/run.rs", "train_scale", 230),
+    ("crates/makehuman/src/glb.rs", "glb_bytes", 179),
+    ("crates/model/src/frozen.rs", "forward", 251),
+    ("crates/motion-data/src/automap.rs", "guess_with", 279),
+    ("crates/motion-data/src/build.rs", "build_sources", 250),
+    ("crates/motion-data/src/bvh.rs", "parse", 215),
+    (
+        "crates/motion-data/src/canonical.rs",
+        "canonicalize_character",
+        239,
+    ),
+    (
+        "crates/motion-data/src/gltf_anim.rs",
+        "read_gltf_animation_bytes",
+        373,
+    ),
+    ("crates/motion-data/src/retarget.rs", "retarget_as", 171),
+    ("crates/rig-proxy/src/check.rs", "problems", 299),
+];
+
+#[test]
+fn no_function_is_longer_than_150_lines_without_a_reason_beside_it() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut unexplained = Vec::new();
+    let mut still_long = Vec::new();
+    for (path, text) in text_files(&root) {
+        if !path.ends_with(".rs") || path.contains("/tests/") || path.ends_with("tests.rs") {
+            continue;
+        }
+        for (name, line, lines, reason) in long_functions(&text, 150) {
+            if reason {
+                continue;
+            }
+            match TO_SPLIT.iter().find(|(p, n, _)| *p == path && *n == name) {
+                Some(&(_, _, known)) if lines <= known => still_long.push((path.clone(), name)),
+                Some(&(_, _, known)) => unexplained.push(format!(
+                    "{path}:{line} fn {name}: {lines} lines, longer than the {known} it may have"
+                )),
+                None => unexplained.push(format!("{path}:{line} fn {name}: {lines} lines")),
+            }
+        }
+    }
+    assert!(
+        unexplained.is_empty(),
+        "split these, or say above each why it is kept whole (a comment line with \"Kept whole:\"): {unexplained:#?}"
+    );
+    let split: Vec<_> = TO_SPLIT
+        .iter()
+        .filter(|(p, n, _)| !still_long.iter().any(|(sp, sn)| sp == p && sn == n))
+        .collect();
+    assert!(
+        split.is_empty(),
+        "these are split (or gone): remove them from TO_SPLIT: {split:#?}"
+    );
+}
