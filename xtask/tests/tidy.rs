@@ -388,7 +388,7 @@ fn the_function_reader_measures_what_it_is_meant_to() {
 /// The functions over 150 lines still to be split, with their length today, which may only
 /// shrink: a function that is not here and has no reason beside it fails the test below, and so
 /// does one of these that grew. Remove a line when its function is split.
-const TO_SPLIT: [(&str, &str, usize); 15] = [
+const TO_SPLIT: [(&str, &str, usize); 14] = [
     ("crates/experiments/src/ablation.rs", "run", 296),
     (
         "crates/experiments/src/channels.rs",
@@ -400,7 +400,6 @@ const TO_SPLIT: [(&str, &str, usize); 15] = [
         "bvh_on_clip_skeleton",
         174,
     ),
-    ("crates/experiments/src/onrig.rs", "glb_on_user_rig", 308),
     ("crates/experiments/src/run.rs", "train_run", 257),
     ("crates/experiments/src/run.rs", "train_scale", 230),
     ("crates/makehuman/src/glb.rs", "glb_bytes", 179),

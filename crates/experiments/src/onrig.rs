@@ -74,211 +74,304 @@ pub fn glb_on_user_rig(
         .map_err(|e| anyhow!("{}: cannot read: {e}", path.display()))?;
     let document = rig_proxy::read_document(path, &bytes)?;
     let (mut json, mut bin) = split_glb(&bytes, path)?;
-    let blob = document.blob.clone().unwrap_or_default();
-    let skin = document
-        .skins()
-        .nth(source.skin.unwrap_or(0))
-        .ok_or_else(|| {
-            anyhow!(
-                "{}: has no skin {}",
-                path.display(),
-                source.skin.unwrap_or(0)
-            )
-        })?;
-    let nodes: Vec<gltf::Node> = document.nodes().collect();
-    let mut node_parent = vec![None; nodes.len()];
-    for node in &nodes {
-        for child in node.children() {
-            node_parent[child.index()] = Some(node.index());
-        }
-    }
-    // Every node's static scene transform, once.
-    let local_of = |n: usize| -> Mat4 { Mat4::from_cols_array_2d(&nodes[n].transform().matrix()) };
-    let static_globals: Vec<Mat4> = (0..nodes.len())
-        .map(|n| {
-            let mut m = local_of(n);
-            let mut cursor = node_parent[n];
-            while let Some(p) = cursor {
-                m = local_of(p) * m;
-                cursor = node_parent[p];
+    let rig = UserRig::read(&document, source, skeleton)?;
+    let tracks = rig.tracks(source, skeleton, clip)?;
+    append_animation(
+        &mut json,
+        &mut bin,
+        &tracks,
+        &rig.joint_nodes,
+        (clip.n_frames(), clip.fps),
+        name,
+        path,
+    )?;
+    let text = serde_json::to_vec(&json)?;
+    Ok(contract::glb_container(&text, &bin))
+}
+
+/// The user's skin as the motion is put onto it: its joints (slots, in the skin's order), their
+/// nodes and tree, bind poses, and the canonical joint each is mapped to.
+struct UserRig {
+    path: PathBuf,
+    /// Each node's parent node.
+    node_parent: Vec<Option<usize>>,
+    /// Every node's static scene transform.
+    static_globals: Vec<Mat4>,
+    /// The scene transform of the skin's bind space: the skinned mesh node's.
+    mesh_global: Mat4,
+    /// Per slot: its node, its name, its parent slot, its canonical joint.
+    joint_nodes: Vec<usize>,
+    names: Vec<String>,
+    joint_parent: Vec<Option<usize>>,
+    canonical_of: Vec<Option<usize>>,
+    slot_of_node: BTreeMap<usize, usize>,
+    /// The slots, parents first.
+    order: Vec<usize>,
+    /// Per slot: mapped, and its canonical parent's joint is not among its own ancestors.
+    detached: Vec<bool>,
+    /// Per slot: the bind pose's scale, rotation and position in bind space.
+    binds: Vec<(Vec3, Quat, Vec3)>,
+    /// The canonical hips and the slot mapped to them.
+    hips: usize,
+    hips_slot: Option<usize>,
+}
+
+impl UserRig {
+    fn read(
+        document: &gltf::Gltf,
+        source: &RigSource,
+        skeleton: &makehuman::Skeleton,
+    ) -> Result<UserRig> {
+        let path = &source.path;
+        let blob = document.blob.clone().unwrap_or_default();
+        let skin = document
+            .skins()
+            .nth(source.skin.unwrap_or(0))
+            .ok_or_else(|| {
+                anyhow!(
+                    "{}: has no skin {}",
+                    path.display(),
+                    source.skin.unwrap_or(0)
+                )
+            })?;
+        let nodes: Vec<gltf::Node> = document.nodes().collect();
+        let mut node_parent = vec![None; nodes.len()];
+        for node in &nodes {
+            for child in node.children() {
+                node_parent[child.index()] = Some(node.index());
             }
-            m
-        })
-        .collect();
-    let global_of = |n: usize| static_globals[n];
-    let joint_nodes: Vec<usize> = skin.joints().map(|n| n.index()).collect();
-    let inverse_binds: Vec<Mat4> = skin
-        .reader(|_| Some(&blob[..]))
-        .read_inverse_bind_matrices()
-        .map(|m| m.map(|c| Mat4::from_cols_array_2d(&c)).collect())
-        .unwrap_or_else(|| vec![Mat4::IDENTITY; joint_nodes.len()]);
-    // The scene transform of the skin's bind space: the skinned mesh node's.
-    let mesh_global = nodes
-        .iter()
-        .find(|n| n.skin().is_some_and(|s| s.index() == skin.index()) && n.mesh().is_some())
-        .map(|n| global_of(n.index()))
-        .unwrap_or(Mat4::IDENTITY);
-    let slot_of_node: BTreeMap<usize, usize> = joint_nodes
-        .iter()
-        .enumerate()
-        .map(|(slot, &n)| (n, slot))
-        .collect();
-    let joint_parent: Vec<Option<usize>> = joint_nodes
-        .iter()
-        .map(|&n| {
-            let mut cursor = node_parent[n];
-            while let Some(p) = cursor {
-                if let Some(&slot) = slot_of_node.get(&p) {
-                    return Some(slot);
+        }
+        // Every node's static scene transform, once.
+        let local_of =
+            |n: usize| -> Mat4 { Mat4::from_cols_array_2d(&nodes[n].transform().matrix()) };
+        let static_globals: Vec<Mat4> = (0..nodes.len())
+            .map(|n| {
+                let mut m = local_of(n);
+                let mut cursor = node_parent[n];
+                while let Some(p) = cursor {
+                    m = local_of(p) * m;
+                    cursor = node_parent[p];
                 }
-                cursor = node_parent[p];
-            }
-            None
-        })
-        .collect();
-    // Parents first.
-    let mut order: Vec<usize> = Vec::with_capacity(joint_nodes.len());
-    let mut placed = vec![false; joint_nodes.len()];
-    while order.len() < joint_nodes.len() {
-        let before = order.len();
-        for slot in 0..joint_nodes.len() {
-            if !placed[slot] && joint_parent[slot].is_none_or(|p| placed[p]) {
-                placed[slot] = true;
-                order.push(slot);
-            }
-        }
-        if order.len() == before {
-            bail!("{}: the skin's joints form a cycle", path.display());
-        }
-    }
-    let names: Vec<String> = joint_nodes
-        .iter()
-        .map(|&n| {
-            nodes[n]
-                .name()
-                .map(str::to_string)
-                .unwrap_or_else(|| format!("joint{n}"))
-        })
-        .collect();
-    let canonical_of: Vec<Option<usize>> = names
-        .iter()
-        .map(|n| {
-            source
-                .joints
+                m
+            })
+            .collect();
+        let joint_nodes: Vec<usize> = skin.joints().map(|n| n.index()).collect();
+        let inverse_binds: Vec<Mat4> = skin
+            .reader(|_| Some(&blob[..]))
+            .read_inverse_bind_matrices()
+            .map(|m| m.map(|c| Mat4::from_cols_array_2d(&c)).collect())
+            .unwrap_or_else(|| vec![Mat4::IDENTITY; joint_nodes.len()]);
+        let mesh_global = nodes
+            .iter()
+            .find(|n| n.skin().is_some_and(|s| s.index() == skin.index()) && n.mesh().is_some())
+            .map(|n| static_globals[n.index()])
+            .unwrap_or(Mat4::IDENTITY);
+        let slot_of_node: BTreeMap<usize, usize> = joint_nodes
+            .iter()
+            .enumerate()
+            .map(|(slot, &n)| (n, slot))
+            .collect();
+        let joint_parent: Vec<Option<usize>> = joint_nodes
+            .iter()
+            .map(|&n| {
+                let mut cursor = node_parent[n];
+                while let Some(p) = cursor {
+                    if let Some(&slot) = slot_of_node.get(&p) {
+                        return Some(slot);
+                    }
+                    cursor = node_parent[p];
+                }
+                None
+            })
+            .collect();
+        let order = parents_first(&joint_parent)
+            .ok_or_else(|| anyhow!("{}: the skin's joints form a cycle", path.display()))?;
+        let names: Vec<String> = joint_nodes
+            .iter()
+            .map(|&n| {
+                nodes[n]
+                    .name()
+                    .map(str::to_string)
+                    .unwrap_or_else(|| format!("joint{n}"))
+            })
+            .collect();
+        let canonical_of: Vec<Option<usize>> = names
+            .iter()
+            .map(|n| {
+                source
+                    .joints
+                    .iter()
+                    .find(|(_, user)| *user == n)
+                    .and_then(|(c, _)| skeleton.find(c))
+            })
+            .collect();
+        let hips = skeleton.find("hips").ok_or_else(|| anyhow!("no hips"))?;
+        let hips_slot = canonical_of.iter().position(|c| *c == Some(hips));
+        let mut rig = UserRig {
+            path: path.clone(),
+            node_parent,
+            static_globals,
+            mesh_global,
+            names,
+            joint_parent,
+            canonical_of,
+            slot_of_node,
+            order,
+            detached: Vec::new(),
+            binds: inverse_binds
                 .iter()
-                .find(|(_, user)| *user == n)
-                .and_then(|(c, _)| skeleton.find(c))
-        })
-        .collect();
-    let hips = skeleton.find("hips").ok_or_else(|| anyhow!("no hips"))?;
-    let hips_slot = canonical_of.iter().position(|c| *c == Some(hips));
-    // Per slot: mapped, and its canonical parent's joint is not among its own ancestors.
-    let detached: Vec<bool> = (0..joint_nodes.len())
-        .map(|slot| {
-            let Some(parent_c) = canonical_of[slot].and_then(|c| skeleton.joints()[c].parent)
-            else {
-                return false;
-            };
-            let Some(parent_slot) = canonical_of.iter().position(|c| *c == Some(parent_c)) else {
-                return false;
-            };
-            let mut cursor = joint_parent[slot];
-            while let Some(k) = cursor {
-                if k == parent_slot {
+                .map(|ibm| ibm.inverse().to_scale_rotation_translation())
+                .collect(),
+            hips,
+            hips_slot,
+            joint_nodes,
+        };
+        rig.detached = (0..rig.joint_nodes.len())
+            .map(|slot| {
+                let Some(parent_c) =
+                    rig.canonical_of[slot].and_then(|c| skeleton.joints()[c].parent)
+                else {
                     return false;
-                }
-                cursor = joint_parent[k];
-            }
-            true
-        })
-        .collect();
-    let is_above = |top: usize, below: usize| {
+                };
+                let Some(parent_slot) = rig.canonical_of.iter().position(|c| *c == Some(parent_c))
+                else {
+                    return false;
+                };
+                !rig.is_above(parent_slot, slot)
+            })
+            .collect();
+        Ok(rig)
+    }
+
+    /// Whether slot `top` is `below` or one of its ancestors.
+    fn is_above(&self, top: usize, below: usize) -> bool {
         let mut cursor = Some(below);
         while let Some(k) = cursor {
             if k == top {
                 return true;
             }
-            cursor = joint_parent[k];
+            cursor = self.joint_parent[k];
         }
         false
-    };
-    let binds: Vec<(Vec3, Quat, Vec3)> = inverse_binds
-        .iter()
-        .map(|ibm| ibm.inverse().to_scale_rotation_translation())
-        .collect();
-    let unturn = source.turn.inverse();
-    let n_frames = clip.n_frames();
-    // Per joint slot, per frame: the node's local translation, rotation and scale.
-    let mut tracks: Vec<Vec<(Vec3, Quat, Vec3)>> =
-        vec![Vec::with_capacity(n_frames); joint_nodes.len()];
-    for frame in 0..n_frames {
-        let (world_rotations, world_positions) = motion_data::forward_kinematics(
-            skeleton,
-            &clip.rotations[frame],
-            clip.root_positions[frame],
-        );
-        let mut orientation = vec![Quat::IDENTITY; joint_nodes.len()];
-        let mut position = vec![Vec3::ZERO; joint_nodes.len()];
-        let mut global = vec![Mat4::IDENTITY; joint_nodes.len()];
-        for &slot in &order {
-            let (bind_scale, bind_rotation, bind_position) = binds[slot];
-            orientation[slot] = match (canonical_of[slot], joint_parent[slot]) {
-                (Some(c), _) => {
-                    (unturn * world_rotations[c] * source.turn * bind_rotation).normalize()
-                }
-                (None, Some(p)) => {
-                    (orientation[p] * binds[p].1.inverse() * bind_rotation).normalize()
-                }
-                (None, None) => bind_rotation,
-            };
-            // The root of the skin carries the motion over the floor: where the hips are below
-            // it (a "Root" joint at the feet), it moves so that the hips land where ours are, and
-            // readers that keep only the root's translation see the same motion.
-            let hips_target = unturn * world_positions[hips] / source.scale;
-            position[slot] = match (canonical_of[slot], joint_parent[slot]) {
-                (Some(c), None) if c == hips => hips_target,
-                // A joint that hangs apart from its canonical parent's (a game rig's IK foot
-                // under the root) goes where ours is.
-                (Some(c), Some(_)) if detached[slot] => unturn * world_positions[c] / source.scale,
-                (_, Some(p)) => {
-                    position[p]
-                        + orientation[p] * binds[p].1.inverse() * (bind_position - binds[p].2)
-                }
-                (_, None) => match hips_slot {
-                    Some(h) if is_above(slot, h) => bind_position + (hips_target - binds[h].2),
-                    _ => bind_position,
-                },
-            };
-            global[slot] = mesh_global
-                * Mat4::from_scale_rotation_translation(
-                    bind_scale,
-                    orientation[slot],
-                    position[slot],
-                );
-        }
-        for slot in 0..joint_nodes.len() {
-            let parent_global = match node_parent[joint_nodes[slot]] {
-                Some(p) => match slot_of_node.get(&p) {
-                    Some(&ps) => global[ps],
-                    None => global_of(p),
-                },
-                None => Mat4::IDENTITY,
-            };
-            let (s, r, t) =
-                (parent_global.inverse() * global[slot]).to_scale_rotation_translation();
-            if !(s.is_finite() && r.is_finite() && t.is_finite()) {
-                bail!(
-                    "{}: the motion of joint '{}' on this rig is not finite at frame {frame}",
-                    path.display(),
-                    names[slot]
-                );
-            }
-            tracks[slot].push((t, r.normalize(), s));
-        }
     }
 
-    // Append the keys to the BIN chunk: one buffer view and accessor per channel.
-    let fps = clip.fps.max(f32::MIN_POSITIVE);
+    /// Per joint slot, per frame of `clip`: the node's local translation, rotation and scale.
+    fn tracks(
+        &self,
+        source: &RigSource,
+        skeleton: &makehuman::Skeleton,
+        clip: &motion_data::Clip,
+    ) -> Result<Vec<Vec<(Vec3, Quat, Vec3)>>> {
+        let slots = self.joint_nodes.len();
+        let (binds, hips) = (&self.binds, self.hips);
+        let unturn = source.turn.inverse();
+        let n_frames = clip.n_frames();
+        let mut tracks: Vec<Vec<(Vec3, Quat, Vec3)>> = vec![Vec::with_capacity(n_frames); slots];
+        for frame in 0..n_frames {
+            let (world_rotations, world_positions) = motion_data::forward_kinematics(
+                skeleton,
+                &clip.rotations[frame],
+                clip.root_positions[frame],
+            );
+            let mut orientation = vec![Quat::IDENTITY; slots];
+            let mut position = vec![Vec3::ZERO; slots];
+            let mut global = vec![Mat4::IDENTITY; slots];
+            for &slot in &self.order {
+                let (bind_scale, bind_rotation, bind_position) = binds[slot];
+                orientation[slot] = match (self.canonical_of[slot], self.joint_parent[slot]) {
+                    (Some(c), _) => {
+                        (unturn * world_rotations[c] * source.turn * bind_rotation).normalize()
+                    }
+                    (None, Some(p)) => {
+                        (orientation[p] * binds[p].1.inverse() * bind_rotation).normalize()
+                    }
+                    (None, None) => bind_rotation,
+                };
+                // The root of the skin carries the motion over the floor: where the hips are below
+                // it (a "Root" joint at the feet), it moves so that the hips land where ours are, and
+                // readers that keep only the root's translation see the same motion.
+                let hips_target = unturn * world_positions[hips] / source.scale;
+                position[slot] = match (self.canonical_of[slot], self.joint_parent[slot]) {
+                    (Some(c), None) if c == hips => hips_target,
+                    // A joint that hangs apart from its canonical parent's (a game rig's IK foot
+                    // under the root) goes where ours is.
+                    (Some(c), Some(_)) if self.detached[slot] => {
+                        unturn * world_positions[c] / source.scale
+                    }
+                    (_, Some(p)) => {
+                        position[p]
+                            + orientation[p] * binds[p].1.inverse() * (bind_position - binds[p].2)
+                    }
+                    (_, None) => match self.hips_slot {
+                        Some(h) if self.is_above(slot, h) => {
+                            bind_position + (hips_target - binds[h].2)
+                        }
+                        _ => bind_position,
+                    },
+                };
+                global[slot] = self.mesh_global
+                    * Mat4::from_scale_rotation_translation(
+                        bind_scale,
+                        orientation[slot],
+                        position[slot],
+                    );
+            }
+            for slot in 0..slots {
+                let parent_global = match self.node_parent[self.joint_nodes[slot]] {
+                    Some(p) => match self.slot_of_node.get(&p) {
+                        Some(&ps) => global[ps],
+                        None => self.static_globals[p],
+                    },
+                    None => Mat4::IDENTITY,
+                };
+                let (s, r, t) =
+                    (parent_global.inverse() * global[slot]).to_scale_rotation_translation();
+                if !(s.is_finite() && r.is_finite() && t.is_finite()) {
+                    bail!(
+                        "{}: the motion of joint '{}' on this rig is not finite at frame {frame}",
+                        self.path.display(),
+                        self.names[slot]
+                    );
+                }
+                tracks[slot].push((t, r.normalize(), s));
+            }
+        }
+        Ok(tracks)
+    }
+}
+
+/// The slots of a tree given by `parent`, parents first; None when they form a cycle.
+fn parents_first(parent: &[Option<usize>]) -> Option<Vec<usize>> {
+    let mut order: Vec<usize> = Vec::with_capacity(parent.len());
+    let mut placed = vec![false; parent.len()];
+    while order.len() < parent.len() {
+        let before = order.len();
+        for slot in 0..parent.len() {
+            if !placed[slot] && parent[slot].is_none_or(|p| placed[p]) {
+                placed[slot] = true;
+                order.push(slot);
+            }
+        }
+        if order.len() == before {
+            return None;
+        }
+    }
+    Some(order)
+}
+
+/// Appends `tracks` (per slot, the local translation, rotation and scale of node
+/// `joint_nodes[slot]` for each of `n_frames` frames at `fps`) to the BIN chunk, one buffer view and accessor per
+/// channel, and inserts them as the first animation, named `name`.
+fn append_animation(
+    json: &mut Value,
+    bin: &mut Vec<u8>,
+    tracks: &[Vec<(Vec3, Quat, Vec3)>],
+    joint_nodes: &[usize],
+    (n_frames, fps): (usize, f32),
+    name: &str,
+    path: &Path,
+) -> Result<()> {
+    let fps = fps.max(f32::MIN_POSITIVE);
     let push_accessor = |json: &mut Value,
                          bin: &mut Vec<u8>,
                          values: &[f32],
@@ -325,8 +418,8 @@ pub fn glb_on_user_rig(
     }
     let times: Vec<f32> = (0..n_frames).map(|f| f as f32 / fps).collect();
     let time_accessor = push_accessor(
-        &mut json,
-        &mut bin,
+        json,
+        bin,
         &times,
         "SCALAR",
         n_frames,
@@ -348,7 +441,7 @@ pub fn glb_on_user_rig(
                     _ => s.to_array().to_vec(),
                 })
                 .collect();
-            let output = push_accessor(&mut json, &mut bin, &values, kind, n_frames, None);
+            let output = push_accessor(json, bin, &values, kind, n_frames, None);
             samplers
                 .push(json!({"input": time_accessor, "output": output, "interpolation": "LINEAR"}));
             channels.push(json!({
@@ -368,6 +461,5 @@ pub fn glb_on_user_rig(
             0,
             json!({"name": name, "samplers": samplers, "channels": channels}),
         );
-    let text = serde_json::to_vec(&json)?;
-    Ok(contract::glb_container(&text, &bin))
+    Ok(())
 }
