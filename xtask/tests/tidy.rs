@@ -388,8 +388,7 @@ fn the_function_reader_measures_what_it_is_meant_to() {
 /// The functions over 150 lines still to be split, with their length today, which may only
 /// shrink: a function that is not here and has no reason beside it fails the test below, and so
 /// does one of these that grew. Remove a line when its function is split.
-const TO_SPLIT: [(&str, &str, usize); 14] = [
-    ("crates/experiments/src/ablation.rs", "run", 296),
+const TO_SPLIT: [(&str, &str, usize); 12] = [
     (
         "crates/experiments/src/channels.rs",
         "measure_matching",
@@ -418,7 +417,6 @@ const TO_SPLIT: [(&str, &str, usize); 14] = [
         373,
     ),
     ("crates/motion-data/src/retarget.rs", "retarget_as", 171),
-    ("crates/rig-proxy/src/check.rs", "problems", 299),
 ];
 
 #[test]

@@ -133,8 +133,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         .file_name()
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_else(|| dataset.manifest.variant.clone());
-    let (epochs, n_seeds) = (args.epochs, args.seeds);
-    if n_seeds == 0 || epochs == 0 || args.seeds_of.iter().any(|&(_, n)| n == 0) {
+    if args.seeds == 0 || args.epochs == 0 || args.seeds_of.iter().any(|&(_, n)| n == 0) {
         bail!("--seeds and --epochs must be at least 1");
     }
     let designs = if args.designs.is_empty() {
@@ -143,24 +142,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         args.designs.clone()
     };
     let splits = plan_splits(args, &dataset)?;
-    // Tables and runs of other protocols and held-out characters live beside the default ones.
-    let suffix = format!(
-        "{}{}",
-        match args.protocol {
-            Protocol::Full => "-full",
-            Protocol::Scale => "-scale",
-            Protocol::Paper => "",
-        },
-        args.holdout_character
-            .as_ref()
-            .map(|c| format!("-holdout-{c}"))
-            .unwrap_or_default()
-            + &args
-                .leave_out_source
-                .as_ref()
-                .map(|s| format!("-without-{s}"))
-                .unwrap_or_default()
-    );
+    let suffix = suffix_of(args);
     let out = args
         .out
         .clone()
@@ -173,10 +155,6 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
     let position_stats = PositionStats::from_windows(&dataset, &splits.train);
     let test_samples = samples(&dataset, &splits.test);
     let started = Instant::now();
-    let mut rows = Vec::new();
-    let mut losses_by_config = Vec::new();
-    let mut trained_epochs = Vec::new();
-    let (mut n_runs, mut n_reused, mut reused_seconds) = (0usize, 0usize, 0.0f64);
     let swap_pairs = match eval::SwapPairs::find(&dataset, &splits.test, SWAP.0, SWAP.1) {
         Ok(pairs) => Some(pairs),
         Err(err) => {
@@ -188,118 +166,35 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         Some(pairs) => Some(eval::SwapReport::new(&dataset, pairs)?),
         None => None,
     };
+    let bench = Bench {
+        args,
+        dataset: &dataset,
+        splits: &splits,
+        runs: &runs,
+        out: &out,
+        suffix: &suffix,
+        test_samples: &test_samples,
+        position_stats: &position_stats,
+        meter,
+        swap_pairs: swap_pairs.as_ref(),
+        progress,
+    };
+    let mut tally = Tally::default();
+    let mut rows = Vec::new();
+    let mut losses_by_config = Vec::new();
     for &design in &designs {
         for radius in [false, true]
             .into_iter()
             .filter(|&r| args.radius.is_none_or(|only| only == r))
         {
             let tokens = TokenConfig { design, radius };
-            let mut metrics = Vec::new();
-            let mut curves = Vec::new();
-            let mut runtime = Vec::new();
-            let mut minutes = Vec::new();
-            let mut swaps = Vec::new();
-            for seed in 0..args.seeds_for(design) as u64 {
-                let spec = RunSpec {
-                    dataset: &dataset,
-                    splits: &splits,
-                    tokens,
-                    seed,
-                    epochs,
-                    options: args.options.clone(),
-                    // bf16 runs live beside the fp32 ones, so `--reuse` never mixes them.
-                    out: runs.join(format!(
-                        "{}-seed{seed}{}",
-                        tokens.name(),
-                        match args.options.precision {
-                            kernels::Precision::Fp32 => "",
-                            kernels::Precision::Bf16 => "-bf16",
-                        }
-                    )),
-                    resume: false,
-                    label: format!("{} s{seed}", tokens.name()),
-                    protocol: args.protocol,
-                };
-                n_runs += 1;
-                let result = match finished_run(&spec, epochs).filter(|_| args.reuse) {
-                    Some(result) => {
-                        progress.note(&format!("reusing {}", spec.out.display()));
-                        n_reused += 1;
-                        reused_seconds += result.seconds;
-                        result
-                    }
-                    None => {
-                        // An interrupted scale run continues from its last checkpoint.
-                        let resumable = args.protocol == Protocol::Scale
-                            && args.reuse
-                            && spec.out.join("last").join(model::TRAINER_FILE).exists();
-                        train_run(
-                            &RunSpec {
-                                resume: resumable,
-                                ..spec
-                            },
-                            progress,
-                        )?
-                    }
-                };
-                minutes.push(result.seconds / 60.0);
-                trained_epochs.push(format!(
-                    "{} s{seed} {}/{}",
-                    tokens.name(),
-                    best_epoch(&result.history),
-                    result.history.last().map_or(0, |h| h.epoch)
-                ));
-                let predictions: Vec<Motion> = result
-                    .best
-                    .predict(&test_samples)?
-                    .into_iter()
-                    .map(to_motion)
-                    .collect();
-                metrics.push(eval::evaluate(
-                    &dataset,
-                    &splits.test,
-                    &predictions,
-                    &position_stats,
-                    meter,
-                )?);
-                if let (true, Some(pairs)) = (radius, &swap_pairs) {
-                    swaps.push(measure_swap(
-                        &dataset,
-                        pairs,
-                        &result.best,
-                        &splits.test,
-                        &predictions,
-                        &position_stats,
-                        meter,
-                    )?);
-                }
-                runtime.push(batch1_ms(&result.best, &test_samples[..1])?);
-                curves.extend(crate::run::loss_series(
-                    &result.history,
-                    &format!("S{seed} TRAIN"),
-                    &format!("S{seed} VAL"),
-                ));
-            }
-            pictures::plot_loss_curves(
-                &out.join(format!("curves-{}{suffix}.png", tokens.name())),
-                &tokens.name().to_uppercase(),
-                &curves,
-            )?;
-            let label = format!(
-                "{}{}",
-                design.paper_name(),
-                if radius { " + radius" } else { "" }
-            );
+            let (label, row, swaps) = bench.configuration(tokens, &mut tally)?;
             if let (false, Some(report)) = (swaps.is_empty(), swap_report.as_mut()) {
                 report.rows.push(eval::SwapRow {
-                    name: label.clone(),
+                    name: label,
                     measures: swaps,
                 });
             }
-            let mut row = summarise(label, &metrics);
-            runtime.sort_by(|a, b| a.total_cmp(b));
-            row.runtime_ms = Some(runtime[runtime.len() / 2]);
-            row.train_minutes = Some(minutes.iter().sum::<f64>() / minutes.len() as f64);
             losses_by_config.push((tokens, row.loss.mean));
             rows.push(row);
         }
@@ -316,10 +211,225 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
             }
         }
     }
+    rows.extend(baseline_rows(
+        args,
+        &dataset,
+        &splits,
+        &position_stats,
+        meter,
+    )?);
+    let protocol = protocol_text(args, &splits, &designs);
+    let summary = Summary {
+        dataset: name.clone(),
+        protocol,
+        rows,
+        notes: notes(args, &tally, started),
+    };
+    let stem = stem_of(args, &suffix);
+    let mut paths = eval::write_tables(&out, &stem, &summary)?;
+    let mut markdown = summary.markdown();
+    if let Some(report) = &swap_report {
+        markdown.push('\n');
+        markdown.push_str(&report.markdown());
+        let path = out.join(format!("{stem}-swap.json"));
+        makehuman::write_atomically(&path, serde_json::to_string_pretty(report)?.as_bytes())?;
+        paths.push(path);
+    }
+    Ok(Report {
+        summary,
+        swap: swap_report,
+        markdown,
+        section: format!("{stem}-{name}"),
+        paths,
+    })
+}
+
+/// What every configuration of one ablation is trained and measured with.
+struct Bench<'a> {
+    args: &'a Plan,
+    dataset: &'a motion_data::Dataset,
+    splits: &'a crate::Splits,
+    runs: &'a std::path::Path,
+    out: &'a std::path::Path,
+    suffix: &'a str,
+    test_samples: &'a [tokens::Sample<'a>],
+    position_stats: &'a PositionStats,
+    meter: Option<&'a dyn eval::PenetrationMeter>,
+    swap_pairs: Option<&'a eval::SwapPairs>,
+    progress: &'a dyn Progress,
+}
+
+/// The runs of one ablation, counted for its notes.
+#[derive(Default)]
+struct Tally {
+    n_runs: usize,
+    n_reused: usize,
+    reused_seconds: f64,
+    /// Per run: its name, best epoch (or step) and the last one trained.
+    trained_epochs: Vec<String>,
+}
+
+impl Bench<'_> {
+    /// Trains (or reuses) every seed of `tokens`, measures each on the test windows (and the
+    /// radius swap, with radius), draws the loss curves; returns the row's label, the row and
+    /// the swap measures.
+    fn configuration(
+        &self,
+        tokens: TokenConfig,
+        tally: &mut Tally,
+    ) -> Result<(String, SummaryRow, Vec<eval::SwapMeasure>)> {
+        let Bench {
+            args,
+            dataset,
+            splits,
+            runs,
+            out,
+            suffix,
+            test_samples,
+            position_stats,
+            meter,
+            swap_pairs,
+            progress,
+        } = *self;
+        let (design, radius, epochs) = (tokens.design, tokens.radius, args.epochs);
+        let mut metrics = Vec::new();
+        let mut curves = Vec::new();
+        let mut runtime = Vec::new();
+        let mut minutes = Vec::new();
+        let mut swaps = Vec::new();
+        for seed in 0..args.seeds_for(design) as u64 {
+            let spec = RunSpec {
+                dataset,
+                splits,
+                tokens,
+                seed,
+                epochs,
+                options: args.options.clone(),
+                // bf16 runs live beside the fp32 ones, so `--reuse` never mixes them.
+                out: runs.join(format!(
+                    "{}-seed{seed}{}",
+                    tokens.name(),
+                    match args.options.precision {
+                        kernels::Precision::Fp32 => "",
+                        kernels::Precision::Bf16 => "-bf16",
+                    }
+                )),
+                resume: false,
+                label: format!("{} s{seed}", tokens.name()),
+                protocol: args.protocol,
+            };
+            tally.n_runs += 1;
+            let result = match finished_run(&spec, epochs).filter(|_| args.reuse) {
+                Some(result) => {
+                    progress.note(&format!("reusing {}", spec.out.display()));
+                    tally.n_reused += 1;
+                    tally.reused_seconds += result.seconds;
+                    result
+                }
+                None => {
+                    // An interrupted scale run continues from its last checkpoint.
+                    let resumable = args.protocol == Protocol::Scale
+                        && args.reuse
+                        && spec.out.join("last").join(model::TRAINER_FILE).exists();
+                    train_run(
+                        &RunSpec {
+                            resume: resumable,
+                            ..spec
+                        },
+                        progress,
+                    )?
+                }
+            };
+            minutes.push(result.seconds / 60.0);
+            tally.trained_epochs.push(format!(
+                "{} s{seed} {}/{}",
+                tokens.name(),
+                best_epoch(&result.history),
+                result.history.last().map_or(0, |h| h.epoch)
+            ));
+            let predictions: Vec<Motion> = result
+                .best
+                .predict(test_samples)?
+                .into_iter()
+                .map(to_motion)
+                .collect();
+            metrics.push(eval::evaluate(
+                dataset,
+                &splits.test,
+                &predictions,
+                position_stats,
+                meter,
+            )?);
+            if let (true, Some(pairs)) = (radius, swap_pairs) {
+                swaps.push(measure_swap(
+                    dataset,
+                    pairs,
+                    &result.best,
+                    &splits.test,
+                    &predictions,
+                    position_stats,
+                    meter,
+                )?);
+            }
+            runtime.push(batch1_ms(&result.best, &test_samples[..1])?);
+            curves.extend(crate::run::loss_series(
+                &result.history,
+                &format!("S{seed} TRAIN"),
+                &format!("S{seed} VAL"),
+            ));
+        }
+        pictures::plot_loss_curves(
+            &out.join(format!("curves-{}{suffix}.png", tokens.name())),
+            &tokens.name().to_uppercase(),
+            &curves,
+        )?;
+        let label = format!(
+            "{}{}",
+            design.paper_name(),
+            if radius { " + radius" } else { "" }
+        );
+        let mut row = summarise(label.clone(), &metrics);
+        runtime.sort_by(|a, b| a.total_cmp(b));
+        row.runtime_ms = Some(runtime[runtime.len() / 2]);
+        row.train_minutes = Some(minutes.iter().sum::<f64>() / minutes.len() as f64);
+        Ok((label, row, swaps))
+    }
+}
+
+/// The tables' and runs' suffix for other protocols, a held-out character or a left-out source.
+fn suffix_of(args: &Plan) -> String {
+    format!(
+        "{}{}",
+        match args.protocol {
+            Protocol::Full => "-full",
+            Protocol::Scale => "-scale",
+            Protocol::Paper => "",
+        },
+        args.holdout_character
+            .as_ref()
+            .map(|c| format!("-holdout-{c}"))
+            .unwrap_or_default()
+            + &args
+                .leave_out_source
+                .as_ref()
+                .map(|s| format!("-without-{s}"))
+                .unwrap_or_default()
+    )
+}
+
+/// The classical curves' rows: SLERP (the paper's baseline), linear, and the cubic curve the
+/// encoder starts from and corrects (its base; with a zero-initialised output layer the
+/// untrained model exactly).
+fn baseline_rows(
+    args: &Plan,
+    dataset: &motion_data::Dataset,
+    splits: &crate::Splits,
+    position_stats: &PositionStats,
+    meter: Option<&dyn eval::PenetrationMeter>,
+) -> Result<Vec<SummaryRow>> {
+    let mut rows = Vec::new();
     let n = dataset.n_joints();
     type Interpolation = Box<dyn Fn(&Motion, usize) -> Motion>;
-    // The classical curves: SLERP (the paper's baseline), and what the encoder starts from and
-    // corrects (its base, with a zero-initialised output layer the untrained model exactly).
     let (angle_share, root_share, cubic_label) = match args.options.base.base() {
         model::Base::Cubic {
             angle_share,
@@ -343,41 +453,47 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         let predictions: Vec<Motion> = splits
             .test
             .iter()
-            .map(|&w| interpolate(&Motion::from_dataset(&dataset, w), n))
+            .map(|&w| interpolate(&Motion::from_dataset(dataset, w), n))
             .collect();
-        let metrics = eval::evaluate(&dataset, &splits.test, &predictions, &position_stats, meter)?;
+        let metrics = eval::evaluate(dataset, &splits.test, &predictions, position_stats, meter)?;
         rows.push(summarise(name.into(), &[metrics]));
     }
-    let protocol = protocol_text(args, &splits, &designs);
-    let summary = Summary {
-        dataset: name.clone(),
-        protocol,
-        rows,
-        notes: vec![
-            "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Position: mean distance of global joint positions; Root: of the root (hips) position alone. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm.".into(),
-            if args.protocol == Protocol::Scale {
-                format!(
-                    "Best validation step / steps trained: {}.",
-                    trained_epochs.join(", ")
-                )
-            } else {
-                format!(
-                    "Best validation epoch / epochs trained: {}.",
-                    trained_epochs.join(", ")
-                )
-            },
-            if n_reused > 0 {
-                format!(
-                    "Total wall time {:.1} min; {n_reused} of {n_runs} runs were reused from earlier training (`--reuse`; their logged epochs took {:.1} min).",
-                    started.elapsed().as_secs_f64() / 60.0,
-                    reused_seconds / 60.0
-                )
-            } else {
-                format!("Total wall time {:.1} min.", started.elapsed().as_secs_f64() / 60.0)
-            },
-        ],
-    };
-    let stem = format!(
+    Ok(rows)
+}
+
+/// The table's notes: what each column measures, the best epoch (or step) of every run, the wall
+/// time and the runs reused.
+fn notes(args: &Plan, tally: &Tally, started: Instant) -> Vec<String> {
+    vec![
+        "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Position: mean distance of global joint positions; Root: of the root (hips) position alone. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm.".into(),
+        if args.protocol == Protocol::Scale {
+            format!(
+                "Best validation step / steps trained: {}.",
+                tally.trained_epochs.join(", ")
+            )
+        } else {
+            format!(
+                "Best validation epoch / epochs trained: {}.",
+                tally.trained_epochs.join(", ")
+            )
+        },
+        if tally.n_reused > 0 {
+            format!(
+                "Total wall time {:.1} min; {} of {} runs were reused from earlier training (`--reuse`; their logged epochs took {:.1} min).",
+                started.elapsed().as_secs_f64() / 60.0,
+                tally.n_reused,
+                tally.n_runs,
+                tally.reused_seconds / 60.0
+            )
+        } else {
+            format!("Total wall time {:.1} min.", started.elapsed().as_secs_f64() / 60.0)
+        },
+    ]
+}
+
+/// The tables' file stem: the suffix, then the test windows' narrowing and the quick flag.
+fn stem_of(args: &Plan, suffix: &str) -> String {
+    format!(
         "ablation{suffix}{}{}{}{}",
         args.test_source
             .as_ref()
@@ -393,23 +509,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
             .map(|s| format!("-windows-{}", s.to_string_lossy()))
             .unwrap_or_default(),
         if args.quick { "-quick" } else { "" }
-    );
-    let mut paths = eval::write_tables(&out, &stem, &summary)?;
-    let mut markdown = summary.markdown();
-    if let Some(report) = &swap_report {
-        markdown.push('\n');
-        markdown.push_str(&report.markdown());
-        let path = out.join(format!("{stem}-swap.json"));
-        makehuman::write_atomically(&path, serde_json::to_string_pretty(report)?.as_bytes())?;
-        paths.push(path);
-    }
-    Ok(Report {
-        summary,
-        swap: swap_report,
-        markdown,
-        section: format!("{stem}-{name}"),
-        paths,
-    })
+    )
 }
 
 /// The plan's splits: its protocol's, less a held-out character or a left-out source, the

@@ -103,14 +103,28 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
         array(json, "accessors"),
         array(json, "nodes"),
     );
-    let index = |value: Option<&Value>, len: usize, what: &str, out: &mut Vec<String>| {
-        if let Some(v) = value {
-            match v.as_u64() {
-                Some(i) if (i as usize) < len => {}
-                _ => out.push(format!("{what} refers to {v}, but there are {len}")),
-            }
+    buffer_problems(buffers, blob_len, &mut out);
+    view_problems(views, buffers, &mut out);
+    accessor_problems(accessors, views, &mut out);
+    mesh_problems(json, accessors, &mut out);
+    skin_problems(json, accessors, nodes.len(), &mut out);
+    animation_problems(json, accessors, nodes.len(), &mut out);
+    node_problems(json, nodes, &mut out);
+    out
+}
+
+/// Reports `value` when it is given and is not an index below `len`.
+fn index(value: Option<&Value>, len: usize, what: &str, out: &mut Vec<String>) {
+    if let Some(v) = value {
+        match v.as_u64() {
+            Some(i) if (i as usize) < len => {}
+            _ => out.push(format!("{what} refers to {v}, but there are {len}")),
         }
-    };
+    }
+}
+
+/// Buffers longer than the binary chunk.
+fn buffer_problems(buffers: &[Value], blob_len: Option<u64>, out: &mut Vec<String>) {
     for (b, buffer) in buffers.iter().enumerate() {
         if buffer.get("uri").is_none() {
             if let (Some(length), Some(blob)) = (uint(buffer, "byteLength"), blob_len) {
@@ -122,6 +136,10 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
             }
         }
     }
+}
+
+/// Buffer views: their target, buffer and range.
+fn view_problems(views: &[Value], buffers: &[Value], out: &mut Vec<String>) {
     for (v, view) in views.iter().enumerate() {
         if let Some(target) = view.get("target") {
             if !target.as_u64().is_some_and(|t| t == 34962 || t == 34963) {
@@ -132,7 +150,7 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
             view.get("buffer"),
             buffers.len(),
             &format!("bufferView {v}"),
-            &mut out,
+            out,
         );
         let buffer_len = uint(view, "buffer")
             .and_then(|b| buffers.get(b as usize))
@@ -151,6 +169,10 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
             _ => {}
         }
     }
+}
+
+/// Accessors: their kind, count, view and the bytes they need of it.
+fn accessor_problems(accessors: &[Value], views: &[Value], out: &mut Vec<String>) {
     for (a, accessor) in accessors.iter().enumerate() {
         let elem = accessor
             .get("type")
@@ -170,12 +192,7 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
         let Some(view_idx) = accessor.get("bufferView") else {
             continue; // all zeros (or sparse): nothing to read out of range
         };
-        index(
-            Some(view_idx),
-            views.len(),
-            &format!("accessor {a}"),
-            &mut out,
-        );
+        index(Some(view_idx), views.len(), &format!("accessor {a}"), out);
         let Some(view) = view_idx.as_u64().and_then(|v| views.get(v as usize)) else {
             continue;
         };
@@ -200,6 +217,10 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
             }
         }
     }
+}
+
+/// Mesh primitives: mode, attributes, indices and morph targets.
+fn mesh_problems(json: &Value, accessors: &[Value], out: &mut Vec<String>) {
     for (m, mesh) in array(json, "meshes").iter().enumerate() {
         for (p, primitive) in array(mesh, "primitives").iter().enumerate() {
             let what = format!("mesh {m} primitive {p}");
@@ -214,26 +235,20 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
                         Some(value),
                         accessors.len(),
                         &format!("{what} attribute {name}"),
-                        &mut out,
+                        out,
                     );
                     let label = format!("{what} attribute {name}");
-                    check_use(accessors, Some(value), name, &label, &mut out);
+                    check_use(accessors, Some(value), name, &label, out);
                 }
             }
             index(
                 primitive.get("indices"),
                 accessors.len(),
                 &format!("{what} indices"),
-                &mut out,
+                out,
             );
             let label = format!("{what} indices");
-            check_use(
-                accessors,
-                primitive.get("indices"),
-                "indices",
-                &label,
-                &mut out,
-            );
+            check_use(accessors, primitive.get("indices"), "indices", &label, out);
             for (t, target) in array(primitive, "targets").iter().enumerate() {
                 if let Some(target) = target.as_object() {
                     for (name, value) in target {
@@ -241,32 +256,35 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
                             Some(value),
                             accessors.len(),
                             &format!("{what} target {t} {name}"),
-                            &mut out,
+                            out,
                         );
                     }
                 }
             }
         }
     }
+}
+
+/// Skins: inverse bind matrices and joints.
+fn skin_problems(json: &Value, accessors: &[Value], n_nodes: usize, out: &mut Vec<String>) {
     for (s, skin) in array(json, "skins").iter().enumerate() {
         index(
             skin.get("inverseBindMatrices"),
             accessors.len(),
             &format!("skin {s} inverseBindMatrices"),
-            &mut out,
+            out,
         );
         let ibm = skin.get("inverseBindMatrices");
         let label = format!("skin {s}");
-        check_use(accessors, ibm, "inverseBindMatrices", &label, &mut out);
+        check_use(accessors, ibm, "inverseBindMatrices", &label, out);
         for joint in array(skin, "joints") {
-            index(
-                Some(joint),
-                nodes.len(),
-                &format!("skin {s} joint"),
-                &mut out,
-            );
+            index(Some(joint), n_nodes, &format!("skin {s} joint"), out);
         }
     }
+}
+
+/// Animations: channels (sampler, target node and path) and samplers (interpolation, accessors).
+fn animation_problems(json: &Value, accessors: &[Value], n_nodes: usize, out: &mut Vec<String>) {
     for (n, animation) in array(json, "animations").iter().enumerate() {
         let samplers = array(animation, "samplers").len();
         for (k, channel) in array(animation, "channels").iter().enumerate() {
@@ -275,15 +293,10 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
                 channel.get("sampler"),
                 samplers,
                 &format!("{what} sampler"),
-                &mut out,
+                out,
             );
             match channel.get("target").and_then(|t| t.get("node")) {
-                Some(node) => index(
-                    Some(node),
-                    nodes.len(),
-                    &format!("{what} target node"),
-                    &mut out,
-                ),
+                Some(node) => index(Some(node), n_nodes, &format!("{what} target node"), out),
                 None => out.push(format!("{what} has no target node")),
             }
             let path = channel
@@ -300,14 +313,8 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
                 .and_then(|i| array(animation, "samplers").get(i as usize));
             if let Some(sampler) = sampler {
                 let (input, output) = (sampler.get("input"), sampler.get("output"));
-                check_use(
-                    accessors,
-                    input,
-                    "input",
-                    &format!("{what} input"),
-                    &mut out,
-                );
-                check_use(accessors, output, path, &format!("{what} output"), &mut out);
+                check_use(accessors, input, "input", &format!("{what} input"), out);
+                check_use(accessors, output, path, &format!("{what} output"), out);
             }
         }
         for (k, sampler) in array(animation, "samplers").iter().enumerate() {
@@ -325,16 +332,20 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
                 sampler.get("input"),
                 accessors.len(),
                 &format!("animation {n} sampler {k} input"),
-                &mut out,
+                out,
             );
             index(
                 sampler.get("output"),
                 accessors.len(),
                 &format!("animation {n} sampler {k} output"),
-                &mut out,
+                out,
             );
         }
     }
+}
+
+/// The node tree: meshes and skins in range, children in range, one parent each, no cycles.
+fn node_problems(json: &Value, nodes: &[Value], out: &mut Vec<String>) {
     // The node tree: children in range, one parent each, no cycles.
     let mut parent: Vec<Option<usize>> = vec![None; nodes.len()];
     for (n, node) in nodes.iter().enumerate() {
@@ -342,13 +353,13 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
             node.get("mesh"),
             array(json, "meshes").len(),
             &format!("node {n} mesh"),
-            &mut out,
+            out,
         );
         index(
             node.get("skin"),
             array(json, "skins").len(),
             &format!("node {n} skin"),
-            &mut out,
+            out,
         );
         for child in array(node, "children") {
             match child.as_u64().map(|c| c as usize) {
@@ -392,7 +403,6 @@ pub(crate) fn problems(json: &Value, blob_len: Option<u64>) -> Vec<String> {
             state[n] = 2;
         }
     }
-    out
 }
 
 /// The file a buffer URI names, when it stays beside the glTF file: a relative path of plain
