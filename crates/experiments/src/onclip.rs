@@ -132,6 +132,55 @@ pub fn bounding_frames(bvh: &Bvh, start: usize) -> (usize, usize) {
     )
 }
 
+/// Per canonical joint, the source joint it is mapped to (None where it is placed between its
+/// neighbours or absent); per source joint, the canonical joint mapped to it.
+fn mapped_joints(
+    rig: &motion_data::SourceRig,
+    n_source: usize,
+) -> (Vec<Option<usize>>, Vec<Option<usize>>) {
+    let mapped: Vec<Option<usize>> = rig
+        .joints
+        .iter()
+        .map(|s| match s {
+            SourceJoint::Mapped(i) => Some(*i),
+            _ => None,
+        })
+        .collect();
+    let mut canonical_of = vec![None; n_source];
+    for (c, s) in mapped.iter().enumerate() {
+        if let Some(s) = *s {
+            canonical_of[s] = Some(c);
+        }
+    }
+    (mapped, canonical_of)
+}
+
+/// The scale `k` of canonical = k * T * source (file units) + b: the canonical legs' length at
+/// rest (thigh to shin to foot, both sides) over the source's, else the mapping's units.
+/// `mapped` gives each canonical joint's source joint.
+fn root_scale(
+    source: &ClipSource,
+    skeleton: &makehuman::Skeleton,
+    mapped: &[Option<usize>],
+) -> f64 {
+    let rest_pose = source.bvh.rest_pose(source.map.position_channels);
+    let leg = |pos: &dyn Fn(usize) -> Option<DVec3>| -> Option<f64> {
+        let mut total = 0.0;
+        for side in ["l", "r"] {
+            let idx = |name: &str| skeleton.find(&format!("{name}_{side}"));
+            let (t, s, f) = (idx("thigh")?, idx("shin")?, idx("foot")?);
+            total += (pos(s)? - pos(t)?).length() + (pos(f)? - pos(s)?).length();
+        }
+        Some(total)
+    };
+    let source_leg = leg(&|c| mapped[c].map(|s| rest_pose.positions[s]));
+    let target_leg = leg(&|c| Some(skeleton.joints()[c].rest_position.as_dvec3()));
+    match (source_leg, target_leg) {
+        (Some(s), Some(t)) if s > 1e-9 => t / s,
+        _ => 1.0 / source.map.units_per_metre,
+    }
+}
+
 /// `source`'s BVH with the frames inside the gap of the window starting at `start` replaced by
 /// `predicted` (the 40-frame window on `body`'s canonical skeleton, 30 fps).
 pub fn bvh_on_clip_skeleton(
@@ -165,44 +214,16 @@ pub fn bvh_on_clip_skeleton(
     let convention = source.map.position_channels;
     let turn = rig.to_y_up.as_dquat();
     let unturn = turn.inverse();
-    // The canonical source joint of each mapped canonical joint, and the hips' source joint.
-    let mapped: Vec<Option<usize>> = rig
-        .joints
-        .iter()
-        .map(|s| match s {
-            SourceJoint::Mapped(i) => Some(*i),
-            _ => None,
-        })
-        .collect();
+    // The source joint of each mapped canonical joint and the reverse, and the hips' source joint.
+    let (mapped, canonical_of) = mapped_joints(&rig, bvh.joints.len());
     let Some(hips) = mapped[0] else {
         bail!(
             "{}: the root joint is not one of the clip's own joints",
             source.path.display()
         );
     };
-    let mut canonical_of = vec![None; bvh.joints.len()];
-    for (c, s) in mapped.iter().enumerate() {
-        if let Some(s) = *s {
-            canonical_of[s] = Some(c);
-        }
-    }
     // Root positions: canonical = k * T * source (file units) + b, k from the rest legs.
-    let rest_pose = bvh.rest_pose(convention);
-    let leg = |pos: &dyn Fn(usize) -> Option<DVec3>| -> Option<f64> {
-        let mut total = 0.0;
-        for side in ["l", "r"] {
-            let idx = |name: &str| skeleton.find(&format!("{name}_{side}"));
-            let (t, s, f) = (idx("thigh")?, idx("shin")?, idx("foot")?);
-            total += (pos(s)? - pos(t)?).length() + (pos(f)? - pos(s)?).length();
-        }
-        Some(total)
-    };
-    let source_leg = leg(&|c| mapped[c].map(|s| rest_pose.positions[s]));
-    let target_leg = leg(&|c| Some(skeleton.joints()[c].rest_position.as_dvec3()));
-    let k = match (source_leg, target_leg) {
-        (Some(s), Some(t)) if s > 1e-9 => t / s,
-        _ => 1.0 / source.map.units_per_metre,
-    };
+    let k = root_scale(source, skeleton, &mapped);
     let poses: Vec<_> = [before, after]
         .iter()
         .map(|&f| bvh.pose_as(&bvh.frames[f], convention))

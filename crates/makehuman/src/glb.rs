@@ -8,7 +8,7 @@ use std::path::Path;
 use glam::{Mat4, Quat, Vec3};
 use serde_json::{json, Value};
 
-use crate::{write_atomically, Character, Error};
+use crate::{write_atomically, Character, Error, SkinnedMesh};
 
 /// A joint animation on a character's skeleton, sampled at a fixed rate.
 #[derive(Clone, Debug, PartialEq)]
@@ -119,6 +119,63 @@ impl Builder {
     }
 }
 
+impl Builder {
+    /// The accessors of a skinned mesh, in the order they are stored: positions, normals,
+    /// joints, weights, indices (joints in bytes up to 256 joints, indices in 16 bits up to
+    /// 65,535 vertices).
+    fn mesh(&mut self, mesh: &SkinnedMesh, n_joints: usize) -> [usize; 5] {
+        let positions: Vec<f32> = mesh.positions.iter().flat_map(|p| p.to_array()).collect();
+        let normals: Vec<f32> = mesh.normals.iter().flat_map(|n| n.to_array()).collect();
+        let position_acc = self.floats(&positions, 3, "VEC3", Some(ARRAY_BUFFER), true);
+        let normal_acc = self.floats(&normals, 3, "VEC3", Some(ARRAY_BUFFER), false);
+        let joints_acc = if n_joints <= 256 {
+            let bytes: Vec<u8> = mesh
+                .joints
+                .iter()
+                .flat_map(|j| j.map(|x| x as u8))
+                .collect();
+            let view = self.view(&bytes, Some(ARRAY_BUFFER));
+            self.accessor(view, UNSIGNED_BYTE, mesh.joints.len(), "VEC4", json!({}))
+        } else {
+            let bytes: Vec<u8> = mesh
+                .joints
+                .iter()
+                .flat_map(|j| j.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<_>>())
+                .collect();
+            let view = self.view(&bytes, Some(ARRAY_BUFFER));
+            self.accessor(view, UNSIGNED_SHORT, mesh.joints.len(), "VEC4", json!({}))
+        };
+        let weights: Vec<f32> = mesh.weights.iter().flat_map(|w| *w).collect();
+        let weights_acc = self.floats(&weights, 4, "VEC4", Some(ARRAY_BUFFER), false);
+        let indices_acc = if mesh.positions.len() <= u16::MAX as usize {
+            let bytes: Vec<u8> = mesh
+                .indices
+                .iter()
+                .flat_map(|i| (*i as u16).to_le_bytes())
+                .collect();
+            let view = self.view(&bytes, Some(ELEMENT_ARRAY_BUFFER));
+            self.accessor(
+                view,
+                UNSIGNED_SHORT,
+                mesh.indices.len(),
+                "SCALAR",
+                json!({}),
+            )
+        } else {
+            let bytes: Vec<u8> = mesh.indices.iter().flat_map(|i| i.to_le_bytes()).collect();
+            let view = self.view(&bytes, Some(ELEMENT_ARRAY_BUFFER));
+            self.accessor(view, UNSIGNED_INT, mesh.indices.len(), "SCALAR", json!({}))
+        };
+        [
+            position_acc,
+            normal_acc,
+            joints_acc,
+            weights_acc,
+            indices_acc,
+        ]
+    }
+}
+
 /// Serialises the instances as one binary glTF scene.
 pub fn glb_bytes(instances: &[Instance<'_>], animation_name: &str) -> Result<Vec<u8>, Error> {
     let mut builder = Builder::default();
@@ -168,48 +225,8 @@ pub fn glb_bytes(instances: &[Instance<'_>], animation_name: &str) -> Result<Vec
             nodes.push(node);
         }
 
-        let positions: Vec<f32> = mesh.positions.iter().flat_map(|p| p.to_array()).collect();
-        let normals: Vec<f32> = mesh.normals.iter().flat_map(|n| n.to_array()).collect();
-        let position_acc = builder.floats(&positions, 3, "VEC3", Some(ARRAY_BUFFER), true);
-        let normal_acc = builder.floats(&normals, 3, "VEC3", Some(ARRAY_BUFFER), false);
-        let joints_acc = if n_joints <= 256 {
-            let bytes: Vec<u8> = mesh
-                .joints
-                .iter()
-                .flat_map(|j| j.map(|x| x as u8))
-                .collect();
-            let view = builder.view(&bytes, Some(ARRAY_BUFFER));
-            builder.accessor(view, UNSIGNED_BYTE, mesh.joints.len(), "VEC4", json!({}))
-        } else {
-            let bytes: Vec<u8> = mesh
-                .joints
-                .iter()
-                .flat_map(|j| j.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<_>>())
-                .collect();
-            let view = builder.view(&bytes, Some(ARRAY_BUFFER));
-            builder.accessor(view, UNSIGNED_SHORT, mesh.joints.len(), "VEC4", json!({}))
-        };
-        let weights: Vec<f32> = mesh.weights.iter().flat_map(|w| *w).collect();
-        let weights_acc = builder.floats(&weights, 4, "VEC4", Some(ARRAY_BUFFER), false);
-        let indices_acc = if mesh.positions.len() <= u16::MAX as usize {
-            let bytes: Vec<u8> = mesh
-                .indices
-                .iter()
-                .flat_map(|i| (*i as u16).to_le_bytes())
-                .collect();
-            let view = builder.view(&bytes, Some(ELEMENT_ARRAY_BUFFER));
-            builder.accessor(
-                view,
-                UNSIGNED_SHORT,
-                mesh.indices.len(),
-                "SCALAR",
-                json!({}),
-            )
-        } else {
-            let bytes: Vec<u8> = mesh.indices.iter().flat_map(|i| i.to_le_bytes()).collect();
-            let view = builder.view(&bytes, Some(ELEMENT_ARRAY_BUFFER));
-            builder.accessor(view, UNSIGNED_INT, mesh.indices.len(), "SCALAR", json!({}))
-        };
+        let [position_acc, normal_acc, joints_acc, weights_acc, indices_acc] =
+            builder.mesh(mesh, n_joints);
         let inverse_binds: Vec<f32> = skeleton
             .joints()
             .iter()
