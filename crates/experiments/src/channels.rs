@@ -154,6 +154,96 @@ pub fn measure(
     measure_matching(dataset, normalisation, None)
 }
 
+impl Sums {
+    /// Adds one window (`euler` and `root` as stored) of `n_joints` joints: the angles' sums,
+    /// gimbal-lock, jump and acceleration counts, the energy in the Fourier `bins`, and with a
+    /// `normalisation` the distance of its values from the checkpoint's statistics.
+    fn add_window(
+        &mut self,
+        (euler, root): (&[f32], &[f32]),
+        n_joints: usize,
+        bins: &[(Vec<f64>, Vec<f64>)],
+        normalisation: Option<&tokens::Normalisation>,
+        no_morphology: &[f32],
+    ) {
+        let s = self;
+        let n = contract::WINDOW;
+        s.windows += 1;
+        for frame in 0..contract::WINDOW {
+            s.frames += 1.0;
+            for j in 0..n_joints {
+                let at = (frame * n_joints + j) * 3;
+                for c in 0..3 {
+                    let deg = euler[at + c].to_degrees() as f64;
+                    s.sum[j * 3 + c] += deg;
+                    s.sum_sq[j * 3 + c] += deg * deg;
+                }
+                let middle = euler[at + 1].to_degrees().abs() % 180.0;
+                if (middle - 90.0).abs() < GIMBAL_DEG {
+                    s.gimbal += 1.0;
+                }
+                s.joint_frames += 1.0;
+                if frame > 0 {
+                    let before = at - n_joints * 3;
+                    let jump = (0..3).any(|c| {
+                        (euler[at + c] - euler[before + c]).to_degrees().abs() > JUMP_DEG
+                    });
+                    s.jumps += jump as u8 as f64;
+                    s.joint_steps += 1.0;
+                }
+                if frame > 1 {
+                    let (b1, b2) = (at - n_joints * 3, at - 2 * n_joints * 3);
+                    for c in 0..3 {
+                        let second = euler[at + c] - 2.0 * euler[b1 + c] + euler[b2 + c];
+                        s.accel += second.to_degrees().abs() as f64;
+                        s.accel_count += 1.0;
+                    }
+                }
+            }
+        }
+        let mut channel = vec![0.0f64; n];
+        for c in 0..n_joints * 3 {
+            for (t, x) in channel.iter_mut().enumerate() {
+                *x = euler[t * n_joints * 3 + c].to_degrees() as f64;
+            }
+            let (first, last) = (channel[0], channel[n - 1]);
+            for (t, x) in channel.iter_mut().enumerate() {
+                *x -= first + (last - first) * t as f64 / (n - 1) as f64;
+            }
+            let energy: f64 = bins
+                .iter()
+                .map(|(cos, sin)| {
+                    let re: f64 = channel.iter().zip(cos).map(|(x, c)| x * c).sum();
+                    let im: f64 = channel.iter().zip(sin).map(|(x, s)| x * s).sum();
+                    re * re + im * im
+                })
+                .sum();
+            s.high += (2.0 * energy).sqrt() / n as f64;
+            s.high_count += 1.0;
+        }
+        if let Some(norm) = normalisation {
+            let sample = tokens::Sample {
+                euler,
+                root,
+                bone_lengths_m: no_morphology,
+                radii_m: no_morphology,
+            };
+            let values = sample.frame_values_in(norm.framing);
+            let width = norm.frame_mean.len();
+            for frame in values.chunks_exact(width) {
+                for ((v, mean), std) in
+                    frame.iter().zip(&norm.frame_mean).zip(&norm.frame_std)
+                {
+                    let z = ((v - mean) / std).abs() as f64;
+                    s.abs_z += z;
+                    s.far += (z > FAR_Z as f64) as u8 as f64;
+                    s.values += 1.0;
+                }
+            }
+        }
+    }
+}
+
 /// [`measure`] over the windows of the takes whose description or file name contains `matching`
 /// (ignoring case), every window when `None`.
 pub fn measure_matching(
@@ -233,80 +323,13 @@ pub fn measure_matching(
                     return acc;
                 }
                 let (euler, root) = dataset.wrapped_window(w);
-                let s = &mut acc[source_of(w)];
-                s.windows += 1;
-                for frame in 0..contract::WINDOW {
-                    s.frames += 1.0;
-                    for j in 0..n_joints {
-                        let at = (frame * n_joints + j) * 3;
-                        for c in 0..3 {
-                            let deg = euler[at + c].to_degrees() as f64;
-                            s.sum[j * 3 + c] += deg;
-                            s.sum_sq[j * 3 + c] += deg * deg;
-                        }
-                        let middle = euler[at + 1].to_degrees().abs() % 180.0;
-                        if (middle - 90.0).abs() < GIMBAL_DEG {
-                            s.gimbal += 1.0;
-                        }
-                        s.joint_frames += 1.0;
-                        if frame > 0 {
-                            let before = at - n_joints * 3;
-                            let jump = (0..3).any(|c| {
-                                (euler[at + c] - euler[before + c]).to_degrees().abs() > JUMP_DEG
-                            });
-                            s.jumps += jump as u8 as f64;
-                            s.joint_steps += 1.0;
-                        }
-                        if frame > 1 {
-                            let (b1, b2) = (at - n_joints * 3, at - 2 * n_joints * 3);
-                            for c in 0..3 {
-                                let second = euler[at + c] - 2.0 * euler[b1 + c] + euler[b2 + c];
-                                s.accel += second.to_degrees().abs() as f64;
-                                s.accel_count += 1.0;
-                            }
-                        }
-                    }
-                }
-                let mut channel = vec![0.0f64; n];
-                for c in 0..n_joints * 3 {
-                    for (t, x) in channel.iter_mut().enumerate() {
-                        *x = euler[t * n_joints * 3 + c].to_degrees() as f64;
-                    }
-                    let (first, last) = (channel[0], channel[n - 1]);
-                    for (t, x) in channel.iter_mut().enumerate() {
-                        *x -= first + (last - first) * t as f64 / (n - 1) as f64;
-                    }
-                    let energy: f64 = bins
-                        .iter()
-                        .map(|(cos, sin)| {
-                            let re: f64 = channel.iter().zip(cos).map(|(x, c)| x * c).sum();
-                            let im: f64 = channel.iter().zip(sin).map(|(x, s)| x * s).sum();
-                            re * re + im * im
-                        })
-                        .sum();
-                    s.high += (2.0 * energy).sqrt() / n as f64;
-                    s.high_count += 1.0;
-                }
-                if let Some(norm) = normalisation {
-                    let sample = tokens::Sample {
-                        euler: &euler,
-                        root: &root,
-                        bone_lengths_m: &no_morphology,
-                        radii_m: &no_morphology,
-                    };
-                    let values = sample.frame_values_in(norm.framing);
-                    let width = norm.frame_mean.len();
-                    for frame in values.chunks_exact(width) {
-                        for ((v, mean), std) in
-                            frame.iter().zip(&norm.frame_mean).zip(&norm.frame_std)
-                        {
-                            let z = ((v - mean) / std).abs() as f64;
-                            s.abs_z += z;
-                            s.far += (z > FAR_Z as f64) as u8 as f64;
-                            s.values += 1.0;
-                        }
-                    }
-                }
+                acc[source_of(w)].add_window(
+                    (&euler, &root),
+                    n_joints,
+                    &bins,
+                    normalisation,
+                    &no_morphology,
+                );
                 acc
             },
         )

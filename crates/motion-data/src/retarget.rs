@@ -649,6 +649,34 @@ pub fn retarget_as(
         rotations.push(locals);
         root_positions.push(position(0) * scale);
     }
+    check_retargeted(
+        bvh,
+        bvh_path,
+        map,
+        skeleton,
+        (&rotations, &root_positions),
+        (lowest, source_leg),
+    )?;
+    Ok(Clip {
+        fps: bvh.fps() as f32,
+        rotations,
+        root_positions,
+    })
+}
+
+/// Refuses a retargeted take that cannot be right: one that never comes near the floor (the
+/// position channels read under the wrong convention), a value that is not finite, a frame time
+/// that is not a positive number. `lowest` is the lowest source joint over the take, `source_leg`
+/// the source's two legs' length at rest.
+fn check_retargeted(
+    bvh: &Bvh,
+    bvh_path: &Path,
+    map: &JointMap,
+    skeleton: &Skeleton,
+    (rotations, root_positions): (&[Vec<Quat>], &[Vec3]),
+    (lowest, source_leg): (f32, f32),
+) -> Result<(), Error> {
+    let joints = skeleton.joints();
     // The figure must touch the floor (y = 0) somewhere in the take: a root whose position
     // channels are read under the wrong convention floats a leg's length above it or sinks as far
     // below.
@@ -668,7 +696,7 @@ pub fn retarget_as(
     }
     // A value that is not finite (a source of zero-length bones, offsets or channels of 1e308)
     // is refused here, so that no dataset, prediction or export ever carries it.
-    for (frame, (locals, root)) in rotations.iter().zip(&root_positions).enumerate() {
+    for (frame, (locals, root)) in rotations.iter().zip(root_positions).enumerate() {
         let bad = locals
             .iter()
             .position(|q| !(q.is_finite() && (q.length() - 1.0).abs() < 1e-3))
@@ -694,11 +722,7 @@ pub fn retarget_as(
             ),
         });
     }
-    Ok(Clip {
-        fps: bvh.fps() as f32,
-        rotations,
-        root_positions,
-    })
+    Ok(())
 }
 
 /// World rotations and positions of a canonical clip's frame (forward kinematics).
