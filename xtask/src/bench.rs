@@ -5,9 +5,10 @@ use std::time::Instant;
 
 use anyhow::Result;
 use candle_core::Device;
-use model::{BatchTensors, CheckpointConfig, Config, Model, TrainConfig, Trainer};
+use model::{BatchTensors, CheckpointConfig, Config, Model};
 use serde::Serialize;
 use tokens::{Normalisation, Sample, TokenConfig, TokenDesign};
+use training::{TrainConfig, Trainer};
 
 /// Options of `cargo xtask bench`.
 #[derive(clap::Args)]
@@ -123,7 +124,7 @@ impl Bench {
         let trainer_position = Trainer::new(
             config,
             TrainConfig {
-                position_loss: Some(model::fk::PositionLoss {
+                position_loss: Some(training::fk::PositionLoss {
                     weight: 1.0,
                     parents: bench_parents(n_joints),
                 }),

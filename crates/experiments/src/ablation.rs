@@ -330,7 +330,7 @@ impl Bench<'_> {
                     // An interrupted scale run continues from its last checkpoint.
                     let resumable = args.protocol == Protocol::Scale
                         && args.reuse
-                        && spec.out.join("last").join(model::TRAINER_FILE).exists();
+                        && spec.out.join("last").join(training::TRAINER_FILE).exists();
                     train_run(
                         &RunSpec {
                             resume: resumable,

@@ -185,9 +185,8 @@ impl Sums {
                 s.joint_frames += 1.0;
                 if frame > 0 {
                     let before = at - n_joints * 3;
-                    let jump = (0..3).any(|c| {
-                        (euler[at + c] - euler[before + c]).to_degrees().abs() > JUMP_DEG
-                    });
+                    let jump = (0..3)
+                        .any(|c| (euler[at + c] - euler[before + c]).to_degrees().abs() > JUMP_DEG);
                     s.jumps += jump as u8 as f64;
                     s.joint_steps += 1.0;
                 }
@@ -231,9 +230,7 @@ impl Sums {
             let values = sample.frame_values_in(norm.framing);
             let width = norm.frame_mean.len();
             for frame in values.chunks_exact(width) {
-                for ((v, mean), std) in
-                    frame.iter().zip(&norm.frame_mean).zip(&norm.frame_std)
-                {
+                for ((v, mean), std) in frame.iter().zip(&norm.frame_mean).zip(&norm.frame_std) {
                     let z = ((v - mean) / std).abs() as f64;
                     s.abs_z += z;
                     s.far += (z > FAR_Z as f64) as u8 as f64;

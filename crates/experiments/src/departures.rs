@@ -22,8 +22,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use eval::{Summary, SummaryRow};
-use model::{EpochLog, TrainerState};
 use serde::Deserialize;
+use training::{EpochLog, TrainerState};
 
 /// The table file every ablation run writes into its results folder.
 pub const TABLE_FILE: &str = "ablation-scale.json";
@@ -188,7 +188,7 @@ pub fn collect(spec: &Spec) -> Result<Report> {
             }
             _ => None,
         };
-        let state_path = row.run.join("last").join(model::TRAINER_FILE);
+        let state_path = row.run.join("last").join(training::TRAINER_FILE);
         let history = match std::fs::read_to_string(&state_path) {
             Ok(text) => {
                 serde_json::from_str::<TrainerState>(&text)
@@ -422,12 +422,12 @@ mod tests {
             })
             .collect();
         let state = serde_json::json!({
-            "train": serde_json::to_value(model::TrainConfig::default()).unwrap(),
+            "train": serde_json::to_value(training::TrainConfig::default()).unwrap(),
             "epoch": 0, "step": vals.last().map_or(0, |v| v.0),
             "rng": serde_json::to_value(kernels::Rng::new(1)).unwrap(),
             "history": history,
         });
-        std::fs::write(dir.join(model::TRAINER_FILE), state.to_string()).unwrap();
+        std::fs::write(dir.join(training::TRAINER_FILE), state.to_string()).unwrap();
     }
 
     fn spec_text() -> &'static str {

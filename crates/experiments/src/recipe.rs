@@ -122,9 +122,9 @@ fn recorded_by_checkpoint(dir: &Path) -> Result<Recipe> {
         );
         recipe.insert("framing".into(), config.normalisation.framing.name().into());
     }
-    let state_path = last.join(model::TRAINER_FILE);
+    let state_path = last.join(training::TRAINER_FILE);
     if let Ok(text) = std::fs::read_to_string(&state_path) {
-        let state: model::TrainerState = serde_json::from_str(&text)
+        let state: training::TrainerState = serde_json::from_str(&text)
             .map_err(|e| anyhow!("{}: not a trainer state: {e}", state_path.display()))?;
         recipe.insert("batch-size".into(), state.train.batch_size.to_string());
         recipe.insert(

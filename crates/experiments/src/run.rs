@@ -6,9 +6,10 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use candle_core::Device;
-use model::{CheckpointConfig, Config, EpochLog, Model, TrainConfig, Trainer};
+use model::{CheckpointConfig, Config, Model};
 use motion_data::Dataset;
 use tokens::{Normalisation, Sample, TokenConfig};
+use training::{EpochLog, TrainConfig, Trainer};
 
 use crate::data::{samples, thin_out, Splits};
 use crate::{Protocol, TrainOptions};
@@ -241,7 +242,7 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
             batch_size: spec.options.batch_size,
             learning_rate: spec.options.learning_rate,
             zero_head: true,
-            position_loss: (position_loss != 0.0).then(|| model::fk::PositionLoss {
+            position_loss: (position_loss != 0.0).then(|| training::fk::PositionLoss {
                 weight: position_loss,
                 parents: dataset.manifest.joints.iter().map(|j| j.parent).collect(),
             }),
@@ -336,7 +337,7 @@ fn train_scale(
     let arch = &spec.options;
     let total = arch.steps;
     let eval_every = arch.eval_every.max(1);
-    let schedule = model::Schedule {
+    let schedule = training::Schedule {
         peak: arch.learning_rate,
         warmup: arch.warmup,
         total,
@@ -593,7 +594,7 @@ fn plot_scale_curves(spec: &RunSpec, history: &[EpochLog]) -> Result<()> {
 
 /// The measured gradient norms as CSV: a `step` column, then one per layer (empty where a
 /// step lacks a layer).
-fn write_gradient_norms(path: &Path, norms: &[model::GradientNorms]) -> Result<()> {
+fn write_gradient_norms(path: &Path, norms: &[training::GradientNorms]) -> Result<()> {
     let mut layers: Vec<&str> = Vec::new();
     for record in norms {
         for (layer, _) in &record.layers {
@@ -771,8 +772,8 @@ fn write_log_as(path: &Path, history: &[EpochLog], first: &str) -> Result<()> {
 /// A run already trained to `epochs` epochs (or to its step budget, in the scale protocol) whose
 /// best model fits the spec's dataset and tokens: its best model and its history.
 pub fn finished_run(spec: &RunSpec, epochs: usize) -> Option<RunResult> {
-    let text = std::fs::read_to_string(spec.out.join("last").join(model::TRAINER_FILE)).ok()?;
-    let state: model::TrainerState = serde_json::from_str(&text).ok()?;
+    let text = std::fs::read_to_string(spec.out.join("last").join(training::TRAINER_FILE)).ok()?;
+    let state: training::TrainerState = serde_json::from_str(&text).ok()?;
     let finished = match spec.protocol {
         Protocol::Scale => state.step >= spec.options.steps,
         _ => state.epoch >= epochs || stopped_early(&state.history, spec.options.patience),

@@ -165,7 +165,7 @@ fn scale_run_resumes(position_loss: f32) {
     // Step 0 is the base; the schedule and the batches depend only on the step.
     assert_eq!(whole.history[0].epoch, 0);
     assert_eq!(whole.history.last().unwrap().epoch, 30);
-    let last = |h: &[model::EpochLog]| h.last().unwrap().val_loss;
+    let last = |h: &[training::EpochLog]| h.last().unwrap().val_loss;
     assert_eq!(last(&whole.history), last(&resumed.history));
     let log = std::fs::read_to_string(dir.path().join("whole/log.csv")).unwrap();
     assert!(log.starts_with("step,"), "{log}");
@@ -204,8 +204,9 @@ fn scale_run_resumes(position_loss: f32) {
     assert_eq!(intervals("whole"), [(10, 10), (20, 10), (30, 10)]);
     assert_eq!(intervals("split"), [(10, 10), (17, 7), (20, 3), (30, 10)]);
     // The resumed run kept its loss.
-    let state: model::TrainerState = serde_json::from_str(
-        &std::fs::read_to_string(dir.path().join("split/last").join(model::TRAINER_FILE)).unwrap(),
+    let state: training::TrainerState = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("split/last").join(training::TRAINER_FILE))
+            .unwrap(),
     )
     .unwrap();
     assert_eq!(
@@ -384,10 +385,10 @@ fn a_tiny_ablation_writes_its_tables() {
 
 #[test]
 fn early_stopping_counts_epochs_since_the_best_validation_loss() {
-    let log = |val: &[f32]| -> Vec<model::EpochLog> {
+    let log = |val: &[f32]| -> Vec<training::EpochLog> {
         val.iter()
             .enumerate()
-            .map(|(i, &v)| model::EpochLog {
+            .map(|(i, &v)| training::EpochLog {
                 epoch: i + 1,
                 train_loss: 1.0,
                 val_loss: v,

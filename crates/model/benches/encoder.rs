@@ -1,12 +1,12 @@
-//! Criterion benchmarks of the paper-sized encoder: inference at batch 1 and 64, and one training
-//! step at batch 32, for the One-token and Bone-token designs with radius, batch 1 on each version
-//! of the packed kernel the CPU runs and on gemm (`cargo bench -p model`).
+//! Criterion benchmarks of the paper-sized encoder's inference at batch 1 and 64, for the
+//! One-token and Bone-token designs with radius, batch 1 on each version of the packed kernel the
+//! CPU runs and on gemm (`cargo bench -p model`; the training step: `cargo bench -p training`).
 
 mod common;
 
 use candle_core::Device;
 use criterion::{criterion_group, criterion_main, Criterion};
-use model::{BatchTensors, TrainConfig, Trainer};
+use model::{BatchTensors, Model};
 use tokens::{Normalisation, TokenConfig, TokenDesign};
 
 use common::J;
@@ -22,8 +22,8 @@ fn bench_encoder(c: &mut Criterion) {
             radius: true,
         };
         let config = common::config(tokens, "bench");
-        let mut trainer = Trainer::new(config, TrainConfig::default(), &device).unwrap();
-        let model = trainer.to_model().unwrap();
+        // The initial weights of seed 0 with the output layer zero (a trainer's defaults).
+        let model = Model::initialised(config, 0, true, &device).unwrap();
         let norm = Normalisation::identity(J);
         let one = BatchTensors::new(
             &tokens::make_batch(tokens, &norm, &samples[..1]).unwrap(),
@@ -35,7 +35,6 @@ fn bench_encoder(c: &mut Criterion) {
             &device,
         )
         .unwrap();
-        let train = tokens::make_batch(tokens, &norm, &samples[..32]).unwrap();
         // Batch 1 on each version of the packed kernel this CPU runs, and without it (gemm).
         for path in [
             kernels::KernelPath::Avx512,
@@ -53,9 +52,6 @@ fn bench_encoder(c: &mut Criterion) {
         kernels::cap_kernel_path(kernels::KernelPath::Avx512);
         c.bench_function(&format!("{}/batch64", tokens.name()), |b| {
             b.iter(|| model.forward(&many).unwrap())
-        });
-        c.bench_function(&format!("{}/train-step-b32", tokens.name()), |b| {
-            b.iter(|| trainer.train_step(&train).unwrap())
         });
     }
 }

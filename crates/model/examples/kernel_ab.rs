@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use candle_core::Device;
 use kernels::KernelPath;
-use model::{BatchTensors, TrainConfig, Trainer};
+use model::{BatchTensors, Model};
 use tokens::{Normalisation, TokenConfig, TokenDesign};
 
 use common::J;
@@ -43,12 +43,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             design,
             radius: true,
         };
-        let trainer = Trainer::new(
-            common::config(tokens, "kernel-ab"),
-            TrainConfig::default(),
-            &device,
-        )?;
-        let model = trainer.to_model()?;
+        // The initial weights of seed 0 with the output layer zero (a trainer's defaults).
+        let model = Model::initialised(common::config(tokens, "kernel-ab"), 0, true, &device)?;
         let batch = BatchTensors::new(
             &tokens::make_batch(tokens, &Normalisation::identity(J), &samples)?,
             &device,

@@ -266,7 +266,7 @@ impl Model {
     }
 
     /// Builds a model from parts (used by the trainer).
-    pub(crate) fn from_parts(
+    pub fn from_parts(
         config: CheckpointConfig,
         mut encoder: Encoder,
         device: Device,
@@ -309,7 +309,10 @@ impl Model {
 /// Samples per inference batch.
 const PREDICT_BATCH: usize = 64;
 
-pub(crate) fn predict(
+/// Predicts the masked frames of each sample with `encoder` under `config`'s tokens and
+/// normalisation (batches of 64); the observed frames are the sample's own. (What
+/// [`Model::predict`] does, for an encoder in training.)
+pub fn predict(
     encoder: &Encoder,
     config: &CheckpointConfig,
     device: &Device,
@@ -349,7 +352,9 @@ pub(crate) fn predict(
     Ok(out)
 }
 
-pub(crate) fn loss(
+/// The paper's loss (without dropout) of `encoder` averaged over `samples` (NaN when there are
+/// none). (What [`Model::loss`] does, for an encoder in training.)
+pub fn loss(
     encoder: &Encoder,
     config: &CheckpointConfig,
     device: &Device,
@@ -374,7 +379,8 @@ pub(crate) fn loss(
     Ok((total / samples.len() as f64) as f32)
 }
 
-pub(crate) fn read_config(dir: &Path) -> Result<CheckpointConfig, Error> {
+/// Reads and checks the `config.json` of checkpoint folder `dir`.
+pub fn read_config(dir: &Path) -> Result<CheckpointConfig, Error> {
     let path = dir.join(CONFIG_FILE);
     let text = std::fs::read_to_string(&path).map_err(|source| Error::Io {
         path: path.clone(),
@@ -414,7 +420,7 @@ pub fn read_tensors(path: &Path, device: &Device) -> Result<BTreeMap<String, Ten
 }
 
 /// Writes f32 tensors as safetensors, atomically.
-pub(crate) fn write_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> Result<(), Error> {
+pub fn write_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> Result<(), Error> {
     let mut data = Vec::with_capacity(tensors.len());
     for (name, tensor) in tensors {
         let values = tensor.flatten_all()?.to_vec1::<f32>()?;
@@ -441,7 +447,7 @@ pub(crate) fn write_tensors(path: &Path, tensors: &BTreeMap<String, Tensor>) -> 
 }
 
 /// Writes a JSON value atomically.
-pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), Error> {
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), Error> {
     let text = serde_json::to_vec_pretty(value).map_err(|err| Error::Checkpoint {
         path: path.to_path_buf(),
         problem: format!("cannot serialise: {err}"),

@@ -615,7 +615,7 @@ impl Encoder {
     ///
     /// In inference on the CPU a batch is split into one shard per thread, each run with serial
     /// kernels (no synchronisation inside a shard). A training pass runs the batch it is given;
-    /// [`crate::Trainer::train_step`] does the splitting for training, with [`Mode::TrainShard`].
+    /// The trainer (the `training` crate) does the splitting for training, with [`Mode::TrainShard`].
     pub fn forward(&self, batch: &BatchTensors, mode: Mode) -> Result<Tensor> {
         if let Mode::Predict = mode {
             let shards = kernels::ops::batch_shards(batch.frames.dim(0)?, batch.frames.device());

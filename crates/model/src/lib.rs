@@ -1,10 +1,11 @@
-//! This crate provides the transformer encoder of the paper in candle, its training with the
-//! paper's loss, checkpoints, and prediction.
+//! This crate provides the transformer encoder of the paper in candle, its deterministic
+//! initialisation, the paper's loss, checkpoints, and prediction (training is the `training`
+//! crate's).
 //!
 //! - [`Config`] is the architecture (paper defaults: 3 layers, d_model 256, 8 heads, feed-forward
 //!   1024, ReLU, dropout 0.1) plus the token design; [`Encoder`] is built from a `VarBuilder`.
-//! - [`Trainer`] initialises deterministically from a seed, steps Adam (learning rate 1e-3) on
-//!   the depth-weighted L1 loss of the masked frames, and saves resumable checkpoints.
+//! - [`initialise`] draws every weight from a seed ([`Model::initialised`]: a model of those
+//!   weights).
 //! - [`Model`] loads a checkpoint (`model.safetensors` + `config.json`, see [`CheckpointConfig`])
 //!   and predicts ([`Prediction`]).
 //!
@@ -20,8 +21,8 @@
 //! (initialisation, shuffling, dropout) comes from [`kernels::Rng`], whose state is saved with
 //! the checkpoint; same seed and same thread count give the same losses. Dense layers flatten the
 //! batch so each is one matrix multiplication; products, norms and attention run through the fused
-//! operations of [`kernels::ops`], which have backward passes, in training and inference. Adam is
-//! written out so that its moments can be saved. The `avx512` feature (default) lets the kernels'
+//! operations of [`kernels::ops`], which have backward passes, in training and inference. The
+//! `avx512` feature (default) lets the kernels'
 //! `gemm` pick AVX-512 kernels where the CPU has them (detected at run time); the `cuda` feature
 //! forwards candle's.
 #![deny(missing_docs)]
@@ -29,20 +30,19 @@
 mod checkpoint;
 mod config;
 mod encoder;
-pub mod fk;
 mod frozen;
-mod train;
+mod init;
 
 use std::path::PathBuf;
 
 pub use checkpoint::{
-    read_tensors, CheckpointConfig, Model, MorphologyRange, Prediction, CONFIG_FILE, WEIGHTS_FILE,
+    loss as loss_with, predict as predict_with, read_config, read_tensors, write_json,
+    write_tensors, CheckpointConfig, Model, MorphologyRange, Prediction, CONFIG_FILE, WEIGHTS_FILE,
 };
-pub use encoder::{loss_weight_tensor, masked_l1, Base, BatchTensors, Config, Encoder, Mode};
-pub use train::{
-    EpochLog, GradientNorms, Schedule, TrainConfig, Trainer, TrainerState, OPTIMIZER_FILE,
-    TRAINER_FILE,
+pub use encoder::{
+    loss_weight_tensor, masked_l1, masked_l1_over, Base, BatchTensors, Config, Encoder, Mode,
 };
+pub use init::{initialise, sorted_vars};
 
 /// Errors of this crate.
 #[derive(Debug, thiserror::Error)]

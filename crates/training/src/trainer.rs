@@ -9,13 +9,12 @@ use candle_nn::{VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
 use tokens::Sample;
 
-use crate::checkpoint::{
-    read_config, read_tensors, write_json, write_tensors, CheckpointConfig, Model, Prediction,
-    CONFIG_FILE, WEIGHTS_FILE,
-};
-use crate::encoder::{loss_weight_tensor, masked_l1_over, BatchTensors, Encoder, Mode};
-use crate::Error;
 use kernels::Rng;
+use model::{
+    loss_weight_tensor, masked_l1_over, read_config, read_tensors, write_json, write_tensors,
+    BatchTensors, CheckpointConfig, Encoder, Error, Mode, Model, Prediction, CONFIG_FILE,
+    WEIGHTS_FILE,
+};
 
 /// File name of the optimiser moments in a checkpoint folder.
 pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
@@ -404,15 +403,7 @@ impl Trainer {
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
         let encoder = Encoder::new(&config.model, vb)?;
         let mut rng = Rng::new(train.seed);
-        let vars = sorted_vars(&varmap);
-        for (name, var) in &vars {
-            var.set(&initial_value(
-                name,
-                var.as_tensor(),
-                train.zero_head,
-                &mut rng,
-            )?)?;
-        }
+        let vars = model::initialise(&varmap, train.zero_head, &mut rng)?;
         let adam = Adam::new(vars, train.learning_rate)?;
         let weights = loss_weight_tensor(
             &config.joint_depths,
@@ -695,12 +686,12 @@ impl Trainer {
 
     /// The loss without dropout, averaged over `samples`.
     pub fn loss(&self, samples: &[Sample]) -> Result<f32, Error> {
-        crate::checkpoint::loss(&self.encoder, &self.config, &self.device, samples)
+        model::loss_with(&self.encoder, &self.config, &self.device, samples)
     }
 
     /// Predictions of the current weights.
     pub fn predict(&self, samples: &[Sample]) -> Result<Vec<Prediction>, Error> {
-        crate::checkpoint::predict(&self.encoder, &self.config, &self.device, samples)
+        model::predict_with(&self.encoder, &self.config, &self.device, samples)
     }
 
     /// Writes a checkpoint folder: weights, config, optimiser moments and trainer state.
@@ -739,45 +730,6 @@ impl Trainer {
         let encoder = Encoder::new(&self.config.model, vb)?;
         Model::from_parts(self.config.clone(), encoder, self.device.clone())
     }
-}
-
-fn sorted_vars(varmap: &VarMap) -> Vec<(String, Var)> {
-    let data = varmap.data().lock().unwrap_or_else(|e| e.into_inner());
-    let mut vars: Vec<(String, Var)> = data.iter().map(|(n, v)| (n.clone(), v.clone())).collect();
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
-    vars
-}
-
-/// Initial values: layer-norm scales 1 and shifts 0, biases 0, embeddings N(0, 0.02), matrices
-/// Xavier-uniform (the output layer's zero with `zero_head`; its draws are still taken, so the
-/// other weights do not depend on the setting). Drawn in name order from the seeded generator.
-fn initial_value(
-    name: &str,
-    like: &Tensor,
-    zero_head: bool,
-    rng: &mut Rng,
-) -> candle_core::Result<Tensor> {
-    let dims = like.dims().to_vec();
-    let n = like.elem_count();
-    let is_norm = name.contains(".norm");
-    let mut values: Vec<f32> = if is_norm && name.ends_with(".weight") {
-        vec![1.0; n]
-    } else if name.ends_with(".bias") {
-        vec![0.0; n]
-    } else if name.ends_with("embedding") {
-        (0..n).map(|_| 0.02 * rng.normal()).collect()
-    } else {
-        let (fan_out, fan_in) = match dims.as_slice() {
-            [o, i] => (*o, *i),
-            _ => (n, 1),
-        };
-        let bound = (6.0 / (fan_in + fan_out) as f32).sqrt();
-        (0..n).map(|_| rng.uniform(-bound, bound)).collect()
-    };
-    if zero_head && name.starts_with("head.") {
-        values.fill(0.0);
-    }
-    Tensor::from_vec(values, dims, like.device())
 }
 
 #[cfg(test)]

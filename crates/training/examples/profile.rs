@@ -1,16 +1,17 @@
-//! A loop to profile under `perf`: `cargo run --release -p model --example profile -- MODE DESIGN
+//! A loop to profile under `perf`: `cargo run --release -p training --example profile -- MODE DESIGN
 //! SECONDS [BATCH]`, with MODE `b1`, `b64` or `train` and DESIGN `one`, `bone` or `time-bone` (radius on).
 //! Prints the mean time per call; for timings to report use `cargo xtask bench`. `PRECISION=bf16`
 //! runs the products in bf16 (on AMX, where the CPU has it).
 
-#[path = "../benches/common/mod.rs"]
+#[path = "../../model/benches/common/mod.rs"]
 mod common;
 
 use std::time::Instant;
 
 use candle_core::Device;
-use model::{BatchTensors, TrainConfig, Trainer};
+use model::BatchTensors;
 use tokens::{Normalisation, TokenConfig, TokenDesign};
+use training::{TrainConfig, Trainer};
 
 use common::J;
 

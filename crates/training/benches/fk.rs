@@ -1,7 +1,7 @@
-//! Criterion benchmark of the position term's forward kinematics (`model::fk`): global joint
+//! Criterion benchmark of the position term's forward kinematics (`training::fk`): global joint
 //! positions of one training batch's masked frames (32 windows x 20 frames x 22 joints), forward
 //! and backward, as every step of a run with `--position-loss` computes them
-//! (`cargo bench -p model --bench fk`).
+//! (`cargo bench -p training --bench fk`).
 
 use candle_core::{DType, Device, Tensor, Var};
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -45,13 +45,13 @@ fn bench_fk(c: &mut Criterion) {
     let truth = Tensor::zeros((b, f, j, 3), DType::F32, &device).unwrap();
     c.bench_function("fk/positions b32 f20 j22 forward", |bench| {
         bench.iter(|| {
-            model::fk::global_positions(angles.as_tensor(), &root, &offsets, &PARENTS).unwrap()
+            training::fk::global_positions(angles.as_tensor(), &root, &offsets, &PARENTS).unwrap()
         })
     });
     c.bench_function("fk/positions b32 f20 j22 forward+backward", |bench| {
         bench.iter(|| {
-            let p =
-                model::fk::global_positions(angles.as_tensor(), &root, &offsets, &PARENTS).unwrap();
+            let p = training::fk::global_positions(angles.as_tensor(), &root, &offsets, &PARENTS)
+                .unwrap();
             let loss = (p - &truth).unwrap().sqr().unwrap().sum_all().unwrap();
             loss.backward().unwrap()
         })
