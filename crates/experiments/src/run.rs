@@ -283,11 +283,7 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
                 last_dir.display()
             );
         }
-        let val_loss = if val.is_empty() {
-            f32::NAN
-        } else {
-            trainer.loss(&val)?
-        };
+        let val_loss = validation_loss(&trainer, &val)?;
         trainer.record(EpochLog {
             epoch: epoch + 1,
             train_loss,
@@ -353,11 +349,7 @@ fn train_scale(
     let started = Instant::now();
     if trainer.state().history.is_empty() {
         // Step 0: the untrained model is its base (zero-initialised output layer).
-        let base = if val.is_empty() {
-            f32::NAN
-        } else {
-            trainer.loss(val)?
-        };
+        let base = validation_loss(&trainer, val)?;
         trainer.record(EpochLog {
             epoch: 0,
             train_loss: f32::NAN,
@@ -370,31 +362,11 @@ fn train_scale(
     let first_step = trainer.state().step;
     progress.start(&spec.label, total.saturating_sub(first_step) as u64);
     let train = &spec.splits.train;
-    // Sampling by source: the training windows of each source, sources in the order of the
-    // manifest's takes.
+    // Sampling by source: the training windows of each source.
     let by_source: Vec<Vec<usize>> = match arch.sampling {
         crate::Sampling::Windows => Vec::new(),
-        crate::Sampling::Sources => {
-            let mut names: Vec<&str> = Vec::new();
-            let mut groups: Vec<Vec<usize>> = Vec::new();
-            for &w in train {
-                let source = dataset.manifest.takes[dataset.take[w] as usize]
-                    .source
-                    .as_str();
-                let at = match names.iter().position(|n| *n == source) {
-                    Some(at) => at,
-                    None => {
-                        names.push(source);
-                        groups.push(Vec::new());
-                        names.len() - 1
-                    }
-                };
-                groups[at].push(w);
-            }
-            groups
-        }
+        crate::Sampling::Sources => windows_by_source(dataset, train),
     };
-    let batch_size = arch.batch_size.max(1);
     let (mut loss_sum, mut loss_count) = (0.0f64, 0usize);
     let mut interval_start = Instant::now();
     let timing_path = spec.out.join(TIMING_FILE);
@@ -406,54 +378,8 @@ fn train_scale(
     for step in first_step..end {
         let batch_start = Instant::now();
         trainer.set_learning_rate(schedule.at(step));
-        // The batch of this step depends only on the seed and the step: a resumed run draws the
-        // same batches.
-        let mut rng = kernels::Rng::new(
-            spec.seed
-                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                .wrapping_add(step as u64 + 1),
-        );
-        // (window, mirrored, speed): nothing more is drawn for an option left at its default,
-        // so a run without it draws the batches it always did.
-        let picks: Vec<(usize, bool, f32)> = (0..batch_size)
-            .map(|_| {
-                let w = if by_source.is_empty() {
-                    train[rng.below(train.len())]
-                } else {
-                    let group = &by_source[rng.below(by_source.len())];
-                    group[rng.below(group.len())]
-                };
-                let flip = map.is_some() && rng.next_f32() < 0.5;
-                let speed = if arch.speed.is_recorded() {
-                    1.0
-                } else {
-                    arch.speed.at(rng.next_f32())
-                };
-                (w, flip, speed)
-            })
-            .collect();
-        // The windows that are not read as stored: at another speed, mirrored, or both.
-        let changed: Vec<(Vec<f32>, Vec<f32>)> = picks
-            .iter()
-            .filter(|p| p.1 || p.2 != 1.0)
-            .map(|&(w, flip, speed)| {
-                let mirror = |euler: &[f32], root: &[f32]| {
-                    motion_data::mirror_window(euler, root, map.as_ref().expect("mirror map"))
-                };
-                if speed == 1.0 {
-                    // Only mirrored: straight from the stored window.
-                    return mirror(dataset.window_euler(w), dataset.window_root(w));
-                }
-                let (euler, root, _) = dataset
-                    .window_at_rate(w, speed)
-                    .expect("a sequences-layout dataset (checked before training)");
-                if flip {
-                    mirror(&euler, &root)
-                } else {
-                    (euler, root)
-                }
-            })
-            .collect();
+        let picks = draw_picks(spec, step, train, &by_source, map.is_some());
+        let changed = changed_windows(dataset, &picks, map.as_deref());
         let mut changed_iter = changed.iter();
         let batch_samples: Vec<Sample> = picks
             .iter()
@@ -481,17 +407,7 @@ fn train_scale(
             trainer.measure_gradients();
         }
         let loss = if trainer.has_position_loss() {
-            let offsets: Vec<f32> = picks
-                .iter()
-                .flat_map(|&(w, _, _)| {
-                    dataset.manifest.characters[dataset.character[w] as usize]
-                        .rest_offsets_m
-                        .iter()
-                        .flatten()
-                        .copied()
-                })
-                .collect();
-            trainer.train_step_with_offsets(&batch, &offsets)?
+            trainer.train_step_with_offsets(&batch, &rest_offsets(dataset, &picks))?
         } else {
             trainer.train_step(&batch)?
         };
@@ -510,11 +426,7 @@ fn train_scale(
         progress.step(&format!("loss {loss:.4} lr {:.2e}", schedule.at(step)));
         if evaluate {
             let validation_start = Instant::now();
-            let val_loss = if val.is_empty() {
-                f32::NAN
-            } else {
-                trainer.loss(val)?
-            };
+            let val_loss = validation_loss(&trainer, val)?;
             interval.validation_s = validation_start.elapsed().as_secs_f64();
             let checkpoint_start = Instant::now();
             trainer.record(EpochLog {
@@ -555,6 +467,116 @@ fn train_scale(
         history,
         seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// The loss on the validation windows `val` (NaN when there are none).
+fn validation_loss(trainer: &Trainer, val: &[Sample]) -> Result<f32> {
+    Ok(if val.is_empty() {
+        f32::NAN
+    } else {
+        trainer.loss(val)?
+    })
+}
+
+/// The training windows `train` of each source, sources in the order of the manifest's takes.
+fn windows_by_source(dataset: &motion_data::Dataset, train: &[usize]) -> Vec<Vec<usize>> {
+    let mut names: Vec<&str> = Vec::new();
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for &w in train {
+        let source = dataset.manifest.takes[dataset.take[w] as usize]
+            .source
+            .as_str();
+        let at = match names.iter().position(|n| *n == source) {
+            Some(at) => at,
+            None => {
+                names.push(source);
+                groups.push(Vec::new());
+                names.len() - 1
+            }
+        };
+        groups[at].push(w);
+    }
+    groups
+}
+
+/// The batch of scale step `step` as (window, mirrored, speed), drawn from a generator of the
+/// run's seed and the step alone, so that a resumed run draws the same batches; by source first
+/// when `by_source` is not empty. Nothing more is drawn for an option left at its default, so a
+/// run without it draws the batches it always did.
+fn draw_picks(
+    spec: &RunSpec,
+    step: usize,
+    train: &[usize],
+    by_source: &[Vec<usize>],
+    mirror: bool,
+) -> Vec<(usize, bool, f32)> {
+    let arch = &spec.options;
+    let mut rng = kernels::Rng::new(
+        spec.seed
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(step as u64 + 1),
+    );
+    (0..arch.batch_size.max(1))
+        .map(|_| {
+            let w = if by_source.is_empty() {
+                train[rng.below(train.len())]
+            } else {
+                let group = &by_source[rng.below(by_source.len())];
+                group[rng.below(group.len())]
+            };
+            let flip = mirror && rng.next_f32() < 0.5;
+            let speed = if arch.speed.is_recorded() {
+                1.0
+            } else {
+                arch.speed.at(rng.next_f32())
+            };
+            (w, flip, speed)
+        })
+        .collect()
+}
+
+/// The windows of `picks` that are not read as stored (at another speed, mirrored with `map`,
+/// or both), in the picks' order.
+fn changed_windows(
+    dataset: &motion_data::Dataset,
+    picks: &[(usize, bool, f32)],
+    map: Option<&[usize]>,
+) -> Vec<(Vec<f32>, Vec<f32>)> {
+    picks
+        .iter()
+        .filter(|p| p.1 || p.2 != 1.0)
+        .map(|&(w, flip, speed)| {
+            let mirror = |euler: &[f32], root: &[f32]| {
+                motion_data::mirror_window(euler, root, map.expect("mirror map"))
+            };
+            if speed == 1.0 {
+                // Only mirrored: straight from the stored window.
+                return mirror(dataset.window_euler(w), dataset.window_root(w));
+            }
+            let (euler, root, _) = dataset
+                .window_at_rate(w, speed)
+                .expect("a sequences-layout dataset (checked before training)");
+            if flip {
+                mirror(&euler, &root)
+            } else {
+                (euler, root)
+            }
+        })
+        .collect()
+}
+
+/// The rest offsets of each picked window's character, in order (the position term's input).
+fn rest_offsets(dataset: &motion_data::Dataset, picks: &[(usize, bool, f32)]) -> Vec<f32> {
+    picks
+        .iter()
+        .flat_map(|&(w, _, _)| {
+            dataset.manifest.characters[dataset.character[w] as usize]
+                .rest_offsets_m
+                .iter()
+                .flatten()
+                .copied()
+        })
+        .collect()
 }
 
 fn plot_scale_curves(spec: &RunSpec, history: &[EpochLog]) -> Result<()> {
