@@ -79,6 +79,16 @@ impl Model {
         let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
         Encoder::new(&config.model, vb)?;
         let vars = initialise(&varmap, zero_head, &mut Rng::new(seed))?;
+        Model::from_vars(config, &vars, device)
+    }
+
+    /// A predict-only model of `config` with a copy of the current values of `vars` (an
+    /// encoder's variables by name, as [`initialise`] returns them or a trainer holds them).
+    pub fn from_vars(
+        config: CheckpointConfig,
+        vars: &[(String, Var)],
+        device: &Device,
+    ) -> Result<Model, Error> {
         let tensors: std::collections::HashMap<String, Tensor> = vars
             .iter()
             .map(|(name, var)| Ok((name.clone(), var.as_tensor().copy()?)))

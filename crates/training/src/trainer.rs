@@ -720,15 +720,7 @@ impl Trainer {
 
     /// A predict-only copy of the current weights.
     pub fn to_model(&self) -> Result<Model, Error> {
-        let tensors: std::collections::HashMap<String, Tensor> = self
-            .adam
-            .vars
-            .iter()
-            .map(|(name, var)| Ok((name.clone(), var.as_tensor().copy()?)))
-            .collect::<candle_core::Result<_>>()?;
-        let vb = VarBuilder::from_tensors(tensors, DType::F32, &self.device);
-        let encoder = Encoder::new(&self.config.model, vb)?;
-        Model::from_parts(self.config.clone(), encoder, self.device.clone())
+        Model::from_vars(self.config.clone(), &self.adam.vars, &self.device)
     }
 }
 
