@@ -15,9 +15,15 @@ pub struct Args {
     /// Character spec file (TOML, `[[character]]` tables).
     #[arg(long, default_value = "fixtures/characters/characters.toml")]
     spec: PathBuf,
-    /// Output folder for the `.glb` files.
-    #[arg(long, default_value = "fixtures/characters")]
-    out: PathBuf,
+    /// A family spec (seeded groups of bodies drawn from slider and trait ranges, e.g.
+    /// `fixtures/characters/family.toml`) instead of `--spec`: its members are generated, and
+    /// their drawn values written to `<out>/members.toml`.
+    #[arg(long, conflicts_with = "spec")]
+    family: Option<PathBuf>,
+    /// Output folder for the `.glb` files (default: `fixtures/characters`, or `data/family`
+    /// with `--family`).
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Use this wheel instead of downloading it.
     #[arg(long)]
     wheel: Option<PathBuf>,
@@ -73,7 +79,24 @@ pub fn obtain_wheel(wheel: Option<&Path>, cache: &Path) -> Result<PathBuf> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let spec = makehuman::CharacterFile::read(&args.spec)?;
+    let (spec, members_toml) = match &args.family {
+        Some(path) => {
+            let family = makehuman::FamilySpec::read(path)?;
+            let text = family.members_toml(&path.display().to_string());
+            // The written file is what a later `--spec` reads: check that it gives these bodies.
+            let spec = makehuman::CharacterFile::parse(&text, Path::new("members.toml"))?;
+            (spec, Some(text))
+        }
+        None => (makehuman::CharacterFile::read(&args.spec)?, None),
+    };
+    let out_dir = args.out.clone().unwrap_or_else(|| {
+        PathBuf::from(if args.family.is_some() {
+            "data/family"
+        } else {
+            "fixtures/characters"
+        })
+    });
+    let spec_path = args.family.as_ref().unwrap_or(&args.spec);
     let wheel = obtain_wheel(args.wheel.as_deref(), &args.cache)?;
     let mut assets = makehuman::Assets::open(&wheel)?;
     println!(
@@ -91,13 +114,20 @@ pub fn run(args: Args) -> Result<()> {
             format!(
                 "generating character '{}' of {}",
                 character_spec.name,
-                args.spec.display()
+                spec_path.display()
             )
         })?;
         characters.push(character);
     }
+    std::fs::create_dir_all(&out_dir)
+        .with_context(|| format!("cannot create {}", out_dir.display()))?;
+    if let Some(text) = &members_toml {
+        let path = out_dir.join("members.toml");
+        contract::write_atomically(&path, text.as_bytes())
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
     for character in &characters {
-        let out = args.out.join(format!("{}.glb", character.name));
+        let out = out_dir.join(format!("{}.glb", character.name));
         makehuman::write_character_glb(&out, character)?;
         let height = character
             .mesh

@@ -133,3 +133,50 @@ fn any_slider_values_give_a_loadable_character() {
         "a short child and a tall elder: {heights:?}"
     );
 }
+
+#[test]
+fn a_family_is_generated_with_its_members_file_and_each_member_regenerates_alone() {
+    let dir = tempfile::tempdir().unwrap();
+    let family = dir.path().join("family.toml");
+    std::fs::write(
+        &family,
+        "seed = 3\n[[group]]\nprefix = \"a\"\ncount = 2\n[[group]]\nprefix = \"b\"\ncount = 1\n\
+         [sliders]\ngender = [0.0, 1.0]\nage = [0.5, 0.8]\nweight = [0.0, 1.0]\nmuscle = [0.2, 0.8]\n\
+         height = [0.2, 0.8]\nproportions = [0.5, 0.5]\n\
+         [[trait]]\nname = \"belly\"\nincr = [\"stomach/stomach-pregnant-incr\"]\n\
+         decr = [\"stomach/stomach-pregnant-decr\"]\nrange = [-1.0, 1.0]\n",
+    )
+    .unwrap();
+    let out = dir.path().join("bodies");
+    let status = Command::new(env!("CARGO_BIN_EXE_inbetween"))
+        .current_dir(root())
+        .args(["characters", "--family"])
+        .arg(&family)
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success(), "`inbetween characters --family` failed");
+    for name in ["a-00", "a-01", "b-00"] {
+        assert!(out.join(format!("{name}.glb")).is_file(), "{name}.glb");
+    }
+    let members = std::fs::read_to_string(out.join("members.toml")).unwrap();
+    assert_eq!(members.matches("[[character]]").count(), 3, "{members}");
+    // The members file is a character spec: one member regenerated from it alone is the same body.
+    let again = dir.path().join("again");
+    let status = Command::new(env!("CARGO_BIN_EXE_inbetween"))
+        .current_dir(root())
+        .args(["characters", "--spec"])
+        .arg(out.join("members.toml"))
+        .args(["--only", "a-01", "--out"])
+        .arg(&again)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    assert!(
+        std::fs::read(again.join("a-01.glb")).unwrap()
+            == std::fs::read(out.join("a-01.glb")).unwrap(),
+        "a-01 regenerated from members.toml differs"
+    );
+    assert!(!again.join("a-00.glb").exists());
+}

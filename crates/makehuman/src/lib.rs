@@ -25,6 +25,7 @@
 
 mod assets;
 mod character;
+mod family;
 mod generate;
 mod glb;
 
@@ -32,6 +33,7 @@ use std::path::{Path, PathBuf};
 
 pub use assets::{Assets, DATA_PREFIX};
 pub use character::{vertex_normals, Character, Joint, Skeleton, SkinnedMesh, MAX_INFLUENCES};
+pub use family::{FamilyGroup, FamilySpec, SliderRanges, Trait, MAX_GROUP};
 pub use generate::{generate, macro_targets, slider_levels, CharacterFile, CharacterSpec};
 pub use glb::{glb_bytes, write_character_glb, write_scene_glb, Animation, Instance};
 
