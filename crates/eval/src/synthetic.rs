@@ -82,6 +82,7 @@ pub fn synthetic_dataset(n_takes: usize, windows_per_take: usize) -> Dataset {
             correction: Vec::new(),
             layout: motion_data::Layout::Windows,
             protocol: motion_data::DataProtocol::V1,
+            bodies: motion_data::BodyPlan::default(),
             build: None,
         },
         euler: Vec::new(),

@@ -298,9 +298,11 @@ fn run_spec(args: &Args, spec_path: &Path) -> Result<()> {
         train_stride: spec.train_stride,
         layout: spec.layout,
         protocol: spec.protocol,
+        bodies: spec.bodies.clone(),
         ..BuildConfig::default()
     };
-    let n_jobs: usize = sources.iter().map(|s| s.takes.len()).sum::<usize>() * characters.len();
+    let n_jobs = motion_data::planned_jobs(&sources, &characters, &config)
+        .with_context(|| format!("the [bodies] of {}", spec_path.display()))?;
     let bar = ProgressBar::new(n_jobs as u64);
     bar.set_style(
         ProgressStyle::with_template(

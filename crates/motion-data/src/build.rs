@@ -33,6 +33,94 @@ pub struct BuildConfig {
     pub layout: Layout,
     /// The data protocol (v1: the source rig's roll; v2: the canonical roll, exact rates).
     pub protocol: DataProtocol,
+    /// Which bodies each take is retargeted to (default: every body).
+    pub bodies: BodyPlan,
+}
+
+/// Which bodies each take is retargeted to: every body (the default), or, for a dataset of many
+/// bodies, a seeded subset per training take and a set of test bodies that only test takes use.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodyPlan {
+    /// Bodies per take, drawn per take (seeded by the build's seed, the source and the take)
+    /// from the training bodies for a training take; absent: every training body.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub per_take: Option<usize>,
+    /// Bodies whose name starts with this are test bodies: every test take is retargeted to each
+    /// of them and to nothing else, and no training take to any. Absent: no test bodies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub test_prefix: Option<String>,
+}
+
+impl BodyPlan {
+    /// Whether it is the default plan (every take on every body).
+    pub fn is_all(&self) -> bool {
+        self == &BodyPlan::default()
+    }
+
+    /// Whether the body of this name is a test body.
+    pub fn is_test_body(&self, name: &str) -> bool {
+        self.test_prefix
+            .as_deref()
+            .is_some_and(|prefix| name.starts_with(prefix))
+    }
+
+    /// The bodies of every listed take (`(source, take, split)`, in order), by index into
+    /// `names`; an error names what cannot be drawn.
+    pub fn assign(
+        &self,
+        names: &[String],
+        listed: &[(usize, usize, Split)],
+        seed: u64,
+    ) -> Result<Vec<Vec<usize>>, Error> {
+        let plan_error = |problem: String| Error::Motion {
+            path: PathBuf::from("bodies"),
+            problem,
+        };
+        let (test, train): (Vec<usize>, Vec<usize>) =
+            (0..names.len()).partition(|&c| self.is_test_body(&names[c]));
+        if let Some(prefix) = &self.test_prefix {
+            if test.is_empty() || train.is_empty() {
+                return Err(plan_error(format!(
+                    "test_prefix '{prefix}' must name some of the bodies and leave some to train on \
+                     ({} of {} match)",
+                    test.len(),
+                    names.len()
+                )));
+            }
+        }
+        if let Some(n) = self.per_take {
+            if n == 0 || n > train.len() {
+                return Err(plan_error(format!(
+                    "per_take = {n}: it must lie within 1..={} (the training bodies)",
+                    train.len()
+                )));
+            }
+        }
+        Ok(listed
+            .iter()
+            .map(|&(s, t, split)| {
+                if split == Split::Test && !test.is_empty() {
+                    return test.clone();
+                }
+                let Some(n) = self.per_take else {
+                    return train.clone();
+                };
+                // A partial Fisher-Yates shuffle of the training bodies, seeded per take.
+                let mut state = contract::splitmix_mix(
+                    seed ^ contract::splitmix_mix(((s as u64) << 32) ^ t as u64 ^ 0xb0d1e5),
+                );
+                let mut pool = train.clone();
+                for i in 0..n {
+                    let j = i + (contract::splitmix64(&mut state) % (pool.len() - i) as u64) as usize;
+                    pool.swap(i, j);
+                }
+                let mut picked = pool[..n].to_vec();
+                picked.sort_unstable();
+                picked
+            })
+            .collect())
+    }
 }
 
 impl Default for BuildConfig {
@@ -45,6 +133,7 @@ impl Default for BuildConfig {
             collision: CollisionConfig::default(),
             layout: Layout::Windows,
             protocol: DataProtocol::V1,
+            bodies: BodyPlan::default(),
         }
     }
 }
@@ -301,6 +390,8 @@ type Frames = (Vec<f32>, Vec<f32>);
 /// One (take, character) of the build: both variants as unwrapped Euler angles `[F, J, 3]` and
 /// root positions `[F, 3]`.
 struct JobOut {
+    /// The body, by index into the characters.
+    character: usize,
     plain: Frames,
     morph: Frames,
     stats: CorrectionStats,
@@ -382,6 +473,35 @@ pub enum BadTakes {
     Skip,
 }
 
+/// `(source, take, split)` of every listed take, with its split drawn per source.
+fn listed_takes(sources: &[SourceTakes], config: &BuildConfig) -> Vec<(usize, usize, Split)> {
+    let mut listed = Vec::new();
+    for (s, source) in sources.iter().enumerate() {
+        let splits = split_takes(source.takes.len(), config.test_fraction, config.seed);
+        listed.extend(
+            splits
+                .into_iter()
+                .enumerate()
+                .map(|(t, split)| (s, t, split)),
+        );
+    }
+    listed
+}
+
+/// How many (take, body) jobs [`build_sources`] will run (its progress calls), or why the body
+/// plan cannot be drawn for these characters.
+pub fn planned_jobs(
+    sources: &[SourceTakes],
+    characters: &[Character],
+    config: &BuildConfig,
+) -> Result<usize, Error> {
+    let names: Vec<String> = characters.iter().map(|c| c.name.clone()).collect();
+    let bodies = config
+        .bodies
+        .assign(&names, &listed_takes(sources, config), config.seed)?;
+    Ok(bodies.iter().map(Vec::len).sum())
+}
+
 /// Builds both dataset variants from several sources. The split is by take, within each source
 /// (`config.test_fraction` of its listed takes, seeded by `config.seed`), so a take never has
 /// windows on both sides. A take that does not read, map or retarget is left out or stops the
@@ -413,35 +533,27 @@ pub fn build_sources(
         .par_iter()
         .map(|c| BodyHulls::new(c, &config.collision))
         .collect();
-    // (source, take) of every listed take, with its split drawn per source.
-    let mut listed: Vec<(usize, usize, Split)> = Vec::new();
-    for (s, source) in sources.iter().enumerate() {
-        let splits = split_takes(source.takes.len(), config.test_fraction, config.seed);
-        listed.extend(
-            splits
-                .into_iter()
-                .enumerate()
-                .map(|(t, split)| (s, t, split)),
-        );
-    }
-    let n_chars = characters.len();
-    // Each take: read once, then retargeted and adapted for every character; its results are
+    let listed = listed_takes(sources, config);
+    let names: Vec<String> = characters.iter().map(|c| c.name.clone()).collect();
+    let bodies = config.bodies.assign(&names, &listed, config.seed)?;
+    // Each take: read once, then retargeted and adapted for each of its bodies; its results are
     // flattened at once so that only Euler angles and roots stay in memory.
     let outcomes: Vec<Result<Vec<JobOut>, Error>> = listed
         .par_iter()
-        .map(|&(s, t, _)| {
+        .zip(&bodies)
+        .map(|(&(s, t, _), bodies)| {
             let source = &sources[s];
             let take = &source.takes[t];
             let bvh = match Bvh::read(&take.path) {
                 Ok(bvh) => bvh,
                 Err(err) => {
-                    (0..n_chars).for_each(|_| progress());
+                    bodies.iter().for_each(|_| progress());
                     return Err(err);
                 }
             };
-            (0..n_chars)
-                .into_par_iter()
-                .map(|c| {
+            bodies
+                .par_iter()
+                .map(|&c| {
                     let result = process_take(
                         &bvh,
                         &take.path,
@@ -451,6 +563,7 @@ pub fn build_sources(
                         config,
                     )
                     .map(|(plain, morph, stats, direction_error)| JobOut {
+                        character: c,
                         frames: plain.n_frames(),
                         plain: flatten(&plain),
                         morph: flatten(&morph),
@@ -513,7 +626,8 @@ pub fn build_sources(
             Vec::new(),
         );
         for (take_idx, (_, _, split, jobs)) in kept.iter().enumerate() {
-            for (c, job) in jobs.iter().enumerate() {
+            for job in jobs {
+                let c = job.character;
                 let (angles, roots) = pick(job);
                 let stride = if *split == Split::Test {
                     WINDOW
@@ -565,6 +679,7 @@ pub fn build_sources(
                 correction,
                 layout: config.layout,
                 protocol: config.protocol,
+                bodies: config.bodies.clone(),
                 build: None,
             },
             euler,
@@ -581,14 +696,18 @@ pub fn build_sources(
     let stats_of = |c: usize, source: Option<usize>| -> Vec<&CorrectionStats> {
         kept.iter()
             .filter(|k| source.is_none_or(|s| k.0 == s))
-            .map(|k| &k.3[c].stats)
+            .flat_map(|k| k.3.iter().filter(|j| j.character == c).map(|j| &j.stats))
             .collect()
     };
     let direction_of = |c: usize, source: Option<usize>| -> f32 {
         let errors: Vec<f32> = kept
             .iter()
             .filter(|k| source.is_none_or(|s| k.0 == s))
-            .map(|k| k.3[c].direction_error)
+            .flat_map(|k| {
+                k.3.iter()
+                    .filter(|j| j.character == c)
+                    .map(|j| j.direction_error)
+            })
             .collect();
         errors.iter().sum::<f32>() / errors.len().max(1) as f32
     };

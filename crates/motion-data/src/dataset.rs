@@ -125,6 +125,9 @@ pub struct Manifest {
     /// The data protocol it was built under (absent in v1 manifests).
     #[serde(default, skip_serializing_if = "DataProtocol::is_v1")]
     pub protocol: DataProtocol,
+    /// Which bodies each take was retargeted to (absent: every take on every body).
+    #[serde(default, skip_serializing_if = "crate::BodyPlan::is_all")]
+    pub bodies: crate::BodyPlan,
     /// The build that wrote this folder and its sibling variants (a hash of their content): a
     /// reader refuses a folder whose sibling (`../plain` beside `../morph`) names another build, as
     /// an interrupted swap of the folders would leave. Absent in folders written one by one.

@@ -28,6 +28,10 @@ pub struct DatasetSpec {
     /// roll, exact rates: [`crate::DataProtocol`]). Every table made before v2 reproduces under v1.
     #[serde(default)]
     pub protocol: crate::DataProtocol,
+    /// Which bodies each take goes to (`[bodies]`: `per_take`, `test_prefix`); absent: every
+    /// take on every body.
+    #[serde(default)]
+    pub bodies: crate::BodyPlan,
     /// The sources, in order.
     pub source: Vec<SpecSource>,
 }
