@@ -32,6 +32,10 @@ pub struct FamilySpec {
     /// Traits: pairs of extra targets drawn as one signed weight.
     #[serde(default, rename = "trait")]
     pub traits: Vec<Trait>,
+    /// Members given by hand, after the drawn ones (for example a heavy and a slim test body that
+    /// differ in girth alone, for the radius swap).
+    #[serde(default)]
+    pub member: Vec<CharacterSpec>,
 }
 
 /// One group of members: `count` bodies named `<prefix>-00`, `<prefix>-01`, ...
@@ -180,12 +184,30 @@ impl FamilySpec {
                 }
             }
         }
+        let drawn: Vec<String> = self
+            .group
+            .iter()
+            .flat_map(|g| self.draw_group(g))
+            .map(|m| m.name)
+            .collect();
+        let mut names: std::collections::BTreeSet<&str> =
+            drawn.iter().map(String::as_str).collect();
+        for member in &self.member {
+            member.validate()?;
+            if !names.insert(member.name.as_str()) {
+                return Err(format!("two members are named '{}'", member.name));
+            }
+        }
         Ok(())
     }
 
-    /// Every member of every group, in group order: the same spec gives the same bodies.
+    /// Every member of every group, in group order, then the members given by hand: the same
+    /// spec gives the same bodies.
     pub fn members(&self) -> Vec<CharacterSpec> {
-        self.group.iter().flat_map(|g| self.draw_group(g)).collect()
+        let mut members: Vec<CharacterSpec> =
+            self.group.iter().flat_map(|g| self.draw_group(g)).collect();
+        members.extend(self.member.iter().cloned());
+        members
     }
 
     /// The members as a character file's text (what `inbetween characters --family` writes
@@ -312,6 +334,15 @@ name = "belly"
 incr = ["stomach/stomach-pregnant-incr"]
 decr = ["stomach/stomach-pregnant-decr"]
 range = [-0.5, 1.0]
+[[member]]
+name = "test-heavy"
+gender = 0.5
+age = 0.5
+weight = 1.0
+muscle = 0.5
+height = 0.5
+[member.targets]
+"stomach/stomach-pregnant-incr" = 0.8
 "#;
 
     fn spec() -> FamilySpec {
@@ -322,7 +353,9 @@ range = [-0.5, 1.0]
     fn a_family_is_drawn_the_same_every_time_and_each_slider_spans_its_range() {
         let members = spec().members();
         assert_eq!(members, spec().members());
-        assert_eq!(members.len(), 56);
+        assert_eq!(members.len(), 57);
+        assert_eq!(members[56].name, "test-heavy");
+        assert_eq!(members[56].targets["stomach/stomach-pregnant-incr"], 0.8);
         assert_eq!(members[0].name, "train-00");
         assert_eq!(members[47].name, "train-47");
         assert_eq!(members[48].name, "test-00");
@@ -357,7 +390,7 @@ range = [-0.5, 1.0]
         let base = spec();
         let members = base.members();
         // The test bodies are not training bodies under another name.
-        for test in &members[48..] {
+        for test in &members[48..56] {
             assert!(members[..48].iter().all(|t| t.weight != test.weight
                 || t.height != test.height
                 || t.gender != test.gender));
@@ -365,7 +398,11 @@ range = [-0.5, 1.0]
         let mut resized = base.clone();
         resized.group[0].count = 12;
         let after = resized.members();
-        assert_eq!(&after[12..], &members[48..], "the test group is unchanged");
+        assert_eq!(
+            &after[12..],
+            &members[48..],
+            "the test group and the member are unchanged"
+        );
         let mut reseeded = base.clone();
         reseeded.seed = 8;
         assert_ne!(reseeded.members(), members);
@@ -392,6 +429,12 @@ range = [-0.5, 1.0]
             ("prefix = \"test\"", "prefix = \"train\"", "two groups"),
             ("prefix = \"test\"", "prefix = \"te/st\"", "prefix"),
             ("seed = 7", "seed = 7\ncolour = 1", "unknown field"),
+            ("name = \"test-heavy\"", "name = \"test-03\"", "two members"),
+            (
+                "weight = 1.0\nmuscle",
+                "weight = 1.5\nmuscle",
+                "weight = 1.5",
+            ),
         ] {
             let text = SPEC.replace(from, to);
             let err = FamilySpec::parse(&text, Path::new("fam.toml"))
