@@ -42,6 +42,9 @@ pub struct Plan {
     pub test_character: Option<String>,
     /// Report on the test windows listed in this file only (`take character start` per line).
     pub test_windows: Option<PathBuf>,
+    /// The radius swap's bodies: the heavy one's test windows predicted with the light one's
+    /// radii (default [`SWAP`], the paper's heavy and slim).
+    pub swap: (String, String),
     /// Names the tables `-quick`.
     pub quick: bool,
     /// Reuse runs already trained (and continue interrupted scale runs).
@@ -155,7 +158,8 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
     let position_stats = PositionStats::from_windows(&dataset, &splits.train);
     let test_samples = samples(&dataset, &splits.test);
     let started = Instant::now();
-    let swap_pairs = match eval::SwapPairs::find(&dataset, &splits.test, SWAP.0, SWAP.1) {
+    let swap_pairs = match eval::SwapPairs::find(&dataset, &splits.test, &args.swap.0, &args.swap.1)
+    {
         Ok(pairs) => Some(pairs),
         Err(err) => {
             progress.note(&format!("note: the radius-swap report is left out: {err}"));
@@ -664,8 +668,9 @@ fn protocol_text(args: &Plan, splits: &crate::Splits, designs: &[TokenDesign]) -
     .to_lowercase()
 }
 
-/// The characters of the radius-swap report: heavy's test windows predicted with slim's radii.
-const SWAP: (&str, &str) = ("heavy", "slim");
+/// The characters of the radius-swap report unless a plan names others: heavy's test windows
+/// predicted with slim's radii.
+pub const SWAP: (&str, &str) = ("heavy", "slim");
 
 /// One model's radius-swap measurements; `predictions` are its predictions of `test`.
 fn measure_swap(

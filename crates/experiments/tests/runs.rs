@@ -5,7 +5,7 @@ mod common;
 
 use std::path::PathBuf;
 
-use experiments::ablation::Plan;
+use experiments::ablation::{Plan, SWAP};
 use experiments::{
     best_epoch, load_dataset, make_splits, stopped_early, train_run, BaseChoice, Protocol, RunSpec,
     Silent, Splits, TrainOptions,
@@ -324,6 +324,7 @@ fn a_tiny_ablation_writes_its_tables() {
         test_source: None,
         test_character: None,
         test_windows: None,
+        swap: (SWAP.0.into(), SWAP.1.into()),
         quick: false,
         reuse: false,
         out: Some(dir.path().join("results")),
@@ -378,6 +379,19 @@ fn a_tiny_ablation_writes_its_tables() {
         .measures
         .iter()
         .all(|m| m.own_deg.is_finite() && m.swapped_deg.is_finite())));
+    assert_eq!(swap.heavy, "heavy");
+    // Another pair named: the same runs (reused) give the swap of those bodies.
+    let reversed = Plan {
+        swap: ("slim".into(), "heavy".into()),
+        reuse: true,
+        ..plan
+    };
+    experiments::ablation::run(&reversed, &Silent).unwrap();
+    let swap: eval::SwapReport = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("results/ablation-full-swap.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(swap.heavy, "slim");
     let log = std::fs::read_to_string(dir.path().join("runs/one-radius-seed1/log.csv")).unwrap();
     assert_eq!(log.lines().count(), 3);
     assert!(!dir.path().join("runs/time-bone-radius-seed1").exists());
@@ -470,6 +484,7 @@ fn an_ablation_of_radius_models_on_one_character() {
         test_source: None,
         test_character: Some(character.into()),
         test_windows: None,
+        swap: (SWAP.0.into(), SWAP.1.into()),
         quick: false,
         reuse: false,
         out: Some(dir.path().join("results")),

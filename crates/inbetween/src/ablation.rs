@@ -60,6 +60,10 @@ pub struct Args {
     /// `correction-gap --subset-out` writes the body-dependent subset); training is unchanged.
     #[arg(long)]
     test_windows: Option<PathBuf>,
+    /// The radius swap's bodies, `HEAVY:LIGHT`: the heavy body's test windows predicted with the
+    /// light body's radii (the paper's Figure 6); `test-heavy:test-slim` on the many-body dataset.
+    #[arg(long, value_name = "HEAVY:LIGHT", default_value = "heavy:slim", value_parser = parse_swap)]
+    swap: (String, String),
     /// One seed, few epochs: a whole table in a few minutes.
     #[arg(long)]
     quick: bool,
@@ -126,6 +130,7 @@ pub fn run(args: Args) -> Result<()> {
         test_source: args.test_source.clone(),
         test_character: args.test_character.clone(),
         test_windows: args.test_windows.clone(),
+        swap: args.swap.clone(),
         quick: args.quick,
         reuse: args.reuse,
         out: args.out.clone(),
@@ -141,4 +146,16 @@ pub fn run(args: Args) -> Result<()> {
         println!("wrote {}", path.display());
     }
     Ok(())
+}
+
+/// `HEAVY:LIGHT` of `--swap`: two body names.
+fn parse_swap(text: &str) -> Result<(String, String), String> {
+    match text.split_once(':') {
+        Some((heavy, light)) if !heavy.is_empty() && !light.is_empty() && heavy != light => {
+            Ok((heavy.to_string(), light.to_string()))
+        }
+        _ => Err(format!(
+            "'{text}': give two different body names as HEAVY:LIGHT, e.g. heavy:slim"
+        )),
+    }
 }

@@ -112,7 +112,8 @@ impl BodyPlan {
                 );
                 let mut pool = train.clone();
                 for i in 0..n {
-                    let j = i + (contract::splitmix64(&mut state) % (pool.len() - i) as u64) as usize;
+                    let j =
+                        i + (contract::splitmix64(&mut state) % (pool.len() - i) as u64) as usize;
                     pool.swap(i, j);
                 }
                 let mut picked = pool[..n].to_vec();

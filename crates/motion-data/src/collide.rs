@@ -325,13 +325,13 @@ impl BodyHulls {
             r.dedup();
             r
         };
-        let mut max_before = 0.0f32;
+        let mut before = vec![0.0f32; n_frames];
         // Pass 1: per-frame corrections, kept as local rotation deltas (scaled axis) per chain root.
         let mut deltas: Vec<Vec<Vec3>> = vec![vec![Vec3::ZERO; roots.len()]; n_frames];
         #[allow(clippy::needless_range_loop)]
         for frame in 0..n_frames {
-            max_before = max_before
-                .max(self.max_penetration(&clip.rotations[frame], clip.root_positions[frame]));
+            before[frame] =
+                self.max_penetration(&clip.rotations[frame], clip.root_positions[frame]);
             let mut rotations = clip.rotations[frame].clone();
             if self.solve_frame(&mut rotations, clip.root_positions[frame], config) {
                 for (k, &root) in roots.iter().enumerate() {
@@ -382,6 +382,26 @@ impl BodyHulls {
                     (Quat::from_scaled_axis(smoothed[frame][k]) * rotations[root]).normalize();
             }
             self.solve_frame(rotations, clip.root_positions[frame], config);
+            let root_position = clip.root_positions[frame];
+            let depth = self.max_penetration(rotations, root_position);
+            if depth > contract::PENETRATION_THRESHOLD_M && depth > before[frame] {
+                // The smoothed correction of the frames around pushed this one deeper than it was
+                // (crossed legs pushed through each other): the frame's own correction of pass 1,
+                // or the frame as it came, whichever overlaps least.
+                let mut own = clip.rotations[frame].clone();
+                for (k, &root) in roots.iter().enumerate() {
+                    own[root] = (Quat::from_scaled_axis(deltas[frame][k]) * own[root]).normalize();
+                }
+                let own_depth = self.max_penetration(&own, root_position);
+                let (fallback, fallback_depth) = if own_depth <= before[frame] {
+                    (own, own_depth)
+                } else {
+                    (clip.rotations[frame].clone(), before[frame])
+                };
+                if fallback_depth < depth {
+                    *rotations = fallback;
+                }
+            }
             let mut any = false;
             for &root in &roots {
                 let angle = (rotations[root] * clip.rotations[frame][root].inverse())
@@ -408,7 +428,7 @@ impl BodyHulls {
                 0.0
             },
             max_angle_deg: max_angle,
-            max_penetration_before_m: max_before,
+            max_penetration_before_m: before.iter().copied().fold(0.0, f32::max),
             max_penetration_after_m: max_after,
         };
         (adapted, stats)

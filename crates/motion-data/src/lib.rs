@@ -22,9 +22,8 @@ use std::path::PathBuf;
 pub use automap::{guess, mapping_toml, name_words, Guess, RigTree, Up};
 pub use build::{
     build, build_sources, character_info, joint_infos, list_takes, planned_jobs, process_take,
-    split_takes,
-    window_euler, window_starts, BadTakes, BodyPlan, BuildConfig, BuildReport, Built, SkippedTake,
-    SourceReport, SourceTakes, TakeSource,
+    split_takes, window_euler, window_starts, BadTakes, BodyPlan, BuildConfig, BuildReport, Built,
+    SkippedTake, SourceReport, SourceTakes, TakeSource,
 };
 pub use bvh::{Bvh, BvhJoint, Channel, Pose, PositionChannels};
 pub use canonical::canonicalize_character;

@@ -39,16 +39,32 @@ fn test_takes_go_to_the_test_bodies_only_and_training_takes_to_a_seeded_subset()
         takes: takes.clone(),
         map: JointMap::cmu(),
     };
-    let planned = planned_jobs(std::slice::from_ref(&source), &characters, &config(plan.clone()))
-        .unwrap();
+    let planned = planned_jobs(
+        std::slice::from_ref(&source),
+        &characters,
+        &config(plan.clone()),
+    )
+    .unwrap();
     let calls = std::sync::atomic::AtomicUsize::new(0);
-    let built = build(&takes, &characters, &JointMap::cmu(), &config(plan.clone()), &|| {
-        calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    })
+    let built = build(
+        &takes,
+        &characters,
+        &JointMap::cmu(),
+        &config(plan.clone()),
+        &|| {
+            calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        },
+    )
     .unwrap();
     assert_eq!(calls.into_inner(), planned);
-    let all = build(&takes, &characters, &JointMap::cmu(), &config(BodyPlan::default()), &|| ())
-        .unwrap();
+    let all = build(
+        &takes,
+        &characters,
+        &JointMap::cmu(),
+        &config(BodyPlan::default()),
+        &|| (),
+    )
+    .unwrap();
     let tall = 3;
     for dataset in [&built.plain, &built.morph] {
         assert_eq!(dataset.manifest.bodies, plan);
@@ -72,8 +88,14 @@ fn test_takes_go_to_the_test_bodies_only_and_training_takes_to_a_seeded_subset()
                 }
             }
         }
-        assert!(pairs.len() > 1, "every training take drew the same bodies: {pairs:?}");
-        assert!(bodies_of_take.values().any(|b| b == &[tall]), "no test take");
+        assert!(
+            pairs.len() > 1,
+            "every training take drew the same bodies: {pairs:?}"
+        );
+        assert!(
+            bodies_of_take.values().any(|b| b == &[tall]),
+            "no test take"
+        );
     }
     // Each window is the one the build on every body has for its take, body and start.
     let whole = &all.morph;
