@@ -12,6 +12,7 @@ pub mod asymmetry;
 pub mod channels;
 mod data;
 pub mod departures;
+mod family;
 pub mod gap;
 pub mod http;
 mod meter;
@@ -28,6 +29,7 @@ pub use data::{
     load_dataset, load_dataset_for_speed, make_splits, make_splits_leaving_out, samples, thin_out,
     Splits,
 };
+pub use family::{BoneDistance, FamilyDistance};
 pub use meter::{BodyMeter, HullMeter};
 pub use options::{BaseChoice, Protocol, Sampling, SpeedRange, TrainOptions};
 pub use recipe::RECIPE_FILE;

@@ -550,6 +550,8 @@ pub struct InBetween {
     pub arm_elevation_deg: [f64; 3],
     /// Where the body lies outside the training characters' range.
     pub warnings: Vec<String>,
+    /// How far the body (with the radii given) lies from the training bodies, per bone.
+    pub family: crate::FamilyDistance,
 }
 
 /// Checks that a model was trained on the body's (canonical) joints.
@@ -614,6 +616,12 @@ pub fn in_between(
              vertices hold values beyond range; nothing predicted"
         );
     }
+    let family = crate::FamilyDistance::of(
+        &model.config.normalisation,
+        &body.character.skeleton.names(),
+        &sample,
+        model.config.model.tokens.radius,
+    );
     let prediction = model.predict(&[sample])?.remove(0);
     if prediction
         .euler
@@ -692,6 +700,7 @@ pub fn in_between(
         base_metrics,
         arm_elevation_deg,
         warnings,
+        family,
     })
 }
 

@@ -477,6 +477,7 @@ fn report(
     for warning in &result.warnings {
         println!("note: {warning}");
     }
+    println!("{}", result.family.line());
     if !truth_known {
         println!(
             "no truth to measure against: frames {}..{} are the model's{}",

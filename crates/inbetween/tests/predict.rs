@@ -682,6 +682,15 @@ fn predict_prints_the_models_own_base_and_its_gain_over_it() {
         position("its base"),
         position("baseline"),
     );
+    // The body's distance from the training bodies, per bone, is printed.
+    let family = stdout
+        .lines()
+        .find(|l| l.starts_with("against the training bodies"))
+        .unwrap_or_else(|| panic!("no line on the training bodies in {stdout}"));
+    assert!(
+        family.contains("lengths within") && family.contains("sd (farthest: "),
+        "{family}"
+    );
     // The cubic base is not SLERP, and the gain printed is the model's over its base.
     assert!((base - slerp).abs() > 1e-3, "{stdout}");
     let gain = format!("{:.1}% below its base", 100.0 * (1.0 - model / base));
