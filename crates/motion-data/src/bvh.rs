@@ -137,6 +137,212 @@ impl<'a> Lines<'a> {
             problem: problem.into(),
         }
     }
+
+    /// The joints of the hierarchy, up to and including its `MOTION` line.
+    fn hierarchy(&mut self) -> Result<Vec<BvhJoint>, Error> {
+        let mut joints: Vec<BvhJoint> = Vec::new();
+        let mut stack: Vec<Option<usize>> = Vec::new(); // joint index per open brace, None for End Site
+        loop {
+            let (line, fields) = self.next("a joint, '}' or MOTION")?;
+            match fields[0] {
+                "ROOT" | "JOINT" => {
+                    let joint = self.joint((line, &fields), &stack, joints.len())?;
+                    joints.push(joint);
+                    stack.push(Some(joints.len() - 1));
+                }
+                "End" => {
+                    let owner = stack
+                        .last()
+                        .copied()
+                        .flatten()
+                        .ok_or_else(|| self.err(line, "End Site outside a joint"))?;
+                    let (brace_line, brace) = self.next("'{'")?;
+                    if brace != ["{"] {
+                        return Err(self.err(brace_line, "expected '{'"));
+                    }
+                    let (offset_line, offset) = self.next("OFFSET")?;
+                    joints[owner].end_site = Some(parse_vec3(self, offset_line, &offset)?);
+                    stack.push(None);
+                }
+                "}" => {
+                    if stack.pop().is_none() {
+                        return Err(self.err(line, "unbalanced '}'"));
+                    }
+                }
+                "MOTION" => {
+                    if !stack.is_empty() {
+                        return Err(self.err(line, "MOTION before the hierarchy is closed"));
+                    }
+                    break;
+                }
+                other => {
+                    return Err(self.err(line, format!("unexpected '{other}' in the hierarchy")))
+                }
+            }
+        }
+        if joints.is_empty() {
+            return Err(self.err(0, "the hierarchy has no joints"));
+        }
+        Ok(joints)
+    }
+
+    /// The rest of a `ROOT NAME` or `JOINT NAME` line (`line`, `fields`) up to its channels, as a
+    /// joint; `stack` holds the open braces (a joint's index, `None` for an End Site) and
+    /// `n_joints` counts the joints read so far.
+    fn joint(
+        &mut self,
+        (line, fields): (usize, &[&str]),
+        stack: &[Option<usize>],
+        n_joints: usize,
+    ) -> Result<BvhJoint, Error> {
+        if fields.len() != 2 {
+            return Err(self.err(line, format!("expected '{} NAME'", fields[0])));
+        }
+        if (fields[0] == "ROOT") != stack.is_empty() {
+            return Err(self.err(
+                line,
+                "ROOT must be the outermost joint and JOINT must be inside one",
+            ));
+        }
+        if stack.last() == Some(&None) {
+            return Err(self.err(line, "a JOINT inside an End Site (which has no children)"));
+        }
+        let parent = stack.last().copied().flatten();
+        let (brace_line, brace) = self.next("'{'")?;
+        if brace != ["{"] {
+            return Err(self.err(brace_line, "expected '{'"));
+        }
+        let (offset_line, offset) = self.next("OFFSET")?;
+        if offset[0] != "OFFSET" {
+            return Err(self.err(offset_line, "expected OFFSET"));
+        }
+        let offset = parse_vec3(self, offset_line, &offset)?;
+        let (channel_line, channel_fields) = self.next("CHANNELS")?;
+        if channel_fields[0] != "CHANNELS" || channel_fields.len() < 2 {
+            return Err(self.err(channel_line, "expected 'CHANNELS n ...'"));
+        }
+        let count: usize = channel_fields[1]
+            .parse()
+            .map_err(|_| self.err(channel_line, "channel count is not a number"))?;
+        if channel_fields.len() != count + 2 {
+            return Err(self.err(
+                channel_line,
+                format!(
+                    "CHANNELS says {count} channels but lists {}",
+                    channel_fields.len() - 2
+                ),
+            ));
+        }
+        let channels = channel_fields[2..]
+            .iter()
+            .map(|c| {
+                Channel::parse(c)
+                    .ok_or_else(|| self.err(channel_line, format!("unknown channel '{c}'")))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        if n_joints >= contract::limits::MAX_JOINTS {
+            return Err(self.err(
+                line,
+                format!(
+                    "more than {} joints in the hierarchy",
+                    contract::limits::MAX_JOINTS
+                ),
+            ));
+        }
+        Ok(BvhJoint {
+            name: fields[1].to_string(),
+            parent,
+            offset,
+            channels,
+            end_site: None,
+        })
+    }
+
+    /// The motion header: the frame count and the frame time, checked against the limits.
+    fn motion_header(&mut self) -> Result<(usize, f64), Error> {
+        let (line, fields) = self.next("'Frames: n'")?;
+        if fields.len() != 2 || fields[0] != "Frames:" {
+            return Err(self.err(line, "expected 'Frames: n'"));
+        }
+        let n_frames: usize = fields[1]
+            .parse()
+            .map_err(|_| self.err(line, format!("frame count '{}' is not a number", fields[1])))?;
+        if n_frames == 0 || n_frames > contract::limits::MAX_FRAMES {
+            return Err(self.err(
+                line,
+                format!(
+                    "frame count {n_frames}: a take has 1 to {} frames",
+                    contract::limits::MAX_FRAMES
+                ),
+            ));
+        }
+        // Each frame is one line: a count beyond the lines left is a truncated file (said before
+        // anything is allocated for the frames).
+        let left = self.lines.len().saturating_sub(self.cursor + 1);
+        if n_frames > left {
+            return Err(self.err(
+            line,
+            format!("announces {n_frames} frames but only {left} lines follow (the file is truncated)"),
+        ));
+        }
+        let (line, fields) = self.next("'Frame Time: t'")?;
+        if fields.len() != 3 || fields[0] != "Frame" || fields[1] != "Time:" {
+            return Err(self.err(line, "expected 'Frame Time: t'"));
+        }
+        let frame_time: f64 = fields[2]
+            .parse()
+            .map_err(|_| self.err(line, "frame time is not a number"))?;
+        let rates = contract::limits::FPS_RANGE;
+        if !(frame_time > 0.0 && frame_time.is_finite() && rates.contains(&(1.0 / frame_time))) {
+            return Err(self.err(
+                line,
+                format!(
+                    "frame time {frame_time}: a take runs at {} to {} frames per second",
+                    rates.start(),
+                    rates.end()
+                ),
+            ));
+        }
+        if n_frames as f64 * frame_time > contract::limits::MAX_DURATION_S {
+            return Err(self.err(
+            line,
+            format!(
+                "{n_frames} frames of {frame_time} s are {:.0} s of motion; a take lasts at most {} s",
+                n_frames as f64 * frame_time,
+                contract::limits::MAX_DURATION_S
+            ),
+        ));
+        }
+        Ok((n_frames, frame_time))
+    }
+
+    /// `n_frames` frame lines of the channels of `joints`.
+    fn frames(&mut self, joints: &[BvhJoint], n_frames: usize) -> Result<Vec<Vec<f64>>, Error> {
+        let n_channels: usize = joints.iter().map(|j| j.channels.len()).sum();
+        let mut frames = Vec::with_capacity(n_frames);
+        for frame_idx in 0..n_frames {
+            let (line, fields) = self.next(&format!(
+                "frame {} of {n_frames} (the file is truncated)",
+                frame_idx + 1
+            ))?;
+            if fields.len() != n_channels {
+                return Err(self.err(
+                    line,
+                    format!(
+                        "frame {} has {} values, but the hierarchy has {n_channels} channels",
+                        frame_idx + 1,
+                        fields.len()
+                    ),
+                ));
+            }
+            let values = fields
+                .iter()
+                .map(|t| parse_number(self, line, t, "value"))
+                .collect::<Result<Vec<_>, _>>()?;
+            frames.push(values);
+        }
+        Ok(frames)
+    }
 }
 
 /// A number of a BVH file: finite and of magnitude at most `contract::limits::MAX_ABS_VALUE`;
@@ -243,187 +449,9 @@ impl Bvh {
         if fields != ["HIERARCHY"] {
             return Err(lines.err(line, "expected 'HIERARCHY' at the start of the file"));
         }
-        let mut joints: Vec<BvhJoint> = Vec::new();
-        let mut stack: Vec<Option<usize>> = Vec::new(); // joint index per open brace, None for End Site
-        loop {
-            let (line, fields) = lines.next("a joint, '}' or MOTION")?;
-            match fields[0] {
-                "ROOT" | "JOINT" => {
-                    if fields.len() != 2 {
-                        return Err(lines.err(line, format!("expected '{} NAME'", fields[0])));
-                    }
-                    if (fields[0] == "ROOT") != stack.is_empty() {
-                        return Err(lines.err(
-                            line,
-                            "ROOT must be the outermost joint and JOINT must be inside one",
-                        ));
-                    }
-                    if stack.last() == Some(&None) {
-                        return Err(
-                            lines.err(line, "a JOINT inside an End Site (which has no children)")
-                        );
-                    }
-                    let parent = stack.last().copied().flatten();
-                    let (brace_line, brace) = lines.next("'{'")?;
-                    if brace != ["{"] {
-                        return Err(lines.err(brace_line, "expected '{'"));
-                    }
-                    let (offset_line, offset) = lines.next("OFFSET")?;
-                    if offset[0] != "OFFSET" {
-                        return Err(lines.err(offset_line, "expected OFFSET"));
-                    }
-                    let offset = parse_vec3(&lines, offset_line, &offset)?;
-                    let (channel_line, channel_fields) = lines.next("CHANNELS")?;
-                    if channel_fields[0] != "CHANNELS" || channel_fields.len() < 2 {
-                        return Err(lines.err(channel_line, "expected 'CHANNELS n ...'"));
-                    }
-                    let count: usize = channel_fields[1]
-                        .parse()
-                        .map_err(|_| lines.err(channel_line, "channel count is not a number"))?;
-                    if channel_fields.len() != count + 2 {
-                        return Err(lines.err(
-                            channel_line,
-                            format!(
-                                "CHANNELS says {count} channels but lists {}",
-                                channel_fields.len() - 2
-                            ),
-                        ));
-                    }
-                    let channels = channel_fields[2..]
-                        .iter()
-                        .map(|c| {
-                            Channel::parse(c).ok_or_else(|| {
-                                lines.err(channel_line, format!("unknown channel '{c}'"))
-                            })
-                        })
-                        .collect::<Result<Vec<_>, _>>()?;
-                    if joints.len() >= contract::limits::MAX_JOINTS {
-                        return Err(lines.err(
-                            line,
-                            format!(
-                                "more than {} joints in the hierarchy",
-                                contract::limits::MAX_JOINTS
-                            ),
-                        ));
-                    }
-                    joints.push(BvhJoint {
-                        name: fields[1].to_string(),
-                        parent,
-                        offset,
-                        channels,
-                        end_site: None,
-                    });
-                    stack.push(Some(joints.len() - 1));
-                }
-                "End" => {
-                    let owner = stack
-                        .last()
-                        .copied()
-                        .flatten()
-                        .ok_or_else(|| lines.err(line, "End Site outside a joint"))?;
-                    let (brace_line, brace) = lines.next("'{'")?;
-                    if brace != ["{"] {
-                        return Err(lines.err(brace_line, "expected '{'"));
-                    }
-                    let (offset_line, offset) = lines.next("OFFSET")?;
-                    joints[owner].end_site = Some(parse_vec3(&lines, offset_line, &offset)?);
-                    stack.push(None);
-                }
-                "}" => {
-                    if stack.pop().is_none() {
-                        return Err(lines.err(line, "unbalanced '}'"));
-                    }
-                }
-                "MOTION" => {
-                    if !stack.is_empty() {
-                        return Err(lines.err(line, "MOTION before the hierarchy is closed"));
-                    }
-                    break;
-                }
-                other => {
-                    return Err(lines.err(line, format!("unexpected '{other}' in the hierarchy")))
-                }
-            }
-        }
-        if joints.is_empty() {
-            return Err(lines.err(0, "the hierarchy has no joints"));
-        }
-        let (line, fields) = lines.next("'Frames: n'")?;
-        if fields.len() != 2 || fields[0] != "Frames:" {
-            return Err(lines.err(line, "expected 'Frames: n'"));
-        }
-        let n_frames: usize = fields[1]
-            .parse()
-            .map_err(|_| lines.err(line, format!("frame count '{}' is not a number", fields[1])))?;
-        if n_frames == 0 || n_frames > contract::limits::MAX_FRAMES {
-            return Err(lines.err(
-                line,
-                format!(
-                    "frame count {n_frames}: a take has 1 to {} frames",
-                    contract::limits::MAX_FRAMES
-                ),
-            ));
-        }
-        // Each frame is one line: a count beyond the lines left is a truncated file (said before
-        // anything is allocated for the frames).
-        let left = lines.lines.len().saturating_sub(lines.cursor + 1);
-        if n_frames > left {
-            return Err(lines.err(
-                line,
-                format!("announces {n_frames} frames but only {left} lines follow (the file is truncated)"),
-            ));
-        }
-        let (line, fields) = lines.next("'Frame Time: t'")?;
-        if fields.len() != 3 || fields[0] != "Frame" || fields[1] != "Time:" {
-            return Err(lines.err(line, "expected 'Frame Time: t'"));
-        }
-        let frame_time: f64 = fields[2]
-            .parse()
-            .map_err(|_| lines.err(line, "frame time is not a number"))?;
-        let rates = contract::limits::FPS_RANGE;
-        if !(frame_time > 0.0 && frame_time.is_finite() && rates.contains(&(1.0 / frame_time))) {
-            return Err(lines.err(
-                line,
-                format!(
-                    "frame time {frame_time}: a take runs at {} to {} frames per second",
-                    rates.start(),
-                    rates.end()
-                ),
-            ));
-        }
-        if n_frames as f64 * frame_time > contract::limits::MAX_DURATION_S {
-            return Err(lines.err(
-                line,
-                format!(
-                    "{n_frames} frames of {frame_time} s are {:.0} s of motion; a take lasts at most {} s",
-                    n_frames as f64 * frame_time,
-                    contract::limits::MAX_DURATION_S
-                ),
-            ));
-        }
-        let n_channels: usize = joints.iter().map(|j| j.channels.len()).sum();
-        let mut frames = Vec::with_capacity(n_frames);
-        for frame_idx in 0..n_frames {
-            let (line, fields) = lines.next(&format!(
-                "frame {} of {n_frames} (the file is truncated)",
-                frame_idx + 1
-            ))?;
-            if fields.len() != n_channels {
-                return Err(lines.err(
-                    line,
-                    format!(
-                        "frame {} has {} values, but the hierarchy has {n_channels} channels",
-                        frame_idx + 1,
-                        fields.len()
-                    ),
-                ));
-            }
-            let values = fields
-                .iter()
-                .map(|t| parse_number(&lines, line, t, "value"))
-                .collect::<Result<Vec<_>, _>>()?;
-            frames.push(values);
-        }
+        let joints = lines.hierarchy()?;
+        let (n_frames, frame_time) = lines.motion_header()?;
+        let frames = lines.frames(&joints, n_frames)?;
         if let Some((line, _)) = lines.lines.get(lines.cursor) {
             return Err(lines.err(
                 *line,
