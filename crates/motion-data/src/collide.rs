@@ -383,7 +383,7 @@ impl BodyHulls {
             }
             self.solve_frame(rotations, clip.root_positions[frame], config);
             let root_position = clip.root_positions[frame];
-            let depth = self.max_penetration(rotations, root_position);
+            let mut depth = self.max_penetration(rotations, root_position);
             if depth > contract::PENETRATION_THRESHOLD_M && depth > before[frame] {
                 // The smoothed correction of the frames around pushed this one deeper than it was
                 // (crossed legs pushed through each other): the frame's own correction of pass 1,
@@ -400,6 +400,7 @@ impl BodyHulls {
                 };
                 if fallback_depth < depth {
                     *rotations = fallback;
+                    depth = fallback_depth;
                 }
             }
             let mut any = false;
@@ -416,7 +417,7 @@ impl BodyHulls {
                 }
             }
             corrected_frames += any as usize;
-            max_after = max_after.max(self.max_penetration(rotations, clip.root_positions[frame]));
+            max_after = max_after.max(depth);
         }
         let stats = CorrectionStats {
             character: self.character.name.clone(),
