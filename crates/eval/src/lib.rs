@@ -12,6 +12,8 @@
 //! - [`Summary`] and [`write_tables`] render rows of mean and standard deviation over seeds.
 //! - [`SwapPairs`], [`SwapReport`] and [`arm_elevation_deg`] are the radius-swap test of the
 //!   paper's Figure 6 over the test windows (a heavy body predicted with a light body's radii).
+//! - [`BodyGroups`] and [`BodyReport`] break the test windows down per character (position error
+//!   and self-penetration per body, for every model and curve, beside the ground truth's own).
 //! - [`synthetic_dataset`] is a tiny deterministic dataset for tests and smoke runs.
 //!
 //! Design choices: everything is plain `f32` data and `glam` quaternions, no candle; predicted
@@ -20,11 +22,13 @@
 //! penalised for wrapping.
 #![deny(missing_docs)]
 
+mod bodies;
 mod metrics;
 mod swap;
 mod synthetic;
 mod table;
 
+pub use bodies::{BodyGroups, BodyReport, BodyRow, BodyWindows, TRUTH_ROW};
 pub use contract::Topology;
 pub use metrics::{
     cubic_baseline, evaluate, evaluate_windows, forward_kinematics, linear_baseline,

@@ -74,6 +74,8 @@ pub struct Report {
     pub summary: Summary,
     /// The radius-swap report, when the dataset has its characters.
     pub swap: Option<eval::SwapReport>,
+    /// Position error and penetration per test body, when the test windows hold two or more.
+    pub bodies: Option<eval::BodyReport>,
     /// Table and swap report as Markdown.
     pub markdown: String,
     /// The name of the generated RESULTS.md section it belongs in.
@@ -170,6 +172,8 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         Some(pairs) => Some(eval::SwapReport::new(&dataset, pairs)?),
         None => None,
     };
+    let groups = Some(eval::BodyGroups::of(&dataset, &splits.test)).filter(|g| g.len() >= 2);
+    let mut body_rows = Vec::new();
     let bench = Bench {
         args,
         dataset: &dataset,
@@ -181,6 +185,7 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         position_stats: &position_stats,
         meter,
         swap_pairs: swap_pairs.as_ref(),
+        groups: groups.as_ref(),
         progress,
     };
     let mut tally = Tally::default();
@@ -192,7 +197,8 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
             .filter(|&r| args.radius.is_none_or(|only| only == r))
         {
             let tokens = TokenConfig { design, radius };
-            let (label, row, swaps) = bench.configuration(tokens, &mut tally)?;
+            let (label, row, swaps, bodies) = bench.configuration(tokens, &mut tally)?;
+            body_rows.extend(bodies);
             if let (false, Some(report)) = (swaps.is_empty(), swap_report.as_mut()) {
                 report.rows.push(eval::SwapRow {
                     name: label,
@@ -215,13 +221,16 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
             }
         }
     }
-    rows.extend(baseline_rows(
+    let (curves, curve_bodies) = baseline_rows(
         args,
         &dataset,
         &splits,
         &position_stats,
         meter,
-    )?);
+        groups.as_ref(),
+    )?;
+    rows.extend(curves);
+    body_rows.extend(curve_bodies);
     let protocol = protocol_text(args, &splits, &designs);
     let summary = Summary {
         dataset: name.clone(),
@@ -239,9 +248,21 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         makehuman::write_atomically(&path, serde_json::to_string_pretty(report)?.as_bytes())?;
         paths.push(path);
     }
+    let bodies = groups.map(|g| eval::BodyReport {
+        bodies: g.bodies(&dataset),
+        rows: body_rows,
+    });
+    if let Some(report) = &bodies {
+        markdown.push('\n');
+        markdown.push_str(&report.markdown());
+        let path = out.join(format!("{stem}-bodies.json"));
+        makehuman::write_atomically(&path, serde_json::to_string_pretty(report)?.as_bytes())?;
+        paths.push(path);
+    }
     Ok(Report {
         summary,
         swap: swap_report,
+        bodies,
         markdown,
         section: format!("{stem}-{name}"),
         paths,
@@ -260,6 +281,7 @@ struct Bench<'a> {
     position_stats: &'a PositionStats,
     meter: Option<&'a dyn eval::PenetrationMeter>,
     swap_pairs: Option<&'a eval::SwapPairs>,
+    groups: Option<&'a eval::BodyGroups>,
     progress: &'a dyn Progress,
 }
 
@@ -275,13 +297,18 @@ struct Tally {
 
 impl Bench<'_> {
     /// Trains (or reuses) every seed of `tokens`, measures each on the test windows (and the
-    /// radius swap, with radius), draws the loss curves; returns the row's label, the row and
-    /// the swap measures.
+    /// radius swap, with radius), draws the loss curves; returns the row's label, the row, the
+    /// swap measures and the row per test body (with two or more bodies).
     fn configuration(
         &self,
         tokens: TokenConfig,
         tally: &mut Tally,
-    ) -> Result<(String, SummaryRow, Vec<eval::SwapMeasure>)> {
+    ) -> Result<(
+        String,
+        SummaryRow,
+        Vec<eval::SwapMeasure>,
+        Option<eval::BodyRow>,
+    )> {
         let Bench {
             args,
             dataset,
@@ -293,6 +320,7 @@ impl Bench<'_> {
             position_stats,
             meter,
             swap_pairs,
+            groups,
             progress,
         } = *self;
         let (design, radius, epochs) = (tokens.design, tokens.radius, args.epochs);
@@ -301,6 +329,7 @@ impl Bench<'_> {
         let mut runtime = Vec::new();
         let mut minutes = Vec::new();
         let mut swaps = Vec::new();
+        let mut per_body = Vec::new();
         for seed in 0..args.seeds_for(design) as u64 {
             let spec = RunSpec {
                 dataset,
@@ -364,6 +393,15 @@ impl Bench<'_> {
                 position_stats,
                 meter,
             )?);
+            if let Some(groups) = groups {
+                per_body.push(groups.evaluate(
+                    dataset,
+                    &splits.test,
+                    &predictions,
+                    position_stats,
+                    meter,
+                )?);
+            }
             if let (true, Some(pairs)) = (radius, swap_pairs) {
                 swaps.push(measure_swap(
                     dataset,
@@ -396,7 +434,8 @@ impl Bench<'_> {
         runtime.sort_by(|a, b| a.total_cmp(b));
         row.runtime_ms = Some(runtime[runtime.len() / 2]);
         row.train_minutes = Some(minutes.iter().sum::<f64>() / minutes.len() as f64);
-        Ok((label, row, swaps))
+        let bodies = groups.map(|_| eval::BodyRow::of_seeds(label.clone(), &per_body));
+        Ok((label, row, swaps, bodies))
     }
 }
 
@@ -423,15 +462,17 @@ fn suffix_of(args: &Plan) -> String {
 
 /// The classical curves' rows: SLERP (the paper's baseline), linear, and the cubic curve the
 /// encoder starts from and corrects (its base; with a zero-initialised output layer the
-/// untrained model exactly).
+/// untrained model exactly); with body groups, their rows per body and the ground truth's.
 fn baseline_rows(
     args: &Plan,
     dataset: &motion_data::Dataset,
     splits: &crate::Splits,
     position_stats: &PositionStats,
     meter: Option<&dyn eval::PenetrationMeter>,
-) -> Result<Vec<SummaryRow>> {
+    groups: Option<&eval::BodyGroups>,
+) -> Result<(Vec<SummaryRow>, Vec<eval::BodyRow>)> {
     let mut rows = Vec::new();
+    let mut body_rows = Vec::new();
     let n = dataset.n_joints();
     type Interpolation = Box<dyn Fn(&Motion, usize) -> Motion>;
     let (angle_share, root_share, cubic_label) = match args.options.base.base() {
@@ -461,8 +502,22 @@ fn baseline_rows(
             .collect();
         let metrics = eval::evaluate(dataset, &splits.test, &predictions, position_stats, meter)?;
         rows.push(summarise(name.into(), &[metrics]));
+        if let Some(groups) = groups {
+            let per_body =
+                groups.evaluate(dataset, &splits.test, &predictions, position_stats, meter)?;
+            body_rows.push(eval::BodyRow::of_seeds(name.into(), &[per_body]));
+        }
     }
-    Ok(rows)
+    if let Some(groups) = groups {
+        let truth: Vec<Motion> = splits
+            .test
+            .iter()
+            .map(|&w| Motion::from_dataset(dataset, w))
+            .collect();
+        let per_body = groups.evaluate(dataset, &splits.test, &truth, position_stats, meter)?;
+        body_rows.push(eval::BodyRow::of_seeds(eval::TRUTH_ROW.into(), &[per_body]));
+    }
+    Ok((rows, body_rows))
 }
 
 /// The table's notes: what each column measures, the best epoch (or step) of every run, the wall

@@ -380,6 +380,51 @@ fn a_tiny_ablation_writes_its_tables() {
         .iter()
         .all(|m| m.own_deg.is_finite() && m.swapped_deg.is_finite())));
     assert_eq!(swap.heavy, "heavy");
+    // Per test body: every model and curve on each body, the truth's penetration last; the
+    // bodies' windows add up to the test windows, and each body's errors are its own.
+    let bodies: eval::BodyReport = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("results/ablation-full-bodies.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(bodies.bodies.len() >= 2, "{:?}", bodies.bodies);
+    let n_test = report.summary.rows[0].position_cm.n;
+    assert_eq!(n_test, 2, "two seeds");
+    assert_eq!(
+        bodies.rows.len(),
+        4 + 3 + 1,
+        "4 models, 3 curves, the truth"
+    );
+    assert_eq!(bodies.rows.last().unwrap().name, eval::TRUTH_ROW);
+    let slerp = bodies
+        .rows
+        .iter()
+        .find(|r| r.name == "SLERP baseline")
+        .unwrap();
+    let overall = report
+        .summary
+        .rows
+        .iter()
+        .find(|r| r.name == "SLERP baseline")
+        .unwrap()
+        .position_cm
+        .mean;
+    let windows: Vec<f64> = bodies.bodies.iter().map(|b| b.windows as f64).collect();
+    let weighted: f64 = slerp
+        .position_cm
+        .iter()
+        .zip(&windows)
+        .map(|(p, w)| p.mean * w)
+        .sum::<f64>()
+        / windows.iter().sum::<f64>();
+    assert!(
+        (weighted - overall).abs() < 1e-6 * overall.max(1.0),
+        "the bodies' window-weighted mean is the whole table's: {weighted} against {overall}"
+    );
+    assert!(
+        report.markdown.contains("Per test body"),
+        "{}",
+        report.markdown
+    );
     // Another pair named: the same runs (reused) give the swap of those bodies.
     let reversed = Plan {
         swap: ("slim".into(), "heavy".into()),
