@@ -388,7 +388,7 @@ fn the_function_reader_measures_what_it_is_meant_to() {
 /// The functions over 150 lines still to be split, with their length today, which may only
 /// shrink: a function that is not here and has no reason beside it fails the test below, and so
 /// does one of these that grew. Remove a line when its function is split.
-const TO_SPLIT: [(&str, &str, usize); 6] = [
+const TO_SPLIT: [(&str, &str, usize); 5] = [
     ("crates/experiments/src/run.rs", "train_run", 253),
     ("crates/model/src/frozen.rs", "forward", 251),
     ("crates/motion-data/src/automap.rs", "guess_with", 279),
@@ -397,11 +397,6 @@ const TO_SPLIT: [(&str, &str, usize); 6] = [
         "crates/motion-data/src/canonical.rs",
         "canonicalize_character",
         239,
-    ),
-    (
-        "crates/motion-data/src/gltf_anim.rs",
-        "read_gltf_animation_bytes",
-        373,
     ),
 ];
 

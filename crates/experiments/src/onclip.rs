@@ -31,6 +31,8 @@ pub struct ClipSource {
     /// The clip retargeted to the character at its own frame rate (before the resampling the
     /// window was cut from): the canonical pose of every source frame.
     pub canonical: Clip,
+    /// A glTF clip's animations, by name (`animationN` for an unnamed one); empty for a BVH.
+    pub animations: Vec<String>,
 }
 
 /// World rotations of a canonical clip's frame (rest orientations are identity).

@@ -299,19 +299,11 @@ pub fn load_clip_guessing(
     load_clip_with(path, mapping, body, protocol, None)
 }
 
-/// The animations of a glTF file, by name (`animationN` for an unnamed one).
-pub fn animation_names(path: &Path) -> Result<Vec<String>> {
+/// A glTF file read once and parsed.
+fn read_gltf_document(path: &Path) -> Result<gltf::Gltf> {
     let bytes = contract::read_regular_file(path, contract::limits::MAX_INPUT_BYTES)
         .map_err(|e| anyhow::anyhow!("{}: cannot read: {e}", path.display()))?;
-    let document = rig_proxy::read_document(path, &bytes)?;
-    Ok(document
-        .animations()
-        .map(|a| {
-            a.name()
-                .map(str::to_string)
-                .unwrap_or_else(|| format!("animation{}", a.index()))
-        })
-        .collect())
+    Ok(rig_proxy::read_document(path, &bytes)?)
 }
 
 /// [`load_clip_guessing`] with the animation of a glTF clip chosen by name (the first when None).
@@ -340,21 +332,23 @@ pub fn load_clip_source(
     animation: Option<&str>,
 ) -> Result<LoadedClip> {
     let mut guessed = None;
+    let mut animations = Vec::new();
     let bvh = if is_gltf(path) {
+        // One read of the file for its animations' names and the chosen one.
+        let document = read_gltf_document(path)?;
+        animations = motion_data::gltf_animation_names(&document);
+        let names = &animations;
         let chosen = match animation {
-            Some(name) => {
-                let names = animation_names(path)?;
-                Some(names.iter().position(|n| n == name).ok_or_else(|| {
-                    anyhow::anyhow!(
-                        "{} has no animation '{name}'; it has: {}",
-                        path.display(),
-                        names.join(", ")
-                    )
-                })?)
-            }
+            Some(name) => Some(names.iter().position(|n| n == name).ok_or_else(|| {
+                anyhow::anyhow!(
+                    "{} has no animation '{name}'; it has: {}",
+                    path.display(),
+                    names.join(", ")
+                )
+            })?),
             None => None,
         };
-        let (source, clip) = motion_data::read_gltf_animation(path, chosen)?;
+        let (source, clip) = motion_data::read_gltf_animation_document(path, &document, chosen)?;
         let ends: Vec<Vec3> = rig_proxy::fit_proxies(&source)
             .joints
             .iter()
@@ -439,6 +433,7 @@ pub fn load_clip_source(
         bvh,
         map,
         canonical: clip,
+        animations,
     };
     Ok((window_rate, guessed, source))
 }

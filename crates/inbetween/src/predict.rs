@@ -232,17 +232,6 @@ fn load(args: &Args, given: &Path) -> Result<Loaded> {
     if let Some((_, line)) = &body.guessed {
         println!("{line}");
     }
-    if predict::is_gltf(&args.clip) && args.animation.is_none() {
-        let names = predict::animation_names(&args.clip)?;
-        if names.len() > 1 {
-            println!(
-                "the clip has {} animations; using the first, '{}' (choose with --animation NAME): {}",
-                names.len(),
-                names[0],
-                names.join(", ")
-            );
-        }
-    }
     let (clip, clip_guess, clip_source) = predict::load_clip_source(
         &args.clip,
         args.mapping.as_deref(),
@@ -250,6 +239,15 @@ fn load(args: &Args, given: &Path) -> Result<Loaded> {
         protocol,
         args.animation.as_deref(),
     )?;
+    let names = &clip_source.animations;
+    if args.animation.is_none() && names.len() > 1 {
+        println!(
+            "the clip has {} animations; using the first, '{}' (choose with --animation NAME): {}",
+            names.len(),
+            names[0],
+            names.join(", ")
+        );
+    }
     if let Some((_, line)) = &clip_guess {
         println!("{line}");
     }

@@ -842,3 +842,73 @@ fn predict_makes_a_transition_between_two_clips_with_no_truth_to_measure() {
     ]);
     assert!(!both.status.success());
 }
+
+/// A glTF clip of several animations: the on-rig output of CesiumMan holds the 40 predicted
+/// frames (`prediction`) and CesiumMan's own walk. Used as a clip, it says which it plays and
+/// lists the others; `--animation` chooses by name, and an unknown name is refused with the
+/// list. The 40-frame animation reads back as 40 frames (its key rate, from f32 times, is not
+/// exactly 30).
+#[test]
+fn a_clip_of_several_animations_lists_them_and_plays_the_one_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let rig = dir.path().join("rig.glb");
+    let run = trained_run().join("run");
+    let cesium = root().join("fixtures/public/CesiumMan.glb");
+    let first = xtask(&[
+        "predict",
+        "--checkpoint",
+        &s(&run),
+        "--character",
+        &s(&cesium),
+        "--clip",
+        &s(&take()),
+        "--start",
+        "20",
+        "--out",
+        &s(&dir.path().join("c.glb")),
+        "--on-rig",
+        &s(&rig),
+    ]);
+    ok(&first);
+    let from_rig = |animation: Option<&str>, out: &str| {
+        let mut args = vec![
+            "predict".to_string(),
+            "--checkpoint".into(),
+            s(&run),
+            "--character".into(),
+            s(&heavy()),
+            "--clip".into(),
+            s(&rig),
+            "--out".into(),
+            s(&dir.path().join(out)),
+        ];
+        if let Some(name) = animation {
+            args.extend(["--animation".to_string(), name.to_string()]);
+        }
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        xtask(&refs)
+    };
+    let played = from_rig(None, "first.glb");
+    ok(&played);
+    let stdout = String::from_utf8_lossy(&played.stdout);
+    assert!(
+        stdout.contains(
+            "the clip has 2 animations; using the first, 'prediction' (choose with --animation \
+             NAME): prediction, animation1"
+        ),
+        "{stdout}"
+    );
+    let (_, clip) = motion_data::read_gltf_animation(&rig, None).unwrap();
+    assert_eq!(clip.n_frames(), 40);
+    let other = from_rig(Some("animation1"), "walk.glb");
+    ok(&other);
+    assert!(!String::from_utf8_lossy(&other.stdout).contains("the clip has 2 animations"));
+    let refused = from_rig(Some("nope"), "nope.glb");
+    assert!(!refused.status.success());
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        stderr.contains("has no animation 'nope'; it has: prediction, animation1"),
+        "{stderr}"
+    );
+    assert!(!dir.path().join("nope.glb").exists());
+}

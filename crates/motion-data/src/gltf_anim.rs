@@ -15,6 +15,9 @@ type Track = (
     Vec<[f32; 4]>,
 );
 
+/// The bytes of a file's buffers: the binary blob the parsed document holds.
+type BufferData<'s> = dyn for<'b> Fn(gltf::Buffer<'b>) -> Option<&'s [u8]> + 's;
+
 fn err(path: &Path, problem: impl Into<String>) -> Error {
     Error::Motion {
         path: path.to_path_buf(),
@@ -48,7 +51,28 @@ pub fn read_gltf_animation_bytes(
     animation: Option<usize>,
 ) -> Result<(makehuman::Character, Clip), Error> {
     let document = rig_proxy::read_document(path, bytes).map_err(|e| err(path, e.to_string()))?;
-    let (character, _) = rig_proxy::load_character_from(path, &document, &Default::default())
+    read_gltf_animation_document(path, &document, animation)
+}
+
+/// The animations of a parsed glTF file, by name (`animationN` for an unnamed one).
+pub fn gltf_animation_names(document: &gltf::Gltf) -> Vec<String> {
+    document
+        .animations()
+        .map(|a| {
+            a.name()
+                .map(str::to_string)
+                .unwrap_or_else(|| format!("animation{}", a.index()))
+        })
+        .collect()
+}
+
+/// [`read_gltf_animation`] of a file already parsed (`path` names it in errors).
+pub fn read_gltf_animation_document(
+    path: &Path,
+    document: &gltf::Gltf,
+    animation: Option<usize>,
+) -> Result<(makehuman::Character, Clip), Error> {
+    let (character, _) = rig_proxy::load_character_from(path, document, &Default::default())
         .map_err(|e| err(path, e.to_string()))?;
     let blob = document.blob.clone().unwrap_or_default();
     let buffer_data = |buffer: gltf::Buffer<'_>| -> Option<&[u8]> {
@@ -72,23 +96,186 @@ pub fn read_gltf_animation_bytes(
         .skins()
         .next()
         .ok_or_else(|| err(path, "has no skin"))?;
-    let joint_nodes: Vec<usize> = skin.joints().map(|n| n.index()).collect();
+    let scene = Scene::of(document, &skin);
+    let (times, tracks) = read_tracks(path, anim, chosen, &buffer_data)?;
+    let rig = Rig::of(path, &character, &skin, &buffer_data)?;
+    let (fps, frame_times) = frame_times(path, chosen, &times, &tracks)?;
+    let mut rotations = Vec::with_capacity(frame_times.len());
+    let mut root_positions = Vec::with_capacity(frame_times.len());
+    for &t in &frame_times {
+        let (locals, root) = scene.pose_at(&tracks, t, &rig, &character);
+        rotations.push(locals);
+        root_positions.push(root);
+    }
+    Ok((
+        character,
+        Clip {
+            fps,
+            rotations,
+            root_positions,
+        },
+    ))
+}
 
-    // Static TRS of every node, then animated overrides per frame.
-    let nodes: Vec<gltf::Node> = document.nodes().collect();
-    let mut parent = vec![None; nodes.len()];
-    for node in &nodes {
-        for child in node.children() {
-            parent[child.index()] = Some(node.index());
+/// The nodes of a file: each one's parent and static transform, and the inverse of the skinned
+/// mesh node's own transform (identity when it has none), which takes the scene into the skin's
+/// bind space.
+struct Scene {
+    parent: Vec<Option<usize>>,
+    base: Vec<(Vec3, Quat, Vec3)>,
+    scene_to_bind: Mat4,
+}
+
+/// The skin's joints in the character's (loader) order: their nodes and bind rotations.
+struct Rig {
+    joint_nodes: Vec<usize>,
+    bind_rotations: Vec<Quat>,
+}
+
+impl Rig {
+    fn of<'a, 's>(
+        path: &Path,
+        character: &makehuman::Character,
+        skin: &gltf::Skin<'a>,
+        buffer_data: &BufferData<'s>,
+    ) -> Result<Rig, Error> {
+        let skin_nodes: Vec<usize> = skin.joints().map(|n| n.index()).collect();
+        let inverse_binds: Vec<Mat4> = {
+            let reader = skin.reader(buffer_data);
+            match reader.read_inverse_bind_matrices() {
+                Some(iter) => iter.map(|m| Mat4::from_cols_array_2d(&m)).collect(),
+                None => vec![Mat4::IDENTITY; skin_nodes.len()],
+            }
+        };
+        // The character's joints are in loader order; map them to skin order by name.
+        let names: Vec<String> = skin
+            .joints()
+            .map(|n| {
+                n.name()
+                    .map(str::to_string)
+                    .unwrap_or_else(|| format!("joint{}", n.index()))
+            })
+            .collect();
+        let order: Vec<usize> = character
+            .skeleton
+            .joints()
+            .iter()
+            .map(|j| {
+                names
+                    .iter()
+                    .position(|n| *n == j.name)
+                    .ok_or_else(|| err(path, format!("joint '{}' not in the skin", j.name)))
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(Rig {
+            joint_nodes: order.iter().map(|&s| skin_nodes[s]).collect(),
+            bind_rotations: order
+                .iter()
+                .map(|&s| Quat::from_mat4(&inverse_binds[s].inverse()).normalize())
+                .collect(),
+        })
+    }
+}
+
+impl Scene {
+    fn of(document: &gltf::Gltf, skin: &gltf::Skin<'_>) -> Scene {
+        let nodes: Vec<gltf::Node> = document.nodes().collect();
+        let mut parent = vec![None; nodes.len()];
+        for node in &nodes {
+            for child in node.children() {
+                parent[child.index()] = Some(node.index());
+            }
+        }
+        let base: Vec<(Vec3, Quat, Vec3)> = nodes
+            .iter()
+            .map(|n| {
+                let (t, r, s) = n.transform().decomposed();
+                (Vec3::from(t), Quat::from_array(r), Vec3::from(s))
+            })
+            .collect();
+        let mesh_node = nodes
+            .iter()
+            .find(|n| n.skin().is_some_and(|k| k.index() == skin.index()) && n.mesh().is_some());
+        let mut m = Mat4::IDENTITY;
+        let mut current = mesh_node.map(|n| n.index());
+        while let Some(k) = current {
+            m = Mat4::from_scale_rotation_translation(base[k].2, base[k].1, base[k].0) * m;
+            current = parent[k];
+        }
+        let scene_to_bind = if m.is_finite() && m.determinant().abs() > 1e-12 {
+            m.inverse()
+        } else {
+            Mat4::IDENTITY
+        };
+        Scene {
+            parent,
+            base,
+            scene_to_bind,
         }
     }
-    let base: Vec<(Vec3, Quat, Vec3)> = nodes
-        .iter()
-        .map(|n| {
-            let (t, r, s) = n.transform().decomposed();
-            (Vec3::from(t), Quat::from_array(r), Vec3::from(s))
-        })
-        .collect();
+
+    /// The character's local rotations (relative to its bind pose) and root position at time
+    /// `t`: every node's static transform with the tracks' values at `t` over it.
+    fn pose_at(
+        &self,
+        tracks: &[Track],
+        t: f32,
+        rig: &Rig,
+        character: &makehuman::Character,
+    ) -> (Vec<Quat>, Vec3) {
+        let mut trs = self.base.clone();
+        for (node, kind, interpolation, input, values) in tracks {
+            let v = sample(*interpolation, input, values, t, kind == "rotation");
+            match kind.as_str() {
+                "rotation" => trs[*node].1 = Quat::from_array(v).normalize(),
+                "translation" => trs[*node].0 = Vec3::new(v[0], v[1], v[2]),
+                _ => trs[*node].2 = Vec3::new(v[0], v[1], v[2]),
+            }
+        }
+        let world = |node: usize| -> Mat4 {
+            let mut m =
+                Mat4::from_scale_rotation_translation(trs[node].2, trs[node].1, trs[node].0);
+            let mut current = self.parent[node];
+            while let Some(p) = current {
+                m = Mat4::from_scale_rotation_translation(trs[p].2, trs[p].1, trs[p].0) * m;
+                current = self.parent[p];
+            }
+            m
+        };
+        // In the skin's bind space (the skinned mesh's own space), where the skeleton's rest
+        // pose lives: a rig under a turning or scaling node moves in the scene by that node.
+        let worlds: Vec<Mat4> = rig
+            .joint_nodes
+            .iter()
+            .map(|&node| self.scene_to_bind * world(node))
+            .collect();
+        let relative: Vec<Quat> = worlds
+            .iter()
+            .zip(&rig.bind_rotations)
+            .map(|(w, b)| (Quat::from_mat4(w).normalize() * b.inverse()).normalize())
+            .collect();
+        let locals: Vec<Quat> = character
+            .skeleton
+            .joints()
+            .iter()
+            .enumerate()
+            .map(|(j, joint)| match joint.parent {
+                Some(p) => (relative[p].inverse() * relative[j]).normalize(),
+                None => relative[j],
+            })
+            .collect();
+        (locals, worlds[0].w_axis.truncate())
+    }
+}
+
+/// The animation's tracks, each checked, and the first channel's key times (which set the
+/// frame rate).
+fn read_tracks<'a, 's>(
+    path: &Path,
+    anim: &gltf::Animation<'a>,
+    chosen: usize,
+    buffer_data: &BufferData<'s>,
+) -> Result<(Vec<f32>, Vec<Track>), Error> {
     let mut times: Vec<f32> = Vec::new();
     let mut tracks: Vec<Track> = Vec::new();
     let mut total_keys = 0usize;
@@ -115,72 +302,17 @@ pub fn read_gltf_animation_bytes(
             }
             _ => continue,
         };
-        // Keys: finite, increasing times, one value each (three for a cubic spline: in-tangent,
-        // value, out-tangent), finite values, no zero rotation; at most as many as a take may
-        // have frames.
-        let channel_name = format!("animation {chosen}, the {kind} channel of node {node}");
-        let per_key = match interpolation {
-            gltf::animation::Interpolation::CubicSpline => 3,
-            _ => 1,
-        };
-        if input.is_empty() || values.len() != per_key * input.len() {
-            return Err(err(
-                path,
-                format!(
-                    "{channel_name} has {} key times and {} values ({per_key} per key under {:?} \
-                     interpolation)",
-                    input.len(),
-                    values.len(),
-                    interpolation
-                ),
-            ));
-        }
         total_keys += input.len();
-        if input.len() > contract::limits::MAX_FRAMES
-            || total_keys > 4 * contract::limits::MAX_FRAMES
-        {
-            return Err(err(
-                path,
-                format!(
-                    "animation {chosen} has more than {} keys in one channel or {} in all",
-                    contract::limits::MAX_FRAMES,
-                    4 * contract::limits::MAX_FRAMES
-                ),
-            ));
-        }
-        if input
-            .iter()
-            .any(|t| !t.is_finite() || t.abs() as f64 > contract::limits::MAX_DURATION_S)
-            || input.windows(2).any(|w| w[1] < w[0])
-        {
-            return Err(err(
-                path,
-                format!(
-                    "{channel_name} has key times that are not finite, increasing and within {} s",
-                    contract::limits::MAX_DURATION_S
-                ),
-            ));
-        }
-        if values
-            .iter()
-            .flatten()
-            .any(|v| !v.is_finite() || v.abs() as f64 > contract::limits::MAX_ABS_VALUE)
-            || (kind == "rotation"
-                && values
-                    .iter()
-                    .skip(per_key / 2)
-                    .step_by(per_key)
-                    .any(|q| Quat::from_array(*q).length_squared() < 1e-12))
-        {
-            return Err(err(
-                path,
-                format!(
-                    "{channel_name} has a value that is not finite or beyond {:e} (or a zero \
-                     rotation)",
-                    contract::limits::MAX_ABS_VALUE
-                ),
-            ));
-        }
+        check_track(
+            path,
+            chosen,
+            node,
+            kind,
+            interpolation,
+            &input,
+            &values,
+            total_keys,
+        )?;
         if times.is_empty() {
             times = input.clone();
         }
@@ -192,95 +324,152 @@ pub fn read_gltf_animation_bytes(
             format!("animation {chosen} has no usable channels"),
         ));
     }
-    // The glTF sampler's own interpolation: STEP holds a key, LINEAR blends (slerp for
-    // rotations), CUBICSPLINE is the Hermite curve of its values and tangents.
-    let sample = |interpolation: gltf::animation::Interpolation,
-                  input: &[f32],
-                  values: &[[f32; 4]],
-                  t: f32,
-                  rotation: bool|
-     -> [f32; 4] {
-        let n = input.len();
-        let k = input
-            .partition_point(|&x| x <= t)
-            .saturating_sub(1)
-            .min(n - 1);
-        let k1 = (k + 1).min(n - 1);
-        let span = input[k1] - input[k];
-        let u = if span > 0.0 {
-            ((t - input[k]) / span).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        use gltf::animation::Interpolation;
-        if interpolation == Interpolation::CubicSpline {
-            let v = |i: usize| glam::Vec4::from_array(values[i]);
-            let (p0, m0, m1, p1) = (
-                v(3 * k + 1),
-                v(3 * k + 2) * span,
-                v(3 * k1) * span,
-                v(3 * k1 + 1),
-            );
-            let [h00, h10, h01, h11] = contract::hermite_basis(u);
-            let p = p0 * h00 + m0 * h10 + p1 * h01 + m1 * h11;
-            return if rotation {
-                Quat::from_vec4(p).normalize().to_array()
-            } else {
-                p.to_array()
-            };
-        }
-        let u = if interpolation == Interpolation::Step {
-            0.0
-        } else {
-            u
-        };
-        if rotation {
-            Quat::from_array(values[k])
-                .slerp(Quat::from_array(values[k1]), u)
-                .to_array()
-        } else {
-            let (a, b) = (
-                glam::Vec4::from_array(values[k]),
-                glam::Vec4::from_array(values[k1]),
-            );
-            a.lerp(b, u).to_array()
-        }
-    };
+    Ok((times, tracks))
+}
 
-    let inverse_binds: Vec<Mat4> = {
-        let reader = skin.reader(buffer_data);
-        match reader.read_inverse_bind_matrices() {
-            Some(iter) => iter.map(|m| Mat4::from_cols_array_2d(&m)).collect(),
-            None => vec![Mat4::IDENTITY; joint_nodes.len()],
-        }
+/// A channel's keys: finite, increasing times, one value each (three for a cubic spline:
+/// in-tangent, value, out-tangent), finite values, no zero rotation; at most as many as a take
+/// may have frames (`total_keys`: the animation's keys so far, this channel's included).
+#[allow(clippy::too_many_arguments)]
+fn check_track(
+    path: &Path,
+    chosen: usize,
+    node: usize,
+    kind: &str,
+    interpolation: gltf::animation::Interpolation,
+    input: &[f32],
+    values: &[[f32; 4]],
+    total_keys: usize,
+) -> Result<(), Error> {
+    let channel_name = format!("animation {chosen}, the {kind} channel of node {node}");
+    let per_key = match interpolation {
+        gltf::animation::Interpolation::CubicSpline => 3,
+        _ => 1,
     };
-    // The character's joints are in loader order; map them to skin order by name.
-    let names: Vec<String> = skin
-        .joints()
-        .map(|n| {
-            n.name()
-                .map(str::to_string)
-                .unwrap_or_else(|| format!("joint{}", n.index()))
-        })
-        .collect();
-    let order: Vec<usize> = character
-        .skeleton
-        .joints()
+    if input.is_empty() || values.len() != per_key * input.len() {
+        return Err(err(
+            path,
+            format!(
+                "{channel_name} has {} key times and {} values ({per_key} per key under {:?} \
+                 interpolation)",
+                input.len(),
+                values.len(),
+                interpolation
+            ),
+        ));
+    }
+    if input.len() > contract::limits::MAX_FRAMES || total_keys > 4 * contract::limits::MAX_FRAMES {
+        return Err(err(
+            path,
+            format!(
+                "animation {chosen} has more than {} keys in one channel or {} in all",
+                contract::limits::MAX_FRAMES,
+                4 * contract::limits::MAX_FRAMES
+            ),
+        ));
+    }
+    if input
         .iter()
-        .map(|j| {
-            names
+        .any(|t| !t.is_finite() || t.abs() as f64 > contract::limits::MAX_DURATION_S)
+        || input.windows(2).any(|w| w[1] < w[0])
+    {
+        return Err(err(
+            path,
+            format!(
+                "{channel_name} has key times that are not finite, increasing and within {} s",
+                contract::limits::MAX_DURATION_S
+            ),
+        ));
+    }
+    if values
+        .iter()
+        .flatten()
+        .any(|v| !v.is_finite() || v.abs() as f64 > contract::limits::MAX_ABS_VALUE)
+        || (kind == "rotation"
+            && values
                 .iter()
-                .position(|n| *n == j.name)
-                .ok_or_else(|| err(path, format!("joint '{}' not in the skin", j.name)))
-        })
-        .collect::<Result<_, _>>()?;
-    let bind_rotations: Vec<Quat> = order
-        .iter()
-        .map(|&s| Quat::from_mat4(&inverse_binds[s].inverse()).normalize())
-        .collect();
+                .skip(per_key / 2)
+                .step_by(per_key)
+                .any(|q| Quat::from_array(*q).length_squared() < 1e-12))
+    {
+        return Err(err(
+            path,
+            format!(
+                "{channel_name} has a value that is not finite or beyond {:e} (or a zero \
+                 rotation)",
+                contract::limits::MAX_ABS_VALUE
+            ),
+        ));
+    }
+    Ok(())
+}
 
-    // Frames at the first channel's mean key rate, evenly spaced over the span of every channel's
-    // keys (keys need not be evenly spaced, nor shared by the channels).
+/// The glTF sampler's own interpolation at time `t`: STEP holds a key, LINEAR blends (slerp for
+/// rotations), CUBICSPLINE is the Hermite curve of its values and tangents.
+fn sample(
+    interpolation: gltf::animation::Interpolation,
+    input: &[f32],
+    values: &[[f32; 4]],
+    t: f32,
+    rotation: bool,
+) -> [f32; 4] {
+    let n = input.len();
+    let k = input
+        .partition_point(|&x| x <= t)
+        .saturating_sub(1)
+        .min(n - 1);
+    let k1 = (k + 1).min(n - 1);
+    let span = input[k1] - input[k];
+    let u = if span > 0.0 {
+        ((t - input[k]) / span).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    use gltf::animation::Interpolation;
+    if interpolation == Interpolation::CubicSpline {
+        let v = |i: usize| glam::Vec4::from_array(values[i]);
+        let (p0, m0, m1, p1) = (
+            v(3 * k + 1),
+            v(3 * k + 2) * span,
+            v(3 * k1) * span,
+            v(3 * k1 + 1),
+        );
+        let [h00, h10, h01, h11] = contract::hermite_basis(u);
+        let p = p0 * h00 + m0 * h10 + p1 * h01 + m1 * h11;
+        return if rotation {
+            Quat::from_vec4(p).normalize().to_array()
+        } else {
+            p.to_array()
+        };
+    }
+    let u = if interpolation == Interpolation::Step {
+        0.0
+    } else {
+        u
+    };
+    if rotation {
+        Quat::from_array(values[k])
+            .slerp(Quat::from_array(values[k1]), u)
+            .to_array()
+    } else {
+        let (a, b) = (
+            glam::Vec4::from_array(values[k]),
+            glam::Vec4::from_array(values[k1]),
+        );
+        a.lerp(b, u).to_array()
+    }
+}
+
+/// The frame rate and the times of the frames: the first channel's mean key rate, evenly
+/// spaced over the span of every channel's keys (keys need not be evenly spaced, nor shared by
+/// the channels); evenly spaced keys over the whole span (what this project and most exporters
+/// write) are the frames themselves.
+fn frame_times(
+    path: &Path,
+    chosen: usize,
+    times: &[f32],
+    tracks: &[Track],
+) -> Result<(f32, Vec<f32>), Error> {
     let first = tracks.iter().map(|t| t.3[0]).fold(f32::INFINITY, f32::min);
     let last = tracks
         .iter()
@@ -313,8 +502,6 @@ pub fn read_gltf_animation_bytes(
             ),
         ));
     }
-    // Evenly spaced keys over the whole span (what this project and most exporters write) are
-    // the frames themselves; otherwise frames are sampled evenly at their mean rate.
     let step = key_span / (times.len() - 1) as f64;
     let regular = times[0] == first
         && times[times.len() - 1] == last
@@ -336,82 +523,12 @@ pub fn read_gltf_animation_bytes(
         ));
     }
     let fps = fps as f32;
-    let mut rotations = Vec::with_capacity(n_frames);
-    let mut root_positions = Vec::with_capacity(n_frames);
-    let frame_times: Vec<f32> = if regular {
-        times.clone()
+    let frame_times = if regular {
+        times.to_vec()
     } else {
         (0..n_frames)
             .map(|frame| first + frame as f32 / fps)
             .collect()
     };
-    // The skinned mesh node's static transform (identity when it has none).
-    let scene_to_bind = {
-        let mesh_node = nodes
-            .iter()
-            .find(|n| n.skin().is_some_and(|k| k.index() == skin.index()) && n.mesh().is_some());
-        let mut m = Mat4::IDENTITY;
-        let mut current = mesh_node.map(|n| n.index());
-        while let Some(k) = current {
-            m = Mat4::from_scale_rotation_translation(base[k].2, base[k].1, base[k].0) * m;
-            current = parent[k];
-        }
-        if m.is_finite() && m.determinant().abs() > 1e-12 {
-            m.inverse()
-        } else {
-            Mat4::IDENTITY
-        }
-    };
-    for &t in &frame_times {
-        let mut trs = base.clone();
-        for (node, kind, interpolation, input, values) in &tracks {
-            let v = sample(*interpolation, input, values, t, kind == "rotation");
-            match kind.as_str() {
-                "rotation" => trs[*node].1 = Quat::from_array(v).normalize(),
-                "translation" => trs[*node].0 = Vec3::new(v[0], v[1], v[2]),
-                _ => trs[*node].2 = Vec3::new(v[0], v[1], v[2]),
-            }
-        }
-        let world = |node: usize| -> Mat4 {
-            let mut m =
-                Mat4::from_scale_rotation_translation(trs[node].2, trs[node].1, trs[node].0);
-            let mut current = parent[node];
-            while let Some(p) = current {
-                m = Mat4::from_scale_rotation_translation(trs[p].2, trs[p].1, trs[p].0) * m;
-                current = parent[p];
-            }
-            m
-        };
-        // In the skin's bind space (the skinned mesh's own space), where the skeleton's rest
-        // pose lives: a rig under a turning or scaling node moves in the scene by that node.
-        let worlds: Vec<Mat4> = order
-            .iter()
-            .map(|&s| scene_to_bind * world(joint_nodes[s]))
-            .collect();
-        let relative: Vec<Quat> = worlds
-            .iter()
-            .zip(&bind_rotations)
-            .map(|(w, b)| (Quat::from_mat4(w).normalize() * b.inverse()).normalize())
-            .collect();
-        let locals: Vec<Quat> = character
-            .skeleton
-            .joints()
-            .iter()
-            .enumerate()
-            .map(|(j, joint)| match joint.parent {
-                Some(p) => (relative[p].inverse() * relative[j]).normalize(),
-                None => relative[j],
-            })
-            .collect();
-        rotations.push(locals);
-        root_positions.push(worlds[0].w_axis.truncate());
-    }
-    Ok((
-        character,
-        Clip {
-            fps,
-            rotations,
-            root_positions,
-        },
-    ))
+    Ok((fps, frame_times))
 }

@@ -29,7 +29,10 @@ pub use bvh::{Bvh, BvhJoint, Channel, Pose, PositionChannels};
 pub use canonical::canonicalize_character;
 pub use collide::{BodyHulls, CollisionConfig};
 pub use floor::stand_on_rest_floor;
-pub use gltf_anim::{read_gltf_animation, read_gltf_animation_bytes};
+pub use gltf_anim::{
+    gltf_animation_names, read_gltf_animation, read_gltf_animation_bytes,
+    read_gltf_animation_document,
+};
 pub use mirror::{mirror_map, mirror_window, reverse_window};
 pub use retarget::{
     check_position_channels, forward_kinematics, frame_align, from_euler, primary_children,

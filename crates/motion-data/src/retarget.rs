@@ -743,14 +743,17 @@ pub fn forward_kinematics(
 /// Resamples a clip to `fps` with spherical interpolation of rotations and linear root motion.
 pub fn resample(clip: &Clip, fps: f32) -> Clip {
     let n = clip.n_frames();
-    if n == 0 || (clip.fps - fps).abs() < 1e-6 {
+    // A rate read from key times in f32 (30.000002 for 40 keys over 1.3 s) is the rate itself,
+    // and a span within a thousandth of a frame of a whole number of frames is that number: a
+    // 40-frame clip stays 40 frames.
+    if n == 0 || (clip.fps - fps).abs() < 1e-5 * fps {
         return Clip {
             fps,
             ..clip.clone()
         };
     }
     let duration = (n - 1) as f64 / clip.fps as f64;
-    let n_out = (duration * fps as f64 + 1e-9).floor() as usize + 1;
+    let n_out = (duration * fps as f64 + 1e-3).floor() as usize + 1;
     let mut rotations = Vec::with_capacity(n_out);
     let mut root_positions = Vec::with_capacity(n_out);
     for k in 0..n_out {
