@@ -385,53 +385,22 @@ fn the_function_reader_measures_what_it_is_meant_to() {
     );
 }
 
-/// The functions over 150 lines still to be split, with their length today, which may only
-/// shrink: a function that is not here and has no reason beside it fails the test below, and so
-/// does one of these that grew. Remove a line when its function is split.
-const TO_SPLIT: [(&str, &str, usize); 5] = [
-    ("crates/experiments/src/run.rs", "train_run", 253),
-    ("crates/model/src/frozen.rs", "forward", 251),
-    ("crates/motion-data/src/automap.rs", "guess_with", 279),
-    ("crates/motion-data/src/build.rs", "build_sources", 250),
-    (
-        "crates/motion-data/src/canonical.rs",
-        "canonicalize_character",
-        239,
-    ),
-];
-
 #[test]
 fn no_function_is_longer_than_150_lines_without_a_reason_beside_it() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let mut unexplained = Vec::new();
-    let mut still_long = Vec::new();
     for (path, text) in text_files(&root) {
         if !path.ends_with(".rs") || path.contains("/tests/") || path.ends_with("tests.rs") {
             continue;
         }
         for (name, line, lines, reason) in long_functions(&text, 150) {
-            if reason {
-                continue;
-            }
-            match TO_SPLIT.iter().find(|(p, n, _)| *p == path && *n == name) {
-                Some(&(_, _, known)) if lines <= known => still_long.push((path.clone(), name)),
-                Some(&(_, _, known)) => unexplained.push(format!(
-                    "{path}:{line} fn {name}: {lines} lines, longer than the {known} it may have"
-                )),
-                None => unexplained.push(format!("{path}:{line} fn {name}: {lines} lines")),
+            if !reason {
+                unexplained.push(format!("{path}:{line} fn {name}: {lines} lines"));
             }
         }
     }
     assert!(
         unexplained.is_empty(),
         "split these, or say above each why it is kept whole (a comment line with \"Kept whole:\"): {unexplained:#?}"
-    );
-    let split: Vec<_> = TO_SPLIT
-        .iter()
-        .filter(|(p, n, _)| !still_long.iter().any(|(sp, sn)| sp == p && sn == n))
-        .collect();
-    assert!(
-        split.is_empty(),
-        "these are split (or gone): remove them from TO_SPLIT: {split:#?}"
     );
 }

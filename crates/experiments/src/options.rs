@@ -2,6 +2,9 @@
 
 use tokens::{TokenConfig, TokenDesign};
 
+/// The paper's training length in epochs (the default of the epoch-based protocols).
+pub const PAPER_EPOCHS: usize = 150;
+
 /// Which windows a run uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
@@ -118,6 +121,13 @@ pub struct SpeedRange {
     pub fastest: f32,
 }
 
+impl std::fmt::Display for SpeedRange {
+    /// `slowest:fastest`, as the command line takes it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}", self.slowest, self.fastest)
+    }
+}
+
 impl SpeedRange {
     /// Every window as recorded.
     pub const RECORDED: SpeedRange = SpeedRange {
@@ -158,7 +168,7 @@ impl SpeedRange {
 
     /// `slowest:fastest`, as the command line takes it and the recipe records it.
     pub fn name(&self) -> String {
-        format!("{}:{}", self.slowest, self.fastest)
+        self.to_string()
     }
 
     /// Parses `slowest:fastest` (or one number, for a single speed).

@@ -78,41 +78,88 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
             precision.name()
         ));
     }
+    check_options(spec)?;
     let dataset = spec.dataset;
-    let joint_names: Vec<String> = dataset
-        .manifest
-        .joints
-        .iter()
-        .map(|j| j.name.clone())
-        .collect();
-    // Augmentation: the left-right mirror image of every training window is a second training
-    // window (motion_data::mirror_window; exact for these symmetric characters), and with
-    // `--reverse` each of those played backwards is another (motion_data::reverse_window).
-    // (window, (Euler angles, root positions)) of each extra training window.
-    type Owned = (usize, (Vec<f32>, Vec<f32>));
-    let mut augmented: Vec<Owned> = Vec::new();
     let scale = spec.protocol == Protocol::Scale;
-    if scale && spec.options.reverse {
+    // The scale protocol draws its batches from the splits directly; its statistics come from
+    // up to 20,000 training windows (and their mirror images), so only the epoch protocols
+    // list every training window.
+    let stats_windows = thin_out(&spec.splits.train, 20_000);
+    let augmented = augmentation(spec, &stats_windows)?;
+    let mut train = samples(
+        dataset,
+        if scale {
+            &stats_windows
+        } else {
+            &spec.splits.train
+        },
+    );
+    for (w, (euler, root)) in &augmented {
+        let mut sample = Sample::from_dataset(dataset, *w);
+        sample.euler = euler;
+        sample.root = root;
+        train.push(sample);
+    }
+    let val = samples(dataset, &spec.splits.val);
+    let trainer = if spec.resume {
+        resumed_trainer(spec, &device)?
+    } else {
+        fresh_trainer(spec, &train, &device)?
+    };
+    if scale {
+        drop(train);
+        return train_scale(spec, trainer, &val, &device, progress);
+    }
+    train_epochs(spec, trainer, &train, &val, &device, progress)
+}
+
+/// Options that one protocol or dataset layout cannot honour, refused before anything is read.
+fn check_options(spec: &RunSpec) -> Result<()> {
+    let scale = spec.protocol == Protocol::Scale;
+    let o = &spec.options;
+    if scale && o.reverse {
         bail!("reverse augmentation (--reverse) is not available with the scale protocol");
     }
-    if !scale && !spec.options.speed.is_recorded() {
+    if !scale && !o.speed.is_recorded() {
         bail!("speed augmentation (--speed) needs the scale protocol (--protocol scale)");
     }
-    if !scale && spec.options.sampling != crate::Sampling::Windows {
+    if !scale && o.sampling != crate::Sampling::Windows {
         bail!("--sampling sources needs the scale protocol (--protocol scale)");
     }
-    if !spec.options.speed.is_recorded()
-        && dataset.manifest.layout != motion_data::Layout::Sequences
-        && dataset.sequences.is_none()
+    if !o.speed.is_recorded()
+        && spec.dataset.manifest.layout != motion_data::Layout::Sequences
+        && spec.dataset.sequences.is_none()
     {
         bail!(
             "speed augmentation (--speed) reads frames outside each window, which a dataset in the windows layout does not keep: build it with layout = \"sequences\""
         );
     }
-    if spec.options.mirror && !scale {
+    if o.position_loss != 0.0 && !scale {
+        bail!("the position loss (--position-loss) is a departure of the scale protocol only");
+    }
+    Ok(())
+}
+
+/// An extra training window: the window it is made from, its Euler angles and root positions.
+type Augmented = (usize, (Vec<f32>, Vec<f32>));
+
+/// The extra training windows. The left-right mirror image of every training window
+/// (`motion_data::mirror_window`; exact for these symmetric characters) and, with `--reverse`,
+/// each of those played backwards (`motion_data::reverse_window`). The scale protocol mirrors on
+/// the fly, so there only `stats_windows`' images are made, for the input statistics.
+fn augmentation(spec: &RunSpec, stats_windows: &[usize]) -> Result<Vec<Augmented>> {
+    let dataset = spec.dataset;
+    let scale = spec.protocol == Protocol::Scale;
+    let mut augmented: Vec<Augmented> = Vec::new();
+    if spec.options.mirror {
         let map = motion_data::mirror_map(&dataset.manifest.joints)
             .context("mirror augmentation (train without it with --mirror off)")?;
-        for &w in &spec.splits.train {
+        let mirrored = if scale {
+            stats_windows
+        } else {
+            &spec.splits.train
+        };
+        for &w in mirrored {
             augmented.push((
                 w,
                 motion_data::mirror_window(dataset.window_euler(w), dataset.window_root(w), &map),
@@ -120,8 +167,7 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
         }
     }
     if spec.options.reverse {
-        type Borrowed<'a> = (usize, (&'a [f32], &'a [f32]));
-        let forward: Vec<Borrowed> = spec
+        let reversed: Vec<Augmented> = spec
             .splits
             .train
             .iter()
@@ -131,135 +177,128 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
                     .iter()
                     .map(|(w, (euler, root))| (*w, (&euler[..], &root[..]))),
             )
-            .collect();
-        let reversed: Vec<Owned> = forward
-            .into_iter()
             .map(|(w, (euler, root))| (w, motion_data::reverse_window(euler, root)))
             .collect();
         augmented.extend(reversed);
     }
-    // The scale protocol draws its batches from the splits directly; its statistics come from up to
-    // 20,000 training windows (below), so only the epoch protocols list every training window.
-    let mut train = if scale {
-        Vec::new()
-    } else {
-        samples(dataset, &spec.splits.train)
+    Ok(augmented)
+}
+
+/// The trainer of an interrupted run, from its `last` checkpoint, checked against this run's
+/// joints, tokens and recipe.
+fn resumed_trainer(spec: &RunSpec, device: &Device) -> Result<Trainer> {
+    let last_dir = spec.out.join("last");
+    let trainer = Trainer::resume(&last_dir, device)
+        .with_context(|| format!("resuming from {}", last_dir.display()))?;
+    trainer
+        .config()
+        .check_compatible(&joint_names_of(spec.dataset), Some(spec.tokens))
+        .with_context(|| {
+            format!(
+                "resuming {} on {}",
+                last_dir.display(),
+                spec.dataset.manifest.variant
+            )
+        })?;
+    // Everything else that decides the training, the radius input among it (the folder's
+    // recipe.json, or for a folder from before recipes what its checkpoint records).
+    crate::recipe::check(spec)?;
+    Ok(trainer)
+}
+
+fn joint_names_of(dataset: &motion_data::Dataset) -> Vec<String> {
+    dataset
+        .manifest
+        .joints
+        .iter()
+        .map(|j| j.name.clone())
+        .collect()
+}
+
+/// A new trainer: the input statistics from `train`, the model's configuration, the recipe
+/// written and the untrained state saved as `last`.
+fn fresh_trainer(spec: &RunSpec, train: &[Sample], device: &Device) -> Result<Trainer> {
+    let dataset = spec.dataset;
+    let normalisation =
+        Normalisation::from_samples_framed(train, spec.options.radius_input, spec.options.framing)?
+            .with_angle_floor(spec.options.std_floor_deg.to_radians());
+    let config = CheckpointConfig {
+        model: Config {
+            d_model: spec.options.d_model,
+            n_layers: spec.options.layers,
+            n_heads: spec.options.heads,
+            d_ff: spec.options.d_ff,
+            dropout: spec.options.dropout,
+            base: spec.options.base.base(),
+            relative_input: spec.options.relative_input,
+            ..Config::paper(spec.tokens, dataset.n_joints())
+        },
+        normalisation,
+        joint_names: joint_names_of(dataset),
+        joint_depths: dataset.manifest.joints.iter().map(|j| j.depth).collect(),
+        dataset: dataset.manifest.variant.clone(),
+        seed: spec.seed,
+        morphology_range: training_morphology_range(spec),
+        data_protocol: (!dataset.manifest.protocol.is_v1())
+            .then(|| dataset.manifest.protocol.number()),
     };
-    // The scale protocol mirrors on the fly; its statistics come from up to 20,000 training
-    // windows and their mirror images.
-    let stats_windows = thin_out(&spec.splits.train, 20_000);
-    if scale && spec.options.mirror {
-        let map = motion_data::mirror_map(&dataset.manifest.joints)
-            .context("mirror augmentation (train without it with --mirror off)")?;
-        for &w in &stats_windows {
-            augmented.push((
-                w,
-                motion_data::mirror_window(dataset.window_euler(w), dataset.window_root(w), &map),
-            ));
-        }
-    }
-    if scale {
-        train = samples(dataset, &stats_windows);
-    }
-    for (w, (euler, root)) in &augmented {
-        let mut sample = Sample::from_dataset(dataset, *w);
-        sample.euler = euler;
-        sample.root = root;
-        train.push(sample);
-    }
-    let val = samples(dataset, &spec.splits.val);
+    let position_loss = spec.options.position_loss;
+    let train_config = TrainConfig {
+        seed: spec.seed,
+        batch_size: spec.options.batch_size,
+        learning_rate: spec.options.learning_rate,
+        zero_head: true,
+        position_loss: (position_loss != 0.0).then(|| training::fk::PositionLoss {
+            weight: position_loss,
+            parents: dataset.manifest.joints.iter().map(|j| j.parent).collect(),
+        }),
+    };
+    std::fs::create_dir_all(&spec.out)
+        .with_context(|| format!("creating {}", spec.out.display()))?;
+    crate::recipe::write(spec)?;
+    let trainer = Trainer::new(config, train_config, device)?;
+    // A fresh run replaces whatever the folder held at once, so a `last/` left by another
+    // run can never pass for this one's (its recipe is already this run's).
+    trainer.save(&spec.out.join("last"))?;
+    Ok(trainer)
+}
+
+/// The lengths and radii of the characters the training windows come from, for `predict`'s
+/// note on a body outside them.
+fn training_morphology_range(spec: &RunSpec) -> Option<model::MorphologyRange> {
+    let dataset = spec.dataset;
+    let mut used: Vec<usize> = spec
+        .splits
+        .train
+        .iter()
+        .map(|&w| dataset.character[w] as usize)
+        .collect();
+    used.sort();
+    used.dedup();
+    let characters: Vec<(&[f32], &[f32])> = used
+        .iter()
+        .map(|&c| {
+            (
+                &dataset.manifest.characters[c].bone_lengths_m[..],
+                &dataset.manifest.characters[c].radii_m[..],
+            )
+        })
+        .collect();
+    model::MorphologyRange::of(&characters)
+}
+
+/// The epoch protocols' loop: an epoch over `train`, the validation loss, the best and last
+/// checkpoints, the log and the loss curves.
+fn train_epochs(
+    spec: &RunSpec,
+    mut trainer: Trainer,
+    train: &[Sample],
+    val: &[Sample],
+    device: &Device,
+    progress: &dyn Progress,
+) -> Result<RunResult> {
     let last_dir = spec.out.join("last");
     let best_dir = spec.out.join("best");
-    let mut trainer = if spec.resume {
-        let trainer = Trainer::resume(&last_dir, &device)
-            .with_context(|| format!("resuming from {}", last_dir.display()))?;
-        trainer
-            .config()
-            .check_compatible(&joint_names, Some(spec.tokens))
-            .with_context(|| {
-                format!(
-                    "resuming {} on {}",
-                    last_dir.display(),
-                    dataset.manifest.variant
-                )
-            })?;
-        // Everything else that decides the training, the radius input among it (the folder's
-        // recipe.json, or for a folder from before recipes what its checkpoint records).
-        crate::recipe::check(spec)?;
-        trainer
-    } else {
-        let normalisation = Normalisation::from_samples_framed(
-            &train,
-            spec.options.radius_input,
-            spec.options.framing,
-        )?
-        .with_angle_floor(spec.options.std_floor_deg.to_radians());
-        let config = CheckpointConfig {
-            model: Config {
-                d_model: spec.options.d_model,
-                n_layers: spec.options.layers,
-                n_heads: spec.options.heads,
-                d_ff: spec.options.d_ff,
-                dropout: spec.options.dropout,
-                base: spec.options.base.base(),
-                relative_input: spec.options.relative_input,
-                ..Config::paper(spec.tokens, dataset.n_joints())
-            },
-            normalisation,
-            joint_names,
-            joint_depths: dataset.manifest.joints.iter().map(|j| j.depth).collect(),
-            dataset: dataset.manifest.variant.clone(),
-            seed: spec.seed,
-            morphology_range: {
-                let mut used: Vec<usize> = spec
-                    .splits
-                    .train
-                    .iter()
-                    .map(|&w| dataset.character[w] as usize)
-                    .collect();
-                used.sort();
-                used.dedup();
-                let characters: Vec<(&[f32], &[f32])> = used
-                    .iter()
-                    .map(|&c| {
-                        (
-                            &dataset.manifest.characters[c].bone_lengths_m[..],
-                            &dataset.manifest.characters[c].radii_m[..],
-                        )
-                    })
-                    .collect();
-                model::MorphologyRange::of(&characters)
-            },
-            data_protocol: (!dataset.manifest.protocol.is_v1())
-                .then(|| dataset.manifest.protocol.number()),
-        };
-        let position_loss = spec.options.position_loss;
-        if position_loss != 0.0 && !scale {
-            bail!("the position loss (--position-loss) is a departure of the scale protocol only");
-        }
-        let train_config = TrainConfig {
-            seed: spec.seed,
-            batch_size: spec.options.batch_size,
-            learning_rate: spec.options.learning_rate,
-            zero_head: true,
-            position_loss: (position_loss != 0.0).then(|| training::fk::PositionLoss {
-                weight: position_loss,
-                parents: dataset.manifest.joints.iter().map(|j| j.parent).collect(),
-            }),
-        };
-        std::fs::create_dir_all(&spec.out)
-            .with_context(|| format!("creating {}", spec.out.display()))?;
-        crate::recipe::write(spec)?;
-        let trainer = Trainer::new(config, train_config, &device)?;
-        // A fresh run replaces whatever the folder held at once, so a `last/` left by another
-        // run can never pass for this one's (its recipe is already this run's).
-        trainer.save(&last_dir)?;
-        trainer
-    };
-    if scale {
-        drop(train);
-        return train_scale(spec, trainer, &val, &device, progress);
-    }
     let start_epoch = trainer.state().epoch;
     let steps_per_epoch = train.len().div_ceil(spec.options.batch_size.max(1));
     progress.start(
@@ -273,7 +312,7 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
             break;
         }
         let epoch_start = Instant::now();
-        let train_loss = trainer.train_epoch(&train, |_, _, loss| {
+        let train_loss = trainer.train_epoch(train, |_, _, loss| {
             progress.step(&format!("epoch {} loss {loss:.4}", epoch + 1));
         })?;
         if !train_loss.is_finite() {
@@ -283,7 +322,7 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
                 last_dir.display()
             );
         }
-        let val_loss = validation_loss(&trainer, &val)?;
+        let val_loss = validation_loss(&trainer, val)?;
         trainer.record(EpochLog {
             epoch: epoch + 1,
             train_loss,
@@ -313,7 +352,7 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
         &spec.label.to_uppercase(),
         &series,
     )?;
-    let best = Model::load(&best_dir, &device)?;
+    let best = Model::load(&best_dir, device)?;
     Ok(RunResult {
         best,
         history,

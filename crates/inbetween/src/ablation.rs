@@ -120,7 +120,11 @@ pub fn run(args: Args) -> Result<()> {
         dataset: args.dataset.clone(),
         characters: args.characters.clone(),
         protocol: args.protocol,
-        epochs: args.epochs.unwrap_or(if args.quick { 3 } else { 150 }),
+        epochs: args.epochs.unwrap_or(if args.quick {
+            3
+        } else {
+            experiments::PAPER_EPOCHS
+        }),
         seeds: args.seeds.unwrap_or(if args.quick { 1 } else { 3 }),
         seeds_of: args.design_seeds.clone(),
         designs: args.designs.clone(),

@@ -30,7 +30,7 @@ pub struct Args {
     #[arg(long)]
     pub out: PathBuf,
     /// Epochs (in total, counting resumed ones).
-    #[arg(long, default_value_t = 150)]
+    #[arg(long, default_value_t = experiments::PAPER_EPOCHS)]
     pub epochs: usize,
     /// Windows used: paper (one per take and character) or full.
     #[arg(long, value_enum, default_value_t = Protocol::Full)]
@@ -114,7 +114,7 @@ pub struct ArchArgs {
     pub val_windows: usize,
     /// Precision of the matrix products: fp32 (the reference), or bf16 with fp32 accumulation on
     /// the CPU's matrix units (AMX; fp32 where the CPU has none). Weights and Adam stay fp32.
-    #[arg(long, value_enum, default_value_t = PrecisionArg::Fp32)]
+    #[arg(long, value_enum, default_value_t = PrecisionArg::from(TrainOptions::default().precision))]
     pub precision: PrecisionArg,
     /// Scale protocol, a departure from the paper: add W times the mean distance (metres)
     /// between predicted and true global joint positions over the masked frames (forward
@@ -124,7 +124,7 @@ pub struct ArchArgs {
     /// A departure from the paper: what the radius inputs measure. absolute (default): the
     /// proxy radius in metres (the paper's); over-length: the radius over the bone's length, a
     /// girth that does not grow with overall size (which the lengths already carry).
-    #[arg(long, value_enum, default_value_t = RadiusInputArg::Absolute)]
+    #[arg(long, value_enum, default_value_t = RadiusInputArg::from(TrainOptions::default().radius_input))]
     pub radius_input: RadiusInputArg,
     /// A departure from the paper: the encoder sees each window's observed frames relative to
     /// the mean of the gap's two ends (frames 9 and 30), channel by channel, so that a constant
@@ -136,25 +136,25 @@ pub struct ArchArgs {
     /// world's axes; heading: the window turned about the vertical so that the root's yaw is 0
     /// at the last observed frame (as the LAFAN1 benchmark's code does), so that the direction
     /// a take travels in never reaches the encoder. Predictions are turned back.
-    #[arg(long, value_enum, default_value_t = FramingArg::World)]
+    #[arg(long, value_enum, default_value_t = FramingArg::from(TrainOptions::default().framing))]
     pub framing: FramingArg,
     /// Scale protocol, a departure from the paper: read each training window from its take at
     /// a playback speed drawn log-uniformly between SLOWEST and FASTEST times the recorded one
     /// (`0.7:1.6`; one number for a single speed), each channel interpolated between the take's
     /// frames, so that the model sees quicker and slower motion than the takes hold. 1:1
     /// (default): as recorded. Needs a dataset in the sequences layout.
-    #[arg(long, default_value = "1:1", value_parser = SpeedRange::parse, value_name = "SLOWEST:FASTEST")]
+    #[arg(long, default_value_t = TrainOptions::default().speed, value_parser = SpeedRange::parse, value_name = "SLOWEST:FASTEST")]
     pub speed: SpeedRange,
     /// Scale protocol: how each batch draws its windows. windows (default): every training
     /// window equally likely, so a source weighs by its windows; sources (a departure): a source
     /// first, each equally likely, then one of its windows.
-    #[arg(long, value_enum, default_value_t = Sampling::Windows)]
+    #[arg(long, value_enum, default_value_t = TrainOptions::default().sampling)]
     pub sampling: Sampling,
     /// A departure from the paper: the least standard deviation, in degrees, of an angle
     /// channel in the input statistics, so that a channel that barely moves in the training
     /// windows (a joint one source's rig lacks) does not turn another rig's few degrees there
     /// into tens of standard deviations. 0 (default): the statistics as measured.
-    #[arg(long, default_value_t = 0.0, value_parser = parse_floor, value_name = "DEGREES")]
+    #[arg(long, default_value_t = TrainOptions::default().std_floor_deg, value_parser = parse_floor, value_name = "DEGREES")]
     pub std_floor: f32,
 }
 
@@ -176,6 +176,15 @@ pub enum FramingArg {
     Heading,
 }
 
+impl From<tokens::Framing> for FramingArg {
+    fn from(framing: tokens::Framing) -> Self {
+        match framing {
+            tokens::Framing::World => FramingArg::World,
+            tokens::Framing::Heading => FramingArg::Heading,
+        }
+    }
+}
+
 impl FramingArg {
     /// The tokens' value.
     pub fn framing(self) -> tokens::Framing {
@@ -193,6 +202,15 @@ pub enum RadiusInputArg {
     Absolute,
     /// The radius over the bone's length.
     OverLength,
+}
+
+impl From<tokens::RadiusInput> for RadiusInputArg {
+    fn from(input: tokens::RadiusInput) -> Self {
+        match input {
+            tokens::RadiusInput::Absolute => RadiusInputArg::Absolute,
+            tokens::RadiusInput::OverLength => RadiusInputArg::OverLength,
+        }
+    }
 }
 
 impl RadiusInputArg {
@@ -246,6 +264,15 @@ pub enum PrecisionArg {
     Fp32,
     /// bf16 products with fp32 accumulation on AMX.
     Bf16,
+}
+
+impl From<kernels::Precision> for PrecisionArg {
+    fn from(precision: kernels::Precision) -> Self {
+        match precision {
+            kernels::Precision::Fp32 => PrecisionArg::Fp32,
+            kernels::Precision::Bf16 => PrecisionArg::Bf16,
+        }
+    }
 }
 
 impl PrecisionArg {

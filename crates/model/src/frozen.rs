@@ -169,59 +169,117 @@ pub(crate) fn forward(
     last_queries: Range<usize>,
     helpers: usize,
 ) -> Vec<f32> {
-    // One version of the kernel for the whole pass (the cap may change meanwhile).
-    let path = kernels::packed::kernel_path();
-    assert!(
-        path != kernels::packed::KernelPath::General,
-        "frozen forward: needs the packed kernel (AVX-512, or AVX2 with FMA)"
-    );
-    let window = tokens::WINDOW;
-    let (frame_in, frame_bias) = embedding.frame_in;
-    let d = frame_in.out_dim();
-    let n_morph = t.saturating_sub(window);
-    let d_ff = layers.first().map_or(0, |l| l.ff1.0.out_dim());
-    let n_out = head.0.out_dim();
-    assert!(
-        d > 0
-            && heads > 0
-            && d.is_multiple_of(heads)
-            && t >= window
-            && embedding.frames.len() == b * window * frame_in.in_dim()
-            && embedding.frame_add.len() == window * d
-            && head.0.in_dim() == d
-            && match embedding.morph {
-                Some((values, add)) => values.len() == b * n_morph * d && add.len() == n_morph * d,
-                None => n_morph == 0,
-            },
-        "frozen forward: sizes"
-    );
-    assert!(
-        last_queries.end <= t && !last_queries.is_empty(),
-        "frozen forward: queries"
-    );
-    let dh = d / heads;
-    let n = layers.len();
-    assert!(n > 0, "frozen forward: no layers");
-    let queries = |l: usize| {
-        if l + 1 == n {
-            last_queries.clone()
-        } else {
-            0..t
-        }
-    };
-    // One allocation for every buffer, each written by a phase before it is read.
-    let mut size = 0;
-    let mut take = |len: usize| {
-        let offset = size;
-        size += len;
-        offset
-    };
-    let embedded = take(b * window * d);
-    let tokens = take(b * t * d);
-    let buffers: Vec<Buffers> = (0..n)
-        .map(|l| {
-            let rows = b * queries(l).len();
-            Buffers {
+    let (plan, size) = Plan::new(embedding, layers, head, heads, (b, t), last_queries);
+    let mut scratch: Vec<f32> = Vec::with_capacity(size);
+    let base = Scratch(scratch.as_mut_ptr());
+    run_phases(&plan.chunks(), helpers, |phase, chunk| {
+        let ptr = { base }.0;
+        // Safety: each buffer is read only after the phase that writes it has finished
+        // (`run_phases`), in full (every panel, head, sequence and block of rows of it), and
+        // each chunk writes a block no other chunk of its phase writes.
+        unsafe { plan.run(ptr, phase, chunk) }
+    });
+    // Safety: the head's phase wrote its output in full.
+    unsafe { std::slice::from_raw_parts(base.0.add(plan.out), plan.head_rows * plan.n_out) }
+        .to_vec()
+}
+
+/// One frozen pass: its weights, its shapes, and where in the scratch allocation each phase
+/// reads and writes.
+struct Plan<'p, 'a> {
+    embedding: &'p Embedding<'a>,
+    layers: &'p [FrozenLayer<'a>],
+    head: Dense<'a>,
+    /// One version of the kernel for the whole pass (the cap may change meanwhile).
+    path: kernels::packed::KernelPath,
+    heads: usize,
+    b: usize,
+    t: usize,
+    d: usize,
+    d_ff: usize,
+    n_out: usize,
+    last_queries: Range<usize>,
+    /// `[b*40, d]`: the frame layer's output.
+    embedded: usize,
+    /// `[b*t, d]`: the tokens before the first layer.
+    tokens: usize,
+    buffers: Vec<Buffers>,
+    /// `[head_rows, n_out]`: the head's output.
+    out: usize,
+    head_rows: usize,
+}
+
+impl<'p, 'a> Plan<'p, 'a> {
+    /// Checks the sizes and lays out one allocation for every buffer (each written by a phase
+    /// before it is read); returns the plan and the allocation's length.
+    fn new(
+        embedding: &'p Embedding<'a>,
+        layers: &'p [FrozenLayer<'a>],
+        head: Dense<'a>,
+        heads: usize,
+        (b, t): (usize, usize),
+        last_queries: Range<usize>,
+    ) -> (Self, usize) {
+        let path = kernels::packed::kernel_path();
+        assert!(
+            path != kernels::packed::KernelPath::General,
+            "frozen forward: needs the packed kernel (AVX-512, or AVX2 with FMA)"
+        );
+        let window = tokens::WINDOW;
+        let frame_in = embedding.frame_in.0;
+        let d = frame_in.out_dim();
+        let n_morph = t.saturating_sub(window);
+        let d_ff = layers.first().map_or(0, |l| l.ff1.0.out_dim());
+        assert!(
+            d > 0
+                && heads > 0
+                && d.is_multiple_of(heads)
+                && t >= window
+                && embedding.frames.len() == b * window * frame_in.in_dim()
+                && embedding.frame_add.len() == window * d
+                && head.0.in_dim() == d
+                && match embedding.morph {
+                    Some((values, add)) => {
+                        values.len() == b * n_morph * d && add.len() == n_morph * d
+                    }
+                    None => n_morph == 0,
+                },
+            "frozen forward: sizes"
+        );
+        assert!(
+            last_queries.end <= t && !last_queries.is_empty(),
+            "frozen forward: queries"
+        );
+        assert!(!layers.is_empty(), "frozen forward: no layers");
+        let mut plan = Plan {
+            embedding,
+            layers,
+            head,
+            path,
+            heads,
+            b,
+            t,
+            d,
+            d_ff,
+            n_out: head.0.out_dim(),
+            head_rows: b * last_queries.len(),
+            last_queries,
+            embedded: 0,
+            tokens: 0,
+            buffers: Vec::with_capacity(layers.len()),
+            out: 0,
+        };
+        let mut size = 0;
+        let mut take = |len: usize| {
+            let offset = size;
+            size += len;
+            offset
+        };
+        plan.embedded = take(b * window * d);
+        plan.tokens = take(b * t * d);
+        for l in 0..layers.len() {
+            let rows = b * plan.queries(l).len();
+            plan.buffers.push(Buffers {
                 qkv: take(b * t * 3 * d),
                 context: take(rows * d),
                 attended: take(rows * d),
@@ -229,187 +287,198 @@ pub(crate) fn forward(
                 hidden: take(rows * d_ff),
                 ff: take(rows * d),
                 x2: take(rows * d),
-            }
-        })
-        .collect();
-    let head_rows = b * last_queries.len();
-    let out = take(head_rows * n_out);
-    let mut scratch: Vec<f32> = Vec::with_capacity(size);
-    let base = Scratch(scratch.as_mut_ptr());
-    // Phases: the frame layer, the tokens, each layer's seven, the head.
-    let mut chunks = vec![frame_in.n_panels(), b];
-    for (l, layer) in layers.iter().enumerate() {
-        let nq = queries(l).len();
-        chunks.extend([
-            layer.qkv.0.n_panels(),
-            b * heads,
-            layer.out.0.n_panels(),
-            b * nq.div_ceil(NORM_ROWS),
-            layer.ff1.0.n_panels(),
-            layer.ff2.0.n_panels(),
-            (b * nq).div_ceil(NORM_ROWS),
-        ]);
+            });
+        }
+        plan.out = take(plan.head_rows * plan.n_out);
+        (plan, size)
     }
-    chunks.push(head.0.n_panels());
-    let head_phase = chunks.len() - 1;
-    run_phases(&chunks, helpers, |phase, chunk| {
-        let ptr = { base }.0;
-        // Safety: each buffer is read only after the phase that writes it has finished
-        // (`run_phases`), in full (every panel, head, sequence and block of rows of it), and
-        // each chunk writes a block no other chunk of its phase writes.
-        unsafe {
-            let read = |offset: usize, len: usize| std::slice::from_raw_parts(ptr.add(offset), len);
-            // The output of the last layer (the tokens before the first).
-            let layer_output = |l: usize| {
-                if l == 0 {
-                    read(tokens, b * t * d)
-                } else {
-                    read(buffers[l - 1].x2, b * queries(l - 1).len() * d)
-                }
-            };
-            match phase {
-                0 => {
-                    let frames = embedding.frames;
-                    let rows = b * window;
+
+    /// The query tokens of layer `l`: every token, or `last_queries` in the last layer.
+    fn queries(&self, l: usize) -> Range<usize> {
+        if l + 1 == self.layers.len() {
+            self.last_queries.clone()
+        } else {
+            0..self.t
+        }
+    }
+
+    /// Chunks per phase: the frame layer, the tokens, each layer's seven, the head.
+    fn chunks(&self) -> Vec<usize> {
+        let b = self.b;
+        let mut chunks = vec![self.embedding.frame_in.0.n_panels(), b];
+        for (l, layer) in self.layers.iter().enumerate() {
+            let nq = self.queries(l).len();
+            chunks.extend([
+                layer.qkv.0.n_panels(),
+                b * self.heads,
+                layer.out.0.n_panels(),
+                b * nq.div_ceil(NORM_ROWS),
+                layer.ff1.0.n_panels(),
+                layer.ff2.0.n_panels(),
+                (b * nq).div_ceil(NORM_ROWS),
+            ]);
+        }
+        chunks.push(self.head.0.n_panels());
+        chunks
+    }
+
+    /// The output of layer `l - 1` (the tokens for the first layer).
+    ///
+    /// # Safety
+    /// `ptr` is the plan's allocation, and the phase that writes that output has finished.
+    unsafe fn layer_input(&self, ptr: *mut f32, l: usize) -> &[f32] {
+        let (offset, len) = if l == 0 {
+            (self.tokens, self.b * self.t * self.d)
+        } else {
+            (
+                self.buffers[l - 1].x2,
+                self.b * self.queries(l - 1).len() * self.d,
+            )
+        };
+        unsafe { std::slice::from_raw_parts(ptr.add(offset), len) }
+    }
+
+    /// Runs chunk `chunk` of phase `phase`.
+    ///
+    /// # Safety
+    /// `ptr` is the plan's allocation, every phase before `phase` has finished, and no other
+    /// thread runs the same chunk.
+    unsafe fn run(&self, ptr: *mut f32, phase: usize, chunk: usize) {
+        let (b, t, d) = (self.b, self.t, self.d);
+        let window = tokens::WINDOW;
+        let read =
+            |offset: usize, len: usize| unsafe { std::slice::from_raw_parts(ptr.add(offset), len) };
+        match phase {
+            0 => {
+                let (frame_in, frame_bias) = self.embedding.frame_in;
+                let frames = self.embedding.frames;
+                let dst = unsafe { ptr.add(self.embedded) };
+                unsafe {
                     dense_panel(
-                        path,
+                        self.path,
                         frames,
-                        rows,
+                        b * window,
                         frame_in,
                         chunk,
                         frame_bias,
                         false,
-                        ptr.add(embedded),
-                    );
+                        dst,
+                    )
+                };
+            }
+            1 => {
+                // Sequence `chunk`: its frame tokens, then its morphology tokens.
+                let bi = chunk;
+                let dst = unsafe {
+                    std::slice::from_raw_parts_mut(ptr.add(self.tokens + bi * t * d), t * d)
+                };
+                let frames = read(self.embedded + bi * window * d, window * d);
+                let (frame_dst, morph_dst) = dst.split_at_mut(window * d);
+                for ((y, x), a) in frame_dst
+                    .iter_mut()
+                    .zip(frames)
+                    .zip(self.embedding.frame_add)
+                {
+                    *y = x + a;
                 }
-                1 => {
-                    // Sequence `chunk`: its frame tokens, then its morphology tokens.
-                    let bi = chunk;
-                    let dst = std::slice::from_raw_parts_mut(ptr.add(tokens + bi * t * d), t * d);
-                    let frames = read(embedded + bi * window * d, window * d);
-                    let (frame_dst, morph_dst) = dst.split_at_mut(window * d);
-                    for ((y, x), a) in frame_dst.iter_mut().zip(frames).zip(embedding.frame_add) {
+                if let Some((values, add)) = self.embedding.morph {
+                    let n_morph = t - window;
+                    let values = &values[bi * n_morph * d..(bi + 1) * n_morph * d];
+                    for ((y, x), a) in morph_dst.iter_mut().zip(values).zip(add) {
                         *y = x + a;
-                    }
-                    if let Some((values, add)) = embedding.morph {
-                        let values = &values[bi * n_morph * d..(bi + 1) * n_morph * d];
-                        for ((y, x), a) in morph_dst.iter_mut().zip(values).zip(add) {
-                            *y = x + a;
-                        }
-                    }
-                }
-                p if p == head_phase => {
-                    let x = layer_output(n);
-                    dense_panel(
-                        path,
-                        x,
-                        head_rows,
-                        head.0,
-                        chunk,
-                        head.1,
-                        false,
-                        ptr.add(out),
-                    );
-                }
-                p => {
-                    let (l, stage) = ((p - 2) / STAGES, (p - 2) % STAGES);
-                    let layer = &layers[l];
-                    let at = buffers[l];
-                    let q = queries(l);
-                    let nq = q.len();
-                    let rows = b * nq;
-                    let input = layer_output(l);
-                    match stage {
-                        0 => {
-                            let (w, bias) = layer.qkv;
-                            dense_panel(path, input, b * t, w, chunk, bias, false, ptr.add(at.qkv));
-                        }
-                        1 => {
-                            let mut probs = vec![0.0f32; nq * t];
-                            kernels::ops::attention_head(
-                                ptr.add(at.qkv),
-                                (t, heads, dh),
-                                (q.start, nq),
-                                (chunk / heads, chunk % heads),
-                                &mut probs,
-                                None,
-                                ptr.add(at.context),
-                            );
-                        }
-                        2 => {
-                            let (w, bias) = layer.out;
-                            let context = read(at.context, rows * d);
-                            dense_panel(
-                                path,
-                                context,
-                                rows,
-                                w,
-                                chunk,
-                                bias,
-                                false,
-                                ptr.add(at.attended),
-                            );
-                        }
-                        3 => {
-                            // Rows `r0..r1` of sequence `bi`: the input's rows of the queries
-                            // plus the attention's.
-                            let blocks = nq.div_ceil(NORM_ROWS);
-                            let (bi, block) = (chunk / blocks, chunk % blocks);
-                            let r0 = block * NORM_ROWS;
-                            let r1 = (r0 + NORM_ROWS).min(nq);
-                            let x =
-                                &input[(bi * t + q.start + r0) * d..(bi * t + q.start + r1) * d];
-                            let attended = read(at.attended + (bi * nq + r0) * d, (r1 - r0) * d);
-                            let out = std::slice::from_raw_parts_mut(
-                                ptr.add(at.x1 + (bi * nq + r0) * d),
-                                (r1 - r0) * d,
-                            );
-                            let (weight, bias) = layer.norm1;
-                            kernels::simd::layer_norm_rows(
-                                x,
-                                Some(attended),
-                                weight,
-                                bias,
-                                layer.eps,
-                                out,
-                            );
-                        }
-                        4 => {
-                            let (w, bias) = layer.ff1;
-                            let x1 = read(at.x1, rows * d);
-                            dense_panel(path, x1, rows, w, chunk, bias, true, ptr.add(at.hidden));
-                        }
-                        5 => {
-                            let (w, bias) = layer.ff2;
-                            let hidden = read(at.hidden, rows * d_ff);
-                            dense_panel(path, hidden, rows, w, chunk, bias, false, ptr.add(at.ff));
-                        }
-                        _ => {
-                            let r0 = chunk * NORM_ROWS;
-                            let r1 = (r0 + NORM_ROWS).min(rows);
-                            let x1 = read(at.x1 + r0 * d, (r1 - r0) * d);
-                            let ff = read(at.ff + r0 * d, (r1 - r0) * d);
-                            let out = std::slice::from_raw_parts_mut(
-                                ptr.add(at.x2 + r0 * d),
-                                (r1 - r0) * d,
-                            );
-                            let (weight, bias) = layer.norm2;
-                            kernels::simd::layer_norm_rows(
-                                x1,
-                                Some(ff),
-                                weight,
-                                bias,
-                                layer.eps,
-                                out,
-                            );
-                        }
                     }
                 }
             }
+            p if p == 2 + STAGES * self.layers.len() => {
+                let x = unsafe { self.layer_input(ptr, self.layers.len()) };
+                let (w, bias) = self.head;
+                let dst = unsafe { ptr.add(self.out) };
+                unsafe { dense_panel(self.path, x, self.head_rows, w, chunk, bias, false, dst) };
+            }
+            p => unsafe { self.layer_stage(ptr, (p - 2) / STAGES, (p - 2) % STAGES, chunk) },
         }
-    });
-    // Safety: the head's phase wrote its output in full.
-    unsafe { std::slice::from_raw_parts(base.0.add(out), head_rows * n_out) }.to_vec()
+    }
+
+    /// Runs chunk `chunk` of stage `stage` of layer `l`.
+    ///
+    /// # Safety
+    /// As [`Plan::run`].
+    unsafe fn layer_stage(&self, ptr: *mut f32, l: usize, stage: usize, chunk: usize) {
+        let (b, t, d, path) = (self.b, self.t, self.d, self.path);
+        let layer = &self.layers[l];
+        let at = self.buffers[l];
+        let q = self.queries(l);
+        let nq = q.len();
+        let rows = b * nq;
+        let read =
+            |offset: usize, len: usize| unsafe { std::slice::from_raw_parts(ptr.add(offset), len) };
+        let write = |offset: usize, len: usize| unsafe {
+            std::slice::from_raw_parts_mut(ptr.add(offset), len)
+        };
+        let input = unsafe { self.layer_input(ptr, l) };
+        match stage {
+            0 => {
+                let (w, bias) = layer.qkv;
+                let dst = unsafe { ptr.add(at.qkv) };
+                unsafe { dense_panel(path, input, b * t, w, chunk, bias, false, dst) };
+            }
+            1 => {
+                let mut probs = vec![0.0f32; nq * t];
+                let heads = self.heads;
+                unsafe {
+                    kernels::ops::attention_head(
+                        ptr.add(at.qkv),
+                        (t, heads, d / heads),
+                        (q.start, nq),
+                        (chunk / heads, chunk % heads),
+                        &mut probs,
+                        None,
+                        ptr.add(at.context),
+                    )
+                };
+            }
+            2 => {
+                let (w, bias) = layer.out;
+                let context = read(at.context, rows * d);
+                let dst = unsafe { ptr.add(at.attended) };
+                unsafe { dense_panel(path, context, rows, w, chunk, bias, false, dst) };
+            }
+            3 => {
+                // Rows `r0..r1` of sequence `bi`: the input's rows of the queries plus the
+                // attention's.
+                let blocks = nq.div_ceil(NORM_ROWS);
+                let (bi, block) = (chunk / blocks, chunk % blocks);
+                let r0 = block * NORM_ROWS;
+                let r1 = (r0 + NORM_ROWS).min(nq);
+                let x = &input[(bi * t + q.start + r0) * d..(bi * t + q.start + r1) * d];
+                let attended = read(at.attended + (bi * nq + r0) * d, (r1 - r0) * d);
+                let out = write(at.x1 + (bi * nq + r0) * d, (r1 - r0) * d);
+                let (weight, bias) = layer.norm1;
+                kernels::simd::layer_norm_rows(x, Some(attended), weight, bias, layer.eps, out);
+            }
+            4 => {
+                let (w, bias) = layer.ff1;
+                let x1 = read(at.x1, rows * d);
+                let dst = unsafe { ptr.add(at.hidden) };
+                unsafe { dense_panel(path, x1, rows, w, chunk, bias, true, dst) };
+            }
+            5 => {
+                let (w, bias) = layer.ff2;
+                let hidden = read(at.hidden, rows * self.d_ff);
+                let dst = unsafe { ptr.add(at.ff) };
+                unsafe { dense_panel(path, hidden, rows, w, chunk, bias, false, dst) };
+            }
+            _ => {
+                let r0 = chunk * NORM_ROWS;
+                let r1 = (r0 + NORM_ROWS).min(rows);
+                let x1 = read(at.x1 + r0 * d, (r1 - r0) * d);
+                let ff = read(at.ff + r0 * d, (r1 - r0) * d);
+                let out = write(at.x2 + r0 * d, (r1 - r0) * d);
+                let (weight, bias) = layer.norm2;
+                kernels::simd::layer_norm_rows(x1, Some(ff), weight, bias, layer.eps, out);
+            }
+        }
+    }
 }
 
 #[cfg(test)]

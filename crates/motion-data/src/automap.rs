@@ -351,87 +351,21 @@ fn guess_with(rig: &RigTree, use_names: bool) -> Result<Guess, String> {
     });
     let head = match head_named {
         Some(h) => h,
-        None => {
-            // The highest leaf above the chest outside the arms, then down its path to the
-            // first joint past the neck where the tree branches (the face's joints hang from
-            // the head).
-            let chest = tree
-                .lca(hand_l, hand_r)
-                .ok_or("the hands have no common ancestor")?;
-            let (arm_l, arm_r) = (tree.ancestors(hand_l), tree.ancestors(hand_r));
-            let up =
-                (rig.rest[chest] - (rig.rest[foot_l] + rig.rest[foot_r]) * 0.5).normalize_or_zero();
-            let top = (chest + 1..n)
-                .filter(|&j| {
-                    let above = tree.ancestors(j);
-                    above.contains(&chest)
-                        && !above.contains(&hand_l)
-                        && !above.contains(&hand_r)
-                        && !arm_l.contains(&j)
-                        && !arm_r.contains(&j)
-                        && tree.is_leaf(j)
-                        && !rig.nub[j]
-                })
-                .max_by(|&a, &b| rig.rest[a].dot(up).total_cmp(&rig.rest[b].dot(up)))
-                .ok_or("nothing above the chest stands for a head")?;
-            let path = tree.path(chest, top).unwrap_or_default();
-            let branches = |j: usize| {
-                tree.children[j]
-                    .iter()
-                    .filter(|&&c| !(rig.nub[c] && tree.is_leaf(c)))
-                    .count()
-                    >= 2
-            };
-            let mut head = path
-                .iter()
-                .skip(1)
-                .copied()
-                .find(|&j| branches(j))
-                .unwrap_or(top);
-            // A helper at the head's own place (a face root) stands for the head: take the head.
-            let scale = rig.rest[top]
-                .distance(rig.rest[chest])
-                .max(f32::MIN_POSITIVE);
-            while let Some(p) = tree
-                .parent(head)
-                .filter(|&p| p != chest && path.contains(&p))
-            {
-                if rig.rest[p].distance(rig.rest[head]) > 0.01 * scale {
-                    break;
-                }
-                head = p;
-            }
-            head
-        }
+        None => head_by_shape(rig, &tree, (hand_l, hand_r), (foot_l, foot_r))?,
     };
     let found_by = match (by_name, head_named.is_some()) {
         (true, true) => "names",
         (false, false) => "shape",
         _ => "names and shape",
     };
-    // A foot named so that hangs from no leg (a game rig's IK "Foot.L" under its root) while a
-    // shin of its side ends with no foot below: the leg is that shin's, the foot joins it.
-    let detached = |foot: usize, side: Side| -> Option<usize> {
-        if !by_name {
-            return None;
-        }
-        let leg_role = |j: usize| {
-            matches!(
-                tree.roles[j],
-                Some(Role::Thigh | Role::Shin | Role::Leg | Role::SideHip)
-            )
-        };
-        if tree.ancestors(foot).into_iter().any(leg_role) {
-            return None;
-        }
-        let shin = tree
-            .named(Role::Shin, Some(side))
-            .or_else(|| tree.named(Role::Leg, Some(side)))?;
-        let below_shin_is_foot = (shin + 1..n)
-            .any(|j| tree.roles[j] == Some(Role::Foot) && tree.ancestors(j).contains(&shin));
-        (!below_shin_is_foot).then_some(shin)
+    let (shin_l, shin_r) = if by_name {
+        (
+            detached_shin(&tree, foot_l, Side::Left),
+            detached_shin(&tree, foot_r, Side::Right),
+        )
+    } else {
+        (None, None)
     };
-    let (shin_l, shin_r) = (detached(foot_l, Side::Left), detached(foot_r, Side::Right));
     let hips = tree
         .lca(shin_l.unwrap_or(foot_l), shin_r.unwrap_or(foot_r))
         .and_then(|legs| tree.lca(legs, head))
@@ -514,67 +448,143 @@ fn guess_with(rig: &RigTree, use_names: bool) -> Result<Guess, String> {
         joints.insert(format!("upperarm_{side}"), arm.upper);
         joints.insert(format!("forearm_{side}"), arm.lower);
         joints.insert(format!("hand_{side}"), arm.end);
-        let leg = match detached_shin {
-            Some(shin) => {
-                // The thigh: named so on the way to the shin, else the shin's parent.
-                let path = tree.path(hips, shin).unwrap_or_default();
-                let thigh = path
-                    .iter()
-                    .copied()
-                    .find(|&j| matches!(tree.roles[j], Some(Role::Thigh | Role::SideHip)))
-                    .or_else(|| tree.parent(shin).filter(|&p| p != hips))
-                    .ok_or_else(|| format!("the leg above '{}' has no thigh", rig.names[shin]))?;
-                Limb {
-                    root: None,
-                    upper: thigh,
-                    lower: shin,
-                    end: foot,
-                }
-            }
-            None => limb(&tree, hips, foot, by_name, false, tolerance).ok_or_else(|| {
-                format!(
-                    "the leg from '{}' to '{}' has too few joints (a thigh, a knee, a foot)",
-                    rig.names[hips], rig.names[foot]
-                )
-            })?,
-        };
+        let leg = leg_of(rig, &tree, hips, foot, detached_shin, by_name, tolerance)?;
         joints.insert(format!("thigh_{side}"), leg.upper);
         joints.insert(format!("shin_{side}"), leg.lower);
         joints.insert(format!("foot_{side}"), leg.end);
-        // The toe: a joint named so below the foot, else the foot's first child that is not a nub
-        // nor at the foot's place.
-        let below: Vec<usize> = (leg.end + 1..n)
-            .filter(|&j| tree.ancestors(j).contains(&leg.end) && !rig.nub[j])
-            .collect();
-        let toe = below
-            .iter()
-            .copied()
-            .filter(|&j| tree.roles[j] == Some(Role::Toe))
-            .min_by_key(|&j| tree.depth[j])
-            .or_else(|| {
-                tree.children[leg.end]
-                    .iter()
-                    .copied()
-                    .filter(|&c| {
-                        !rig.nub[c]
-                            && rig.rest[c].distance(rig.rest[leg.end]) >= tolerance
-                            && !name_words(&rig.names[c]).iter().any(|w| {
-                                matches!(w.as_str(), "heel" | "end" | "nub" | "tip" | "site")
-                            })
-                    })
-                    .max_by(|&a, &b| {
-                        // The toe carries the toes' joints; the farthest breaks a tie.
-                        let size =
-                            |c: usize| (c..n).filter(|&k| tree.ancestors(k).contains(&c)).count();
-                        let d = |c: usize| rig.rest[c].distance(rig.rest[leg.end]);
-                        size(a).cmp(&size(b)).then(d(a).total_cmp(&d(b)))
-                    })
-            });
+        let toe = toe_of(rig, &tree, leg.end, tolerance);
         if let Some(toe) = toe {
             joints.insert(format!("toe_{side}"), toe);
         }
     }
-    // One source joint for one canonical joint.
+    finish(rig, joints, up, height, found_by)
+}
+
+/// The head by the rig's shape: the highest leaf above the chest (the hands' common ancestor)
+/// outside the arms, then down its path to the first joint past the neck where the tree branches
+/// (the face's joints hang from the head).
+fn head_by_shape(
+    rig: &RigTree,
+    tree: &Tree,
+    (hand_l, hand_r): (usize, usize),
+    (foot_l, foot_r): (usize, usize),
+) -> Result<usize, String> {
+    let n = rig.names.len();
+    let chest = tree
+        .lca(hand_l, hand_r)
+        .ok_or("the hands have no common ancestor")?;
+    let (arm_l, arm_r) = (tree.ancestors(hand_l), tree.ancestors(hand_r));
+    let up = (rig.rest[chest] - (rig.rest[foot_l] + rig.rest[foot_r]) * 0.5).normalize_or_zero();
+    let top = (chest + 1..n)
+        .filter(|&j| {
+            let above = tree.ancestors(j);
+            above.contains(&chest)
+                && !above.contains(&hand_l)
+                && !above.contains(&hand_r)
+                && !arm_l.contains(&j)
+                && !arm_r.contains(&j)
+                && tree.is_leaf(j)
+                && !rig.nub[j]
+        })
+        .max_by(|&a, &b| rig.rest[a].dot(up).total_cmp(&rig.rest[b].dot(up)))
+        .ok_or("nothing above the chest stands for a head")?;
+    let path = tree.path(chest, top).unwrap_or_default();
+    let branches = |j: usize| {
+        tree.children[j]
+            .iter()
+            .filter(|&&c| !(rig.nub[c] && tree.is_leaf(c)))
+            .count()
+            >= 2
+    };
+    let mut head = path
+        .iter()
+        .skip(1)
+        .copied()
+        .find(|&j| branches(j))
+        .unwrap_or(top);
+    // A helper at the head's own place (a face root) stands for the head: take the head.
+    let scale = rig.rest[top]
+        .distance(rig.rest[chest])
+        .max(f32::MIN_POSITIVE);
+    while let Some(p) = tree
+        .parent(head)
+        .filter(|&p| p != chest && path.contains(&p))
+    {
+        if rig.rest[p].distance(rig.rest[head]) > 0.01 * scale {
+            break;
+        }
+        head = p;
+    }
+    Ok(head)
+}
+
+/// A foot named so that hangs from no leg (a game rig's IK "Foot.L" under its root) while a shin
+/// of its side ends with no foot below: the leg is that shin's, the foot joins it.
+fn detached_shin(tree: &Tree, foot: usize, side: Side) -> Option<usize> {
+    let n = tree.roles.len();
+    let leg_role = |j: usize| {
+        matches!(
+            tree.roles[j],
+            Some(Role::Thigh | Role::Shin | Role::Leg | Role::SideHip)
+        )
+    };
+    if tree.ancestors(foot).into_iter().any(leg_role) {
+        return None;
+    }
+    let shin = tree
+        .named(Role::Shin, Some(side))
+        .or_else(|| tree.named(Role::Leg, Some(side)))?;
+    let below_shin_is_foot = (shin + 1..n)
+        .any(|j| tree.roles[j] == Some(Role::Foot) && tree.ancestors(j).contains(&shin));
+    (!below_shin_is_foot).then_some(shin)
+}
+
+/// The leg from the hips to `foot`: the thigh, shin and foot, the shin given when the foot is a
+/// detached one ([`detached_shin`]).
+fn leg_of(
+    rig: &RigTree,
+    tree: &Tree,
+    hips: usize,
+    foot: usize,
+    detached_shin: Option<usize>,
+    by_name: bool,
+    tolerance: f32,
+) -> Result<Limb, String> {
+    Ok(match detached_shin {
+        Some(shin) => {
+            // The thigh: named so on the way to the shin, else the shin's parent.
+            let path = tree.path(hips, shin).unwrap_or_default();
+            let thigh = path
+                .iter()
+                .copied()
+                .find(|&j| matches!(tree.roles[j], Some(Role::Thigh | Role::SideHip)))
+                .or_else(|| tree.parent(shin).filter(|&p| p != hips))
+                .ok_or_else(|| format!("the leg above '{}' has no thigh", rig.names[shin]))?;
+            Limb {
+                root: None,
+                upper: thigh,
+                lower: shin,
+                end: foot,
+            }
+        }
+        None => limb(tree, hips, foot, by_name, false, tolerance).ok_or_else(|| {
+            format!(
+                "the leg from '{}' to '{}' has too few joints (a thigh, a knee, a foot)",
+                rig.names[hips], rig.names[foot]
+            )
+        })?,
+    })
+}
+
+/// The guess from its joints (canonical name to source joint), once no source joint stands for
+/// two canonical ones.
+fn finish(
+    rig: &RigTree,
+    joints: BTreeMap<String, usize>,
+    up: Up,
+    height: f32,
+    found_by: &'static str,
+) -> Result<Guess, String> {
     let mut seen: BTreeMap<usize, &str> = BTreeMap::new();
     for (canonical, &source) in &joints {
         if let Some(other) = seen.insert(source, canonical) {
@@ -599,6 +609,39 @@ fn guess_with(rig: &RigTree, use_names: bool) -> Result<Guess, String> {
         height,
         found_by,
     })
+}
+
+/// The toe below `foot`: a joint named so, else the foot's first child that is not a nub nor at
+/// the foot's place.
+fn toe_of(rig: &RigTree, tree: &Tree, foot: usize, tolerance: f32) -> Option<usize> {
+    let n = rig.names.len();
+    let below: Vec<usize> = (foot + 1..n)
+        .filter(|&j| tree.ancestors(j).contains(&foot) && !rig.nub[j])
+        .collect();
+    below
+        .iter()
+        .copied()
+        .filter(|&j| tree.roles[j] == Some(Role::Toe))
+        .min_by_key(|&j| tree.depth[j])
+        .or_else(|| {
+            tree.children[foot]
+                .iter()
+                .copied()
+                .filter(|&c| {
+                    !rig.nub[c]
+                        && rig.rest[c].distance(rig.rest[foot]) >= tolerance
+                        && !name_words(&rig.names[c])
+                            .iter()
+                            .any(|w| matches!(w.as_str(), "heel" | "end" | "nub" | "tip" | "site"))
+                })
+                .max_by(|&a, &b| {
+                    // The toe carries the toes' joints; the farthest breaks a tie.
+                    let size =
+                        |c: usize| (c..n).filter(|&k| tree.ancestors(k).contains(&c)).count();
+                    let d = |c: usize| rig.rest[c].distance(rig.rest[foot]);
+                    size(a).cmp(&size(b)).then(d(a).total_cmp(&d(b)))
+                })
+        })
 }
 
 /// The head, hands and feet from the rest pose alone: (head, hand_l, hand_r, foot_l, foot_r), the

@@ -577,7 +577,7 @@ pub fn build_sources(
                 .collect()
         })
         .collect();
-    let mut kept: Vec<(usize, usize, Split, Vec<JobOut>)> = Vec::new();
+    let mut kept: Vec<Kept> = Vec::new();
     let mut skipped = Vec::new();
     for (&(s, t, split), outcome) in listed.iter().zip(outcomes) {
         match outcome {
@@ -591,33 +591,50 @@ pub fn build_sources(
         }
     }
 
-    let take_infos: Vec<TakeInfo> = kept
-        .iter()
-        .map(|(s, t, split, jobs)| {
-            let take = &sources[*s].takes[*t];
-            TakeInfo {
-                source: sources[*s].name.clone(),
-                content: take.content.clone(),
-                style: take.style.clone(),
-                file: take
-                    .path
-                    .file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default(),
-                id: take.id.clone(),
-                description: take.description.clone(),
-                split: *split,
-                frames: jobs.first().map(|j| j.frames).unwrap_or(0),
-            }
-        })
-        .collect();
-    let character_infos: Vec<CharacterInfo> = characters.iter().map(character_info).collect();
-    let n_joints = first.skeleton.len();
+    let assembly = Assembly {
+        kept: &kept,
+        config,
+        skeleton: &first.skeleton,
+        characters: characters.iter().map(character_info).collect(),
+        takes: take_infos(sources, &kept),
+    };
 
-    let make = |variant: &str,
-                pick: &dyn Fn(&JobOut) -> &Frames,
-                correction: Vec<CorrectionStats>|
-     -> Dataset {
+    let (correction, direction_error_deg, by_source) =
+        adaptation_report(sources, characters, &kept);
+    let plain = assembly.dataset("plain", &|r| &r.plain, Vec::new());
+    let morph = assembly.dataset("morph", &|r| &r.morph, correction);
+    Ok(Built {
+        plain,
+        morph,
+        report: BuildReport {
+            direction_error_deg,
+            by_source,
+            skipped,
+        },
+    })
+}
+
+/// A kept take of the build: its source, its index there, its split, and its bodies' results.
+type Kept = (usize, usize, Split, Vec<JobOut>);
+
+/// What both variants of a build share: the kept takes and the manifest's parts.
+struct Assembly<'a> {
+    kept: &'a [Kept],
+    config: &'a BuildConfig,
+    skeleton: &'a makehuman::Skeleton,
+    characters: Vec<CharacterInfo>,
+    takes: Vec<TakeInfo>,
+}
+
+impl Assembly<'_> {
+    /// One variant's dataset: the windows of every kept take on each of its bodies (`pick` chooses
+    /// the variant's frames), with its manifest.
+    fn dataset(
+        &self,
+        variant: &str,
+        pick: &dyn Fn(&JobOut) -> &Frames,
+        correction: Vec<CorrectionStats>,
+    ) -> Dataset {
         let (mut euler, mut root, mut character, mut take, mut start, mut frame) = (
             Vec::new(),
             Vec::new(),
@@ -626,21 +643,21 @@ pub fn build_sources(
             Vec::new(),
             Vec::new(),
         );
-        for (take_idx, (_, _, split, jobs)) in kept.iter().enumerate() {
+        for (take_idx, (_, _, split, jobs)) in self.kept.iter().enumerate() {
             for job in jobs {
                 let c = job.character;
                 let (angles, roots) = pick(job);
                 let stride = if *split == Split::Test {
                     WINDOW
                 } else {
-                    config.train_stride
+                    self.config.train_stride
                 };
                 let starts = window_starts(job.frames, stride);
                 let first_frame = root.len() / 3;
-                match config.layout {
+                match self.config.layout {
                     Layout::Windows => {
                         for &st in &starts {
-                            let width = n_joints * 3;
+                            let width = self.skeleton.len() * 3;
                             euler.extend(rewrap_window(
                                 &angles[st * width..(st + WINDOW) * width],
                                 width,
@@ -659,7 +676,7 @@ pub fn build_sources(
                     character.push(c as u32);
                     take.push(take_idx as u32);
                     start.push(st as u32);
-                    if config.layout == Layout::Sequences {
+                    if self.config.layout == Layout::Sequences {
                         frame.push((first_frame + st) as u32);
                     }
                 }
@@ -668,19 +685,19 @@ pub fn build_sources(
         Dataset {
             manifest: Manifest {
                 variant: variant.to_string(),
-                joints: joint_infos(&first.skeleton),
-                characters: character_infos.clone(),
-                takes: take_infos.clone(),
-                fps: config.fps,
+                joints: joint_infos(self.skeleton),
+                characters: self.characters.clone(),
+                takes: self.takes.clone(),
+                fps: self.config.fps,
                 window: WINDOW,
-                train_stride: config.train_stride,
+                train_stride: self.config.train_stride,
                 test_stride: WINDOW,
                 euler_order: EULER_ORDER.to_string(),
-                seed: config.seed,
+                seed: self.config.seed,
                 correction,
-                layout: config.layout,
-                protocol: config.protocol,
-                bodies: config.bodies.clone(),
+                layout: self.config.layout,
+                protocol: self.config.protocol,
+                bodies: self.config.bodies.clone(),
                 build: None,
             },
             euler,
@@ -691,8 +708,40 @@ pub fn build_sources(
             frame,
             sequences: None,
         }
-    };
+    }
+}
 
+/// The manifest's takes: each kept take's source, names and split, and its length.
+fn take_infos(sources: &[SourceTakes], kept: &[Kept]) -> Vec<TakeInfo> {
+    kept.iter()
+        .map(|(s, t, split, jobs)| {
+            let take = &sources[*s].takes[*t];
+            TakeInfo {
+                source: sources[*s].name.clone(),
+                content: take.content.clone(),
+                style: take.style.clone(),
+                file: take
+                    .path
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default(),
+                id: take.id.clone(),
+                description: take.description.clone(),
+                split: *split,
+                frames: jobs.first().map(|j| j.frames).unwrap_or(0),
+            }
+        })
+        .collect()
+}
+
+/// Per character the adaptation statistics and the mean retargeting direction error, over all
+/// kept takes and per source.
+#[allow(clippy::type_complexity)]
+fn adaptation_report(
+    sources: &[SourceTakes],
+    characters: &[Character],
+    kept: &[Kept],
+) -> (Vec<CorrectionStats>, Vec<(String, f32)>, Vec<SourceReport>) {
     // Per-character correction statistics over all takes, and per source.
     let stats_of = |c: usize, source: Option<usize>| -> Vec<&CorrectionStats> {
         kept.iter()
@@ -745,15 +794,5 @@ pub fn build_sources(
                 .collect(),
         })
         .collect();
-    let plain = make("plain", &|r| &r.plain, Vec::new());
-    let morph = make("morph", &|r| &r.morph, correction);
-    Ok(Built {
-        plain,
-        morph,
-        report: BuildReport {
-            direction_error_deg,
-            by_source,
-            skipped,
-        },
-    })
+    (correction, direction_error_deg, by_source)
 }

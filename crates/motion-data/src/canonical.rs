@@ -39,44 +39,7 @@ pub fn canonicalize_character(
     map: Option<&JointMap>,
 ) -> Result<Character, Error> {
     let skeleton = &character.skeleton;
-    // Per canonical joint: the character's joint, or None where the mapping leaves it out.
-    let mut source_of: Vec<Option<usize>> = Vec::with_capacity(CANONICAL_JOINTS.len());
-    let mut missing = Vec::new();
-    for (name, _) in CANONICAL_JOINTS {
-        let source_name = match map {
-            Some(m) => match m.joints.get(name) {
-                Some(source) => source.as_str(),
-                None if skeleton.find(name).is_none() && SYNTHESIZABLE.contains(&name) => {
-                    source_of.push(None);
-                    continue;
-                }
-                None => name,
-            },
-            None => name,
-        };
-        match skeleton.find(source_name) {
-            Some(idx) => source_of.push(Some(idx)),
-            None => {
-                source_of.push(None);
-                missing.push(if source_name == name {
-                    name.to_string()
-                } else {
-                    format!("{name} (mapped to '{source_name}')")
-                })
-            }
-        }
-    }
-    if !missing.is_empty() {
-        return Err(Error::Motion {
-            path: character.name.clone().into(),
-            problem: format!(
-                "the skeleton cannot be mapped to the canonical joints; missing: {}. Its joints are: {}. \
-                 Give a joint mapping TOML (like crates/motion-data/mappings/mixamo.toml) that names them",
-                missing.join(", "),
-                skeleton.names().join(", ")
-            ),
-        });
-    }
+    let source_of = source_joints(character, map)?;
     let canonical_parent = |c: usize| {
         CANONICAL_JOINTS[c].1.map(|p| {
             CANONICAL_JOINTS
@@ -90,36 +53,7 @@ pub fn canonicalize_character(
         .iter()
         .map(|s| s.map(|idx| skeleton.joints()[idx].rest_position))
         .collect();
-    // Joints that are not kept, and where their weights go (nearest kept ancestor; itself if kept).
-    let kept: BTreeMap<usize, usize> = source_of
-        .iter()
-        .enumerate()
-        .filter_map(|(c, s)| s.map(|s| (s, c)))
-        .collect();
-    let target_of: Vec<usize> = (0..skeleton.len())
-        .map(|s| {
-            let mut current = Some(s);
-            while let Some(joint) = current {
-                if let Some(&c) = kept.get(&joint) {
-                    return c;
-                }
-                current = skeleton.joints()[joint].parent;
-            }
-            0
-        })
-        .collect();
-    let mut influences: Vec<Vec<(usize, f32)>> = character
-        .mesh
-        .joints
-        .iter()
-        .zip(&character.mesh.weights)
-        .map(|(joint_set, weight_set)| {
-            (0..MAX_INFLUENCES)
-                .filter(|&k| weight_set[k] > 0.0)
-                .map(|k| (target_of[joint_set[k] as usize], weight_set[k]))
-                .collect()
-        })
-        .collect();
+    let mut influences = influences_on(character, &source_of);
     for c in 0..CANONICAL_JOINTS.len() {
         if rest[c].is_some() {
             continue;
@@ -159,44 +93,13 @@ pub fn canonicalize_character(
             }
             // A leaf (toes): at the ball of the foot, from the vertices the parent carries.
             None if children(c).is_empty() => {
-                let vertices: Vec<Vec3> = influences
-                    .iter()
-                    .zip(&character.mesh.positions)
-                    .filter(|(inf, _)| {
-                        inf.iter()
-                            .max_by(|a, b| a.1.total_cmp(&b.1))
-                            .is_some_and(|&(j, _)| j == parent)
-                    })
-                    .map(|(_, p)| *p)
-                    .collect();
-                if vertices.len() < 4 {
-                    // A parent with no skin of its own (a game rig's IK foot): a toe ahead of it
-                    // (glTF faces +Z) at a twelfth of the skeleton's height, at the floor.
-                    let (low, high) = rest
-                        .iter()
-                        .flatten()
-                        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
-                            (lo.min(p.y), hi.max(p.y))
-                        });
-                    let height = (high - low).max(0.0);
-                    let mut position = parent_rest + Vec3::Z * (height / 12.0);
-                    position.y = low.min(parent_rest.y);
-                    rest[c] = Some(position);
-                    continue;
+                match toe_place(character, &influences, &rest, parent) {
+                    Some(place) => place,
+                    None => {
+                        rest[c] = Some(no_skin_toe(&rest, parent_rest));
+                        continue;
+                    }
                 }
-                let centroid = vertices.iter().copied().sum::<Vec3>() / vertices.len() as f32;
-                let mut forward = centroid - parent_rest;
-                forward.y = 0.0;
-                let forward = forward.try_normalize().unwrap_or(Vec3::Z);
-                let reach = vertices
-                    .iter()
-                    .map(|v| (*v - parent_rest).dot(forward))
-                    .fold(0.0f32, f32::max);
-                let floor = vertices.iter().map(|v| v.y).fold(f32::INFINITY, f32::min);
-                let mut position = parent_rest + forward * (0.7 * reach);
-                position.y = floor + 0.25 * (parent_rest.y - floor).max(0.0);
-                let axis = position - parent_rest;
-                (position, Some((parent_rest, axis, 1.0)))
             }
             None => {
                 return Err(unplaceable(
@@ -238,9 +141,165 @@ pub fn canonicalize_character(
         path: character.name.clone().into(),
         problem: e.to_string(),
     })?;
-    let mut joints_out = Vec::with_capacity(character.mesh.joints.len());
-    let mut weights_out = Vec::with_capacity(character.mesh.joints.len());
-    for inf in &influences {
+    let (joints_out, weights_out) = packed_weights(&influences);
+    Ok(Character {
+        name: character.name.clone(),
+        skeleton: canonical,
+        mesh: SkinnedMesh {
+            positions: character.mesh.positions.clone(),
+            normals: character.mesh.normals.clone(),
+            indices: character.mesh.indices.clone(),
+            joints: joints_out,
+            weights: weights_out,
+        },
+    })
+}
+
+/// Per canonical joint: the character's joint, or None where the mapping leaves it out (a joint
+/// that can be placed from its neighbours); an error names the joints that cannot be found.
+fn source_joints(
+    character: &Character,
+    map: Option<&JointMap>,
+) -> Result<Vec<Option<usize>>, Error> {
+    let skeleton = &character.skeleton;
+    let mut source_of: Vec<Option<usize>> = Vec::with_capacity(CANONICAL_JOINTS.len());
+    let mut missing = Vec::new();
+    for (name, _) in CANONICAL_JOINTS {
+        let source_name = match map {
+            Some(m) => match m.joints.get(name) {
+                Some(source) => source.as_str(),
+                None if skeleton.find(name).is_none() && SYNTHESIZABLE.contains(&name) => {
+                    source_of.push(None);
+                    continue;
+                }
+                None => name,
+            },
+            None => name,
+        };
+        match skeleton.find(source_name) {
+            Some(idx) => source_of.push(Some(idx)),
+            None => {
+                source_of.push(None);
+                missing.push(if source_name == name {
+                    name.to_string()
+                } else {
+                    format!("{name} (mapped to '{source_name}')")
+                })
+            }
+        }
+    }
+    if !missing.is_empty() {
+        return Err(Error::Motion {
+            path: character.name.clone().into(),
+            problem: format!(
+                "the skeleton cannot be mapped to the canonical joints; missing: {}. Its joints are: {}. \
+                 Give a joint mapping TOML (like crates/motion-data/mappings/mixamo.toml) that names them",
+                missing.join(", "),
+                skeleton.names().join(", ")
+            ),
+        });
+    }
+    Ok(source_of)
+}
+
+/// Each vertex's influences with every joint the canonical skeleton does not keep handed to its
+/// nearest kept ancestor (canonical indices).
+fn influences_on(character: &Character, source_of: &[Option<usize>]) -> Vec<Vec<(usize, f32)>> {
+    let skeleton = &character.skeleton;
+    // Joints that are not kept, and where their weights go (nearest kept ancestor; itself if kept).
+    let kept: BTreeMap<usize, usize> = source_of
+        .iter()
+        .enumerate()
+        .filter_map(|(c, s)| s.map(|s| (s, c)))
+        .collect();
+    let target_of: Vec<usize> = (0..skeleton.len())
+        .map(|s| {
+            let mut current = Some(s);
+            while let Some(joint) = current {
+                if let Some(&c) = kept.get(&joint) {
+                    return c;
+                }
+                current = skeleton.joints()[joint].parent;
+            }
+            0
+        })
+        .collect();
+    character
+        .mesh
+        .joints
+        .iter()
+        .zip(&character.mesh.weights)
+        .map(|(joint_set, weight_set)| {
+            (0..MAX_INFLUENCES)
+                .filter(|&k| weight_set[k] > 0.0)
+                .map(|k| (target_of[joint_set[k] as usize], weight_set[k]))
+                .collect()
+        })
+        .collect()
+}
+
+/// A leaf joint (a toe) at the ball of the foot, from the vertices its parent carries most: its
+/// place and the cut of the parent's bone; None when the parent has too little skin of its own.
+#[allow(clippy::type_complexity)]
+fn toe_place(
+    character: &Character,
+    influences: &[Vec<(usize, f32)>],
+    rest: &[Option<Vec3>],
+    parent: usize,
+) -> Option<(Vec3, Option<(Vec3, Vec3, f32)>)> {
+    let parent_rest = rest[parent]?;
+    let vertices: Vec<Vec3> = influences
+        .iter()
+        .zip(&character.mesh.positions)
+        .filter(|(inf, _)| {
+            inf.iter()
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .is_some_and(|&(j, _)| j == parent)
+        })
+        .map(|(_, p)| *p)
+        .collect();
+    if vertices.len() < 4 {
+        return None;
+    }
+    let centroid = vertices.iter().copied().sum::<Vec3>() / vertices.len() as f32;
+    let mut forward = centroid - parent_rest;
+    forward.y = 0.0;
+    let forward = forward.try_normalize().unwrap_or(Vec3::Z);
+    let reach = vertices
+        .iter()
+        .map(|v| (*v - parent_rest).dot(forward))
+        .fold(0.0f32, f32::max);
+    let floor = vertices.iter().map(|v| v.y).fold(f32::INFINITY, f32::min);
+    let mut position = parent_rest + forward * (0.7 * reach);
+    position.y = floor + 0.25 * (parent_rest.y - floor).max(0.0);
+    let axis = position - parent_rest;
+    Some((position, Some((parent_rest, axis, 1.0))))
+}
+
+/// A toe under a parent with no skin of its own (a game rig's IK foot): ahead of it (glTF faces
+/// +Z) at a twelfth of the skeleton's height, at the floor.
+fn no_skin_toe(rest: &[Option<Vec3>], parent_rest: Vec3) -> Vec3 {
+    let (low, high) = rest
+        .iter()
+        .flatten()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.y), hi.max(p.y))
+        });
+    let height = (high - low).max(0.0);
+    let mut position = parent_rest + Vec3::Z * (height / 12.0);
+    position.y = low.min(parent_rest.y);
+    position
+}
+
+/// Each vertex's influences merged per joint, the strongest `MAX_INFLUENCES` kept and
+/// normalised, as glTF's joint and weight sets.
+#[allow(clippy::type_complexity)]
+fn packed_weights(
+    influences: &[Vec<(usize, f32)>],
+) -> (Vec<[u16; MAX_INFLUENCES]>, Vec<[f32; MAX_INFLUENCES]>) {
+    let mut joints_out = Vec::with_capacity(influences.len());
+    let mut weights_out = Vec::with_capacity(influences.len());
+    for inf in influences {
         let mut merged: BTreeMap<usize, f32> = BTreeMap::new();
         for &(j, w) in inf {
             *merged.entry(j).or_insert(0.0) += w;
@@ -261,15 +320,5 @@ pub fn canonicalize_character(
         joints_out.push(js);
         weights_out.push(ws);
     }
-    Ok(Character {
-        name: character.name.clone(),
-        skeleton: canonical,
-        mesh: SkinnedMesh {
-            positions: character.mesh.positions.clone(),
-            normals: character.mesh.normals.clone(),
-            indices: character.mesh.indices.clone(),
-            joints: joints_out,
-            weights: weights_out,
-        },
-    })
+    (joints_out, weights_out)
 }
