@@ -74,6 +74,10 @@ pub struct Args {
     /// Markdown file whose generated section receives the table (`none` to skip).
     #[arg(long, default_value = "docs/RESULTS.md")]
     results: PathBuf,
+    /// Name of that generated section (default from the protocol, the splits and the dataset's
+    /// variant, e.g. `ablation-scale-morph`): two datasets of one variant need names of their own.
+    #[arg(long, value_parser = parse_section)]
+    section: Option<String>,
     /// Folder of the tables (default `results/<dataset name>`).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -143,13 +147,25 @@ pub fn run(args: Args) -> Result<()> {
     };
     let report = experiments::ablation::run(&plan, &Bars::default())?;
     println!("{}", report.markdown);
-    if crate::results::update_section(&args.results, &report.section, &report.markdown)? {
+    let section = args.section.as_deref().unwrap_or(&report.section);
+    if crate::results::update_section(&args.results, section, &report.markdown)? {
         println!("updated {}", args.results.display());
     }
     for path in &report.paths {
         println!("wrote {}", path.display());
     }
     Ok(())
+}
+
+/// `--section`: letters, digits and dashes, so that it reads as a marker's name.
+fn parse_section(text: &str) -> Result<String, String> {
+    if !text.is_empty() && text.chars().all(|c| c.is_ascii_alphanumeric() || c == '-') {
+        Ok(text.to_string())
+    } else {
+        Err(format!(
+            "'{text}' is not a section name (letters, digits and dashes)"
+        ))
+    }
 }
 
 /// `HEAVY:LIGHT` of `--swap`: two body names.
@@ -161,5 +177,22 @@ fn parse_swap(text: &str) -> Result<(String, String), String> {
         _ => Err(format!(
             "'{text}': give two different body names as HEAVY:LIGHT, e.g. heavy:slim"
         )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_section_name_is_letters_digits_and_dashes() {
+        assert_eq!(
+            parse_section("many-bodies-one").as_deref(),
+            Ok("many-bodies-one")
+        );
+        for bad in ["", "two words", "end -->", "a/b"] {
+            let err = parse_section(bad).unwrap_err();
+            assert!(err.contains("not a section name"), "{bad}: {err}");
+        }
     }
 }
