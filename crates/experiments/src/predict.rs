@@ -105,16 +105,27 @@ pub fn guess_character_mapping(
     character: &makehuman::Character,
     path: &Path,
 ) -> Result<(JointMap, String)> {
+    guess_skeleton_mapping(character, path, "character", "--character-mapping")
+}
+
+/// The mapping guessed for a glTF file's skeleton, used as `what` (a character, or a clip), with
+/// the flag that overrides it named in the error.
+fn guess_skeleton_mapping(
+    character: &makehuman::Character,
+    path: &Path,
+    what: &str,
+    flag: &str,
+) -> Result<(JointMap, String)> {
     let guess =
         motion_data::guess(&motion_data::RigTree::of_character(character)).map_err(|e| {
             anyhow::anyhow!(
-            "character {}: no joint mapping could be guessed: {e}. Its joints are: {}. Write one \
-             (see `inbetween mapping`) and pass it with --character-mapping",
-            path.display(),
-            character.skeleton.names().join(", ")
-        )
+                "{what} {}: no joint mapping could be guessed: {e}. Its joints are: {}. Write one \
+                 (see `inbetween mapping`) and pass it with {flag}",
+                path.display(),
+                character.skeleton.names().join(", ")
+            )
         })?;
-    let line = guess_line("character", path, &guess, None);
+    let line = guess_line(what, path, &guess, None);
     Ok((JointMap::from_guess("guessed", &guess, 1.0), line))
 }
 
@@ -356,7 +367,7 @@ pub fn load_clip_source(
             .collect();
         if mapping.is_none() && !has_canonical_names(&source.skeleton.names()) {
             // Bvh::from_clip writes its units times 100, whatever they are.
-            let (map, line) = guess_character_mapping(&source, path)?;
+            let (map, line) = guess_skeleton_mapping(&source, path, "clip", "--mapping")?;
             let (low, high) = source
                 .skeleton
                 .joints()

@@ -25,6 +25,14 @@ fn err(path: &Path, problem: impl Into<String>) -> Error {
     }
 }
 
+/// The glTF reader's error as this file's problem, without the path it already starts with (the
+/// error names the file once).
+fn reader_err(path: &Path, e: rig_proxy::Error) -> Error {
+    let text = e.to_string();
+    let prefix = format!("{}: ", path.display());
+    err(path, text.strip_prefix(&prefix).unwrap_or(&text))
+}
+
 /// Reads the character of a skinned glTF and one of its animations (`animation`: index, default the
 /// first), sampled at the keyframe times of its first channel.
 ///
@@ -50,7 +58,7 @@ pub fn read_gltf_animation_bytes(
     bytes: &[u8],
     animation: Option<usize>,
 ) -> Result<(makehuman::Character, Clip), Error> {
-    let document = rig_proxy::read_document(path, bytes).map_err(|e| err(path, e.to_string()))?;
+    let document = rig_proxy::read_document(path, bytes).map_err(|e| reader_err(path, e))?;
     read_gltf_animation_document(path, &document, animation)
 }
 
@@ -73,7 +81,7 @@ pub fn read_gltf_animation_document(
     animation: Option<usize>,
 ) -> Result<(makehuman::Character, Clip), Error> {
     let (character, _) = rig_proxy::load_character_from(path, document, &Default::default())
-        .map_err(|e| err(path, e.to_string()))?;
+        .map_err(|e| reader_err(path, e))?;
     let blob = document.blob.clone().unwrap_or_default();
     let buffer_data = |buffer: gltf::Buffer<'_>| -> Option<&[u8]> {
         match buffer.source() {

@@ -680,17 +680,18 @@ fn check_retargeted(
     // The figure must touch the floor (y = 0) somewhere in the take: a root whose position
     // channels are read under the wrong convention floats a leg's length above it or sinks as far
     // below.
-    if source_leg > 1e-6 && lowest.is_finite() && lowest.abs() > 0.5 * source_leg / 2.0 {
+    let half_leg = 0.5 * source_leg / 2.0;
+    if source_leg > 1e-6 && lowest.is_finite() && lowest.abs() > half_leg {
         return Err(Error::Motion {
             path: bvh_path.to_path_buf(),
             problem: format!(
                 "implausible under position_channels = \"{}\" of mapping '{}': the lowest joint \
-                 over the take is {:.2} m from the floor, more than half a leg ({:.2} m); is the \
-                 convention the source's?",
+                 over the take is {:.2} m from the floor, more than half a leg's length ({:.2} m); \
+                 is the convention the source's, or does the take never stand on a floor?",
                 convention_name(map.position_channels),
                 map.name,
                 lowest,
-                source_leg / 2.0
+                half_leg
             ),
         });
     }

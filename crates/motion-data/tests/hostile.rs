@@ -326,3 +326,40 @@ fn a_dataset_spec_with_a_rate_no_take_can_have_is_refused_naming_it() {
         );
     }
 }
+
+/// A glTF clip with no skin is refused as such, the file named once.
+#[test]
+fn a_gltf_clip_without_a_skin_is_refused_naming_the_file_once() {
+    let glb = std::fs::read(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/characters/average.glb"),
+    )
+    .unwrap();
+    // The GLB's JSON chunk without its skins, the binary chunk as it was.
+    let json_len = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+    let mut json: serde_json::Value = serde_json::from_slice(&glb[20..20 + json_len]).unwrap();
+    json.as_object_mut().unwrap().remove("skins");
+    for node in json["nodes"].as_array_mut().unwrap() {
+        node.as_object_mut().unwrap().remove("skin");
+    }
+    let mut text = serde_json::to_vec(&json).unwrap();
+    while !text.len().is_multiple_of(4) {
+        text.push(b' ');
+    }
+    let rest = &glb[20 + json_len..];
+    let mut out = Vec::new();
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&((20 + text.len() + rest.len()) as u32).to_le_bytes());
+    out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&text);
+    out.extend_from_slice(rest);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("noskin.glb");
+    std::fs::write(&path, out).unwrap();
+    let message = motion_data::read_gltf_animation(&path, None)
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("no skin"), "{message}");
+    assert_eq!(message.matches("noskin.glb").count(), 1, "{message}");
+}
