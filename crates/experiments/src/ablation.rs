@@ -242,22 +242,16 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
     let mut paths = eval::write_tables(&out, &stem, &summary)?;
     let mut markdown = summary.markdown();
     if let Some(report) = &swap_report {
-        markdown.push('\n');
-        markdown.push_str(&report.markdown());
         let path = out.join(format!("{stem}-swap.json"));
-        makehuman::write_atomically(&path, serde_json::to_string_pretty(report)?.as_bytes())?;
-        paths.push(path);
+        attach(&mut markdown, &mut paths, report.markdown(), path, report)?;
     }
     let bodies = groups.map(|g| eval::BodyReport {
         bodies: g.bodies(&dataset),
         rows: body_rows,
     });
     if let Some(report) = &bodies {
-        markdown.push('\n');
-        markdown.push_str(&report.markdown());
         let path = out.join(format!("{stem}-bodies.json"));
-        makehuman::write_atomically(&path, serde_json::to_string_pretty(report)?.as_bytes())?;
-        paths.push(path);
+        attach(&mut markdown, &mut paths, report.markdown(), path, report)?;
     }
     Ok(Report {
         summary,
@@ -548,6 +542,21 @@ fn notes(args: &Plan, tally: &Tally, started: Instant) -> Vec<String> {
             format!("Total wall time {:.1} min.", started.elapsed().as_secs_f64() / 60.0)
         },
     ]
+}
+
+/// A report beside the table: its markdown after the table's, its JSON written to `path`.
+fn attach(
+    markdown: &mut String,
+    paths: &mut Vec<PathBuf>,
+    text: String,
+    path: PathBuf,
+    report: &impl serde::Serialize,
+) -> Result<()> {
+    markdown.push('\n');
+    markdown.push_str(&text);
+    makehuman::write_atomically(&path, serde_json::to_string_pretty(report)?.as_bytes())?;
+    paths.push(path);
+    Ok(())
 }
 
 /// The tables' file stem: the suffix, then the test windows' narrowing and the quick flag.
