@@ -31,7 +31,7 @@ pub fn run(args: Args) -> Result<()> {
     let dataset = experiments::gap::read_dataset(&args.dataset)?;
     let normalisation = match &args.checkpoint {
         Some(path) => {
-            let dir = experiments::predict::checkpoint_dir(path);
+            let dir = pipeline::predict::checkpoint_dir(path);
             let config_path = dir.join(model::CONFIG_FILE);
             let text = std::fs::read_to_string(&config_path)
                 .with_context(|| format!("reading {}", config_path.display()))?;

@@ -215,7 +215,7 @@ pub struct OnRigArgs {
 pub fn run_on_rig(args: OnRigArgs) -> Result<()> {
     inbetween::outputs::refuse_overwriting_inputs(&[("--out", args.out.as_path())], &[&args.glb])?;
     let (character, clip) = motion_data::read_gltf_animation(&args.glb, Some(0))?;
-    let (map, _) = experiments::predict::guess_character_mapping(&character, &args.glb)?;
+    let (map, _) = pipeline::predict::guess_character_mapping(&character, &args.glb)?;
     let up = map.up.to_y_up();
     let frames: Vec<usize> = args
         .frames

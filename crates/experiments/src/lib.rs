@@ -1,7 +1,9 @@
 //! The experiments as a library: protocols and splits, augmentation, one training run (the
 //! paper's epoch loop with early stopping, the scale protocol's step loop; checkpoints, logs,
 //! curves, resume), the ablation runner returning its tables, the correction-gap measure, the
-//! self-penetration meter and what the browser viewer shows beside a prediction. The `inbetween` and `xtask` binaries parse arguments, show progress and print.
+//! self-penetration meter and how far a body lies from the training family. The user's pipeline
+//! (predict and what it writes) is the `pipeline` crate. The `inbetween` and `xtask` binaries
+//! parse arguments, show progress and print.
 //!
 //! **Invariant:** no command-line parsing (the optional `clap` feature only derives `ValueEnum`
 //! for the option enums), no printing to the terminal (progress and notes go through
@@ -14,15 +16,10 @@ mod data;
 pub mod departures;
 mod family;
 pub mod gap;
-pub mod http;
 mod meter;
-pub mod onclip;
-pub mod onrig;
 mod options;
-pub mod predict;
 mod recipe;
 mod run;
-pub mod view;
 mod windows;
 
 pub use data::{

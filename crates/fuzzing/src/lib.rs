@@ -237,8 +237,8 @@ fn checkpoint_config(data: &[u8]) -> bool {
 /// parsed.
 fn http_head(data: &[u8]) -> bool {
     let mut stream = std::io::Cursor::new(data);
-    experiments::http::read_head(&mut stream)
-        .and_then(|head| experiments::http::parse_head(&head))
+    pipeline::http::read_head(&mut stream)
+        .and_then(|head| pipeline::http::parse_head(&head))
         .is_ok()
 }
 

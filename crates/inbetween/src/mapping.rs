@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use experiments::predict;
+use pipeline::predict;
 
 #[derive(clap::Args)]
 pub struct Args {

@@ -1,12 +1,12 @@
 //! `inbetween predict`: in-betweening on a user's own character and clip
-//! (`experiments::predict`), written as glTF, BVH and a picture strip.
+//! (`pipeline::predict`), written as glTF, BVH and a picture strip.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use contract::WINDOW;
-use experiments::predict::{self, load_body, load_clip_guessing};
 use glam::Vec3;
+use pipeline::predict::{self, load_body, load_clip_guessing};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -177,7 +177,7 @@ fn check_paths(args: &Args, given: &Path) -> Result<PathBuf> {
         predict::checkpoint_dir(given).join(model::CONFIG_FILE),
     ];
     inputs.extend(checkpoint_files.iter().map(PathBuf::as_path));
-    let sidecar = experiments::view::sidecar_path(&args.out);
+    let sidecar = pipeline::view::sidecar_path(&args.out);
     let mut outputs = vec![
         ("--out", args.out.as_path()),
         ("the viewer's sidecar", sidecar.as_path()),
@@ -203,7 +203,7 @@ struct Loaded {
     radius_body: Option<predict::Body>,
     clip: motion_data::Clip,
     start: usize,
-    clip_source: experiments::onclip::ClipSource,
+    clip_source: pipeline::onclip::ClipSource,
 }
 
 /// Loads the checkpoint, the character (and `--radius-from`'s), the clip (and `--to`'s, for a
@@ -301,7 +301,7 @@ fn encode(
     } = loaded;
     let start = *start;
     // The copies of the scene, once: the GLB's instances and the viewer's sidecar both come from it.
-    let mut copies = vec![experiments::view::CopyInput {
+    let mut copies = vec![pipeline::view::CopyInput {
         label: "prediction",
         role: "model",
         offset: Vec3::ZERO,
@@ -319,7 +319,7 @@ fn encode(
     };
     if args.compare {
         if truth_known {
-            copies.push(experiments::view::CopyInput {
+            copies.push(pipeline::view::CopyInput {
                 label: "ground-truth",
                 role: "truth",
                 offset: Vec3::new(-spacing, 0.0, 0.0),
@@ -327,7 +327,7 @@ fn encode(
                 metrics: None,
             });
         }
-        copies.push(experiments::view::CopyInput {
+        copies.push(pipeline::view::CopyInput {
             label: "baseline",
             role: "baseline",
             offset: Vec3::new(spacing, 0.0, 0.0),
@@ -352,7 +352,7 @@ fn encode(
         .bvh
         .as_ref()
         .map(|_| {
-            experiments::onclip::bvh_on_clip_skeleton(clip_source, body, &result.predicted, start)
+            pipeline::onclip::bvh_on_clip_skeleton(clip_source, body, &result.predicted, start)
         })
         .transpose()
         .context("putting the prediction back onto the clip's own skeleton")?;
@@ -376,7 +376,7 @@ fn encode(
             args.radius_from.is_some(),
         )
     });
-    let view = experiments::view::view_data(
+    let view = pipeline::view::view_data(
         body,
         truth_known.then_some(&result.truth),
         &copies,
@@ -410,7 +410,7 @@ fn encode(
         .on_rig
         .as_ref()
         .map(|_| {
-            experiments::onrig::glb_on_user_rig(
+            pipeline::onrig::glb_on_user_rig(
                 &body.source,
                 &body.character.skeleton,
                 &result.predicted,

@@ -95,7 +95,7 @@ pub struct Site {
     sidecar: PathBuf,
 }
 
-pub use experiments::http::Reply;
+pub use pipeline::http::Reply;
 
 fn content_type(name: &str) -> &'static str {
     match name.rsplit('.').next().unwrap_or("") {
@@ -108,7 +108,7 @@ fn content_type(name: &str) -> &'static str {
     }
 }
 
-use experiments::http::text;
+use pipeline::http::text;
 
 impl Site {
     /// Reads the built viewer in `dist` (plain files directly inside it; `index.html` required).
@@ -136,7 +136,7 @@ impl Site {
         Ok(Self {
             assets,
             glb: glb.to_path_buf(),
-            sidecar: experiments::view::sidecar_path(glb),
+            sidecar: pipeline::view::sidecar_path(glb),
         })
     }
 
@@ -248,7 +248,7 @@ pub fn run(args: Args) -> Result<()> {
             eprintln!("note: could not start {opener}; open {url} in a browser");
         }
     }
-    experiments::http::serve(listener, move |request| {
+    pipeline::http::serve(listener, move |request| {
         if allowed_host(request.host.as_deref(), port) {
             site.answer(&request.method, &request.url)
         } else {

@@ -84,7 +84,7 @@ fn predict_writes_the_clip_back_on_its_own_skeleton_at_its_own_rate() {
     assert_eq!(written.joints, source.joints);
     assert!((written.frame_time - source.frame_time).abs() < 1e-9);
     assert_eq!(written.frames.len(), source.frames.len());
-    let (before, after) = experiments::onclip::bounding_frames(&source, 30);
+    let (before, after) = pipeline::onclip::bounding_frames(&source, 30);
     assert!(after > before + 1);
     let mut changed = 0;
     for (f, (a, b)) in written.frames.iter().zip(&source.frames).enumerate() {
@@ -158,7 +158,7 @@ fn predict_writes_the_viewers_sidecar_matching_the_glb_and_the_printed_measures(
     let result = predict(&out, &["--compare"]);
     ok(&result);
     let sidecar = tmp.path().join("cmp.view.json");
-    let view: experiments::view::ViewData =
+    let view: pipeline::view::ViewData =
         serde_json::from_slice(&std::fs::read(&sidecar).unwrap()).unwrap();
     assert_eq!(
         (view.format, view.frames, view.first_masked, view.end_masked),

@@ -111,6 +111,10 @@ pub struct RigTree {
     pub rest: Vec<Vec3>,
     /// Leaves that carry no skin (end nubs such as "HeadTop_End"): never chosen as a joint.
     pub nub: Vec<bool>,
+    /// Joints that move the skin (some vertex is weighted to them); every joint of a BVH. Of two
+    /// joints a name gives the same role, the one that moves the skin is the body's: the other
+    /// is a control rig's ("Foot_IK_Left" beside "mixamorig:LeftFoot").
+    pub deforming: Vec<bool>,
 }
 
 /// What [`guess`] chose.
@@ -204,11 +208,12 @@ impl<'a> Tree<'a> {
         self.children[j].is_empty()
     }
 
-    /// The shallowest joint of a role and side.
+    /// The shallowest joint of a role and side, one that moves the skin before one that does
+    /// not.
     fn named(&self, role: Role, side: Option<Side>) -> Option<usize> {
         (0..self.rig.names.len())
             .filter(|&j| self.roles[j] == Some(role) && self.sides[j] == side)
-            .min_by_key(|&j| (self.depth[j], j))
+            .min_by_key(|&j| (!self.rig.deforming[j], self.depth[j], j))
     }
 }
 
@@ -804,6 +809,7 @@ impl RigTree {
             parents: bvh.joints.iter().map(|j| j.parent).collect(),
             rest: pose.positions.iter().map(|p| p.as_vec3()).collect(),
             nub: vec![false; bvh.joints.len()],
+            deforming: vec![true; bvh.joints.len()],
         }
     }
 
@@ -830,6 +836,7 @@ impl RigTree {
             nub: (0..skeleton.len())
                 .map(|j| !has_children[j] && !weighted[j])
                 .collect(),
+            deforming: weighted,
         }
     }
 }

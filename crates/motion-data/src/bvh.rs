@@ -452,11 +452,24 @@ impl Bvh {
         let joints = lines.hierarchy()?;
         let (n_frames, frame_time) = lines.motion_header()?;
         let frames = lines.frames(&joints, n_frames)?;
-        if let Some((line, _)) = lines.lines.get(lines.cursor) {
-            return Err(lines.err(
-                *line,
-                format!("more data after the {n_frames} frames the header announces"),
-            ));
+        // Whole frames past the count the header announces (exporters that write one more, as
+        // assimp's test files have) are left, as three.js reads them; anything else is an error.
+        let n_channels: usize = joints.iter().map(|j| j.channels.len()).sum();
+        while let Some((line, fields)) = lines.lines.get(lines.cursor) {
+            let whole = fields.len() == n_channels
+                && fields
+                    .iter()
+                    .all(|t| parse_number(&lines, *line, t, "value").is_ok());
+            if !whole {
+                return Err(lines.err(
+                    *line,
+                    format!(
+                        "more data after the {n_frames} frames the header announces, and not a \
+                         frame of {n_channels} values"
+                    ),
+                ));
+            }
+            lines.cursor += 1;
         }
         Ok(Self {
             joints,

@@ -25,16 +25,8 @@ fn err(path: &Path, problem: impl Into<String>) -> Error {
     }
 }
 
-/// The glTF reader's error as this file's problem, without the path it already starts with (the
-/// error names the file once).
-fn reader_err(path: &Path, e: rig_proxy::Error) -> Error {
-    let text = e.to_string();
-    let prefix = format!("{}: ", path.display());
-    err(path, text.strip_prefix(&prefix).unwrap_or(&text))
-}
-
 /// Reads the character of a skinned glTF and one of its animations (`animation`: index, default the
-/// first), sampled at the keyframe times of its first channel.
+/// first), sampled at the keyframe times of its densest channel (the one with the most keys).
 ///
 /// Rotations are returned in this project's convention (relative to the bind pose, see
 /// [`crate::Clip`]): with `G_j(t)` a joint's world rotation and `B_j` its bind rotation, the
@@ -58,7 +50,7 @@ pub fn read_gltf_animation_bytes(
     bytes: &[u8],
     animation: Option<usize>,
 ) -> Result<(makehuman::Character, Clip), Error> {
-    let document = rig_proxy::read_document(path, bytes).map_err(|e| reader_err(path, e))?;
+    let document = rig_proxy::read_document(path, bytes)?;
     read_gltf_animation_document(path, &document, animation)
 }
 
@@ -80,8 +72,7 @@ pub fn read_gltf_animation_document(
     document: &gltf::Gltf,
     animation: Option<usize>,
 ) -> Result<(makehuman::Character, Clip), Error> {
-    let (character, _) = rig_proxy::load_character_from(path, document, &Default::default())
-        .map_err(|e| reader_err(path, e))?;
+    let (character, _) = rig_proxy::load_character_from(path, document, &Default::default())?;
     let blob = document.blob.clone().unwrap_or_default();
     let buffer_data = |buffer: gltf::Buffer<'_>| -> Option<&[u8]> {
         match buffer.source() {
@@ -91,6 +82,13 @@ pub fn read_gltf_animation_document(
     };
     let animations: Vec<gltf::Animation> = document.animations().collect();
     let chosen = animation.unwrap_or(0);
+    if animations.is_empty() {
+        return Err(err(
+            path,
+            "has no animation, so it is no clip (a rigged character without motion: it can be a \
+             --character)",
+        ));
+    }
     let anim = animations.get(chosen).ok_or_else(|| {
         err(
             path,
@@ -104,9 +102,10 @@ pub fn read_gltf_animation_document(
         .skins()
         .next()
         .ok_or_else(|| err(path, "has no skin"))?;
-    let scene = Scene::of(document, &skin);
+    let inverse_binds = inverse_binds_of(&skin, &buffer_data);
+    let scene = Scene::of(document, &skin, &inverse_binds);
     let (times, tracks) = read_tracks(path, anim, chosen, &buffer_data)?;
-    let rig = Rig::of(path, &character, &skin, &buffer_data)?;
+    let rig = Rig::of(path, document, &character, &skin, &inverse_binds, &scene)?;
     let (fps, frame_times) = frame_times(path, chosen, &times, &tracks)?;
     let mut rotations = Vec::with_capacity(frame_times.len());
     let mut root_positions = Vec::with_capacity(frame_times.len());
@@ -125,9 +124,16 @@ pub fn read_gltf_animation_document(
     ))
 }
 
-/// The nodes of a file: each one's parent and static transform, and the inverse of the skinned
-/// mesh node's own transform (identity when it has none), which takes the scene into the skin's
-/// bind space.
+/// The nodes of a file: each one's parent and static transform, and the transform that takes the
+/// scene into the skin's bind space (where the inverse bind matrices, and so the character's rest
+/// pose, live).
+///
+/// Exporters differ on that space. The glTF specification ignores the skinned mesh node's
+/// transform, so the bind space is the scene's: Blender's exports of Mixamo rigs (an `Armature`
+/// node turned 90 degrees and scaled 0.01 above both the hips and the meshes) are written so.
+/// Other files give the inverse bind matrices in the skinned mesh node's own space (CesiumMan, a
+/// Z-up rig under a turning node; game assets under a scaled armature). The file says which: of
+/// the two, the space in which the joints' static transforms put them nearer their bind positions.
 struct Scene {
     parent: Vec<Option<usize>>,
     base: Vec<(Vec3, Quat, Vec3)>,
@@ -138,55 +144,100 @@ struct Scene {
 struct Rig {
     joint_nodes: Vec<usize>,
     bind_rotations: Vec<Quat>,
+    /// When the root is a node the loader added above several trees of joints: the top joint of
+    /// the largest tree (the body), whose motion the root carries, as a clip moves by its root
+    /// alone.
+    carrier: Option<usize>,
+}
+
+/// The skin's inverse bind matrices, identity where it has none (the loader's reading; it has
+/// checked that there is one per joint).
+fn inverse_binds_of<'s>(skin: &gltf::Skin<'_>, buffer_data: &BufferData<'s>) -> Vec<Mat4> {
+    let n = skin.joints().count();
+    let reader = skin.reader(buffer_data);
+    match reader.read_inverse_bind_matrices() {
+        Some(iter) => iter.map(|m| Mat4::from_cols_array_2d(&m)).collect(),
+        None => vec![Mat4::IDENTITY; n],
+    }
 }
 
 impl Rig {
-    fn of<'a, 's>(
+    /// The character's joints (loader order) as nodes with their bind rotations. A joint that is
+    /// not one of the skin's is the node the loader added above several trees of joints (IK
+    /// targets or props beside the body): its bind is its static transform.
+    fn of(
         path: &Path,
+        document: &gltf::Gltf,
         character: &makehuman::Character,
-        skin: &gltf::Skin<'a>,
-        buffer_data: &BufferData<'s>,
+        skin: &gltf::Skin<'_>,
+        inverse_binds: &[Mat4],
+        scene: &Scene,
     ) -> Result<Rig, Error> {
         let skin_nodes: Vec<usize> = skin.joints().map(|n| n.index()).collect();
-        let inverse_binds: Vec<Mat4> = {
-            let reader = skin.reader(buffer_data);
-            match reader.read_inverse_bind_matrices() {
-                Some(iter) => iter.map(|m| Mat4::from_cols_array_2d(&m)).collect(),
-                None => vec![Mat4::IDENTITY; skin_nodes.len()],
-            }
+        let name_of = |n: &gltf::Node, default: &str| {
+            n.name()
+                .map(str::to_string)
+                .unwrap_or_else(|| format!("{default}{}", n.index()))
         };
-        // The character's joints are in loader order; map them to skin order by name.
-        let names: Vec<String> = skin
-            .joints()
-            .map(|n| {
-                n.name()
-                    .map(str::to_string)
-                    .unwrap_or_else(|| format!("joint{}", n.index()))
-            })
-            .collect();
-        let order: Vec<usize> = character
-            .skeleton
-            .joints()
-            .iter()
-            .map(|j| {
-                names
-                    .iter()
-                    .position(|n| *n == j.name)
-                    .ok_or_else(|| err(path, format!("joint '{}' not in the skin", j.name)))
-            })
-            .collect::<Result<_, _>>()?;
+        let names: Vec<String> = skin.joints().map(|n| name_of(&n, "joint")).collect();
+        let mut joint_nodes = Vec::with_capacity(character.skeleton.len());
+        let mut bind_rotations = Vec::with_capacity(character.skeleton.len());
+        let mut carrier = None;
+        for (j, joint) in character.skeleton.joints().iter().enumerate() {
+            let (node, bind) = match names.iter().position(|n| *n == joint.name) {
+                Some(s) => (skin_nodes[s], inverse_binds.get(s).map(|m| m.inverse())),
+                None => {
+                    if j == 0 {
+                        carrier = largest_tree(&character.skeleton);
+                    }
+                    let node = document
+                        .nodes()
+                        .find(|n| name_of(n, "node") == joint.name)
+                        .map(|n| n.index())
+                        .ok_or_else(|| {
+                            err(path, format!("joint '{}' not in the skin", joint.name))
+                        })?;
+                    (node, Some(scene.scene_to_bind * scene.rest_world(node)))
+                }
+            };
+            let bind = bind.unwrap_or(Mat4::IDENTITY);
+            joint_nodes.push(node);
+            bind_rotations.push(Quat::from_mat4(&bind).normalize());
+        }
         Ok(Rig {
-            joint_nodes: order.iter().map(|&s| skin_nodes[s]).collect(),
-            bind_rotations: order
-                .iter()
-                .map(|&s| Quat::from_mat4(&inverse_binds[s].inverse()).normalize())
-                .collect(),
+            joint_nodes,
+            bind_rotations,
+            carrier,
         })
     }
 }
 
+/// The root's child with the most joints below it.
+fn largest_tree(skeleton: &makehuman::Skeleton) -> Option<usize> {
+    let n = skeleton.len();
+    let mut below = vec![1usize; n];
+    // Parents come before their children in a skeleton: sum from the leaves up.
+    for j in (1..n).rev() {
+        if let Some(p) = skeleton.joints()[j].parent {
+            below[p] += below[j];
+        }
+    }
+    skeleton.children(0).into_iter().max_by_key(|&c| below[c])
+}
+
+/// A node's world transform under the nodes' transforms `trs` (translation, rotation, scale).
+fn world_of(trs: &[(Vec3, Quat, Vec3)], parent: &[Option<usize>], node: usize) -> Mat4 {
+    let mut m = Mat4::from_scale_rotation_translation(trs[node].2, trs[node].1, trs[node].0);
+    let mut current = parent[node];
+    while let Some(p) = current {
+        m = Mat4::from_scale_rotation_translation(trs[p].2, trs[p].1, trs[p].0) * m;
+        current = parent[p];
+    }
+    m
+}
+
 impl Scene {
-    fn of(document: &gltf::Gltf, skin: &gltf::Skin<'_>) -> Scene {
+    fn of(document: &gltf::Gltf, skin: &gltf::Skin<'_>, inverse_binds: &[Mat4]) -> Scene {
         let nodes: Vec<gltf::Node> = document.nodes().collect();
         let mut parent = vec![None; nodes.len()];
         for node in &nodes {
@@ -204,22 +255,35 @@ impl Scene {
         let mesh_node = nodes
             .iter()
             .find(|n| n.skin().is_some_and(|k| k.index() == skin.index()) && n.mesh().is_some());
-        let mut m = Mat4::IDENTITY;
-        let mut current = mesh_node.map(|n| n.index());
-        while let Some(k) = current {
-            m = Mat4::from_scale_rotation_translation(base[k].2, base[k].1, base[k].0) * m;
-            current = parent[k];
-        }
-        let scene_to_bind = if m.is_finite() && m.determinant().abs() > 1e-12 {
-            m.inverse()
-        } else {
-            Mat4::IDENTITY
+        let mesh_space = mesh_node
+            .map(|n| world_of(&base, &parent, n.index()))
+            .filter(|m| m.is_finite() && m.determinant().abs() > 1e-12)
+            .map(|m| m.inverse());
+        // How far the joints' static transforms, taken into a candidate space, put them from
+        // their bind positions (summed over the joints, in bind units).
+        let departure = |to_bind: &Mat4| -> f32 {
+            skin.joints()
+                .zip(inverse_binds)
+                .map(|(node, ib)| {
+                    let at = (*to_bind * world_of(&base, &parent, node.index())).w_axis;
+                    at.truncate().distance(ib.inverse().w_axis.truncate())
+                })
+                .sum()
+        };
+        let scene_to_bind = match mesh_space {
+            Some(m) if departure(&m) < departure(&Mat4::IDENTITY) => m,
+            _ => Mat4::IDENTITY,
         };
         Scene {
             parent,
             base,
             scene_to_bind,
         }
+    }
+
+    /// A node's world transform under the nodes' static transforms.
+    fn rest_world(&self, node: usize) -> Mat4 {
+        world_of(&self.base, &self.parent, node)
     }
 
     /// The character's local rotations (relative to its bind pose) and root position at time
@@ -240,22 +304,11 @@ impl Scene {
                 _ => trs[*node].2 = Vec3::new(v[0], v[1], v[2]),
             }
         }
-        let world = |node: usize| -> Mat4 {
-            let mut m =
-                Mat4::from_scale_rotation_translation(trs[node].2, trs[node].1, trs[node].0);
-            let mut current = self.parent[node];
-            while let Some(p) = current {
-                m = Mat4::from_scale_rotation_translation(trs[p].2, trs[p].1, trs[p].0) * m;
-                current = self.parent[p];
-            }
-            m
-        };
-        // In the skin's bind space (the skinned mesh's own space), where the skeleton's rest
-        // pose lives: a rig under a turning or scaling node moves in the scene by that node.
+        // In the skin's bind space, where the skeleton's rest pose lives.
         let worlds: Vec<Mat4> = rig
             .joint_nodes
             .iter()
-            .map(|&node| self.scene_to_bind * world(node))
+            .map(|&node| self.scene_to_bind * world_of(&trs, &self.parent, node))
             .collect();
         let relative: Vec<Quat> = worlds
             .iter()
@@ -272,12 +325,20 @@ impl Scene {
                 None => relative[j],
             })
             .collect();
-        (locals, worlds[0].w_axis.truncate())
+        // The root where the forward kinematics of these rotations put the carrier where it is.
+        let root = match rig.carrier {
+            Some(c) => {
+                let offset = character.skeleton.rest_offset(c);
+                worlds[c].w_axis.truncate() - relative[0] * offset
+            }
+            None => worlds[0].w_axis.truncate(),
+        };
+        (locals, root)
     }
 }
 
-/// The animation's tracks, each checked, and the first channel's key times (which set the
-/// frame rate).
+/// The animation's tracks, each checked, and the key times of the channel with the most keys
+/// (which set the frame rate).
 fn read_tracks<'a, 's>(
     path: &Path,
     anim: &gltf::Animation<'a>,
@@ -321,7 +382,9 @@ fn read_tracks<'a, 's>(
             &values,
             total_keys,
         )?;
-        if times.is_empty() {
+        // The channel with the most keys sets the frame times: a channel of two keys (a bone
+        // that holds still) says nothing of the take's rate.
+        if input.len() > times.len() {
             times = input.clone();
         }
         tracks.push((node, kind.to_string(), interpolation, input, values));
@@ -468,7 +531,7 @@ fn sample(
     }
 }
 
-/// The frame rate and the times of the frames: the first channel's mean key rate, evenly
+/// The frame rate and the times of the frames: the densest channel's mean key rate, evenly
 /// spaced over the span of every channel's keys (keys need not be evenly spaced, nor shared by
 /// the channels); evenly spaced keys over the whole span (what this project and most exporters
 /// write) are the frames themselves.

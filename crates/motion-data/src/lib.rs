@@ -36,8 +36,9 @@ pub use gltf_anim::{
 pub use mirror::{mirror_map, mirror_window, reverse_window};
 pub use retarget::{
     check_position_channels, forward_kinematics, frame_align, from_euler, primary_children,
-    resample, retarget, retarget_as, source_positions, to_euler_unwrapped, DataProtocol, JointMap,
-    Roll, SourceJoint, SourceRig, BANDAI_MAPPING, CMU_MAPPING, LAFAN1_MAPPING, MIXAMO_MAPPING,
+    resample, retarget, retarget_as, retarget_floor, source_positions, to_euler_unwrapped,
+    DataProtocol, Floor, JointMap, Roll, SourceJoint, SourceRig, BANDAI_MAPPING, CMU_MAPPING,
+    LAFAN1_MAPPING, MIXAMO_MAPPING,
 };
 pub use spec::{DatasetSpec, SpecSource};
 
@@ -88,6 +89,10 @@ pub enum Error {
         /// What is wrong.
         problem: String,
     },
+    /// A glTF file could not be read as a character (the reader's own error, which names the
+    /// file).
+    #[error(transparent)]
+    Gltf(#[from] rig_proxy::Error),
     /// Writing failed.
     #[error(transparent)]
     Write(#[from] makehuman::Error),

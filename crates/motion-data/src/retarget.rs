@@ -536,6 +536,30 @@ pub fn retarget_as(
     skeleton: &Skeleton,
     roll: Roll,
 ) -> Result<Clip, Error> {
+    retarget_floor(bvh, bvh_path, map, skeleton, roll, Floor::Required).map(|(clip, _)| clip)
+}
+
+/// Whether a retargeted take must come near the floor ([`retarget_as`] refuses one that never
+/// does: the position channels read under the wrong convention) or may stand anywhere (a user's
+/// take recorded with its hips at the origin, to be placed on a floor afterwards).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Floor {
+    /// The take must come within half a leg's length of the floor somewhere.
+    Required,
+    /// The take may stand anywhere.
+    Anywhere,
+}
+
+/// [`retarget_as`] under a floor rule; with [`Floor::Anywhere`], also how far from the floor the
+/// take's lowest source joint is when that is more than the check allows (the figure to place).
+pub fn retarget_floor(
+    bvh: &Bvh,
+    bvh_path: &Path,
+    map: &JointMap,
+    skeleton: &Skeleton,
+    roll: Roll,
+    floor: Floor,
+) -> Result<(Clip, Option<f32>), Error> {
     let rig = map.resolve(skeleton, bvh, bvh_path)?;
     let joints = skeleton.joints();
     let n = joints.len();
@@ -649,6 +673,7 @@ pub fn retarget_as(
         rotations.push(locals);
         root_positions.push(position(0) * scale);
     }
+    let off_floor = off_floor(lowest, source_leg);
     check_retargeted(
         bvh,
         bvh_path,
@@ -656,18 +681,29 @@ pub fn retarget_as(
         skeleton,
         (&rotations, &root_positions),
         (lowest, source_leg),
+        floor,
     )?;
-    Ok(Clip {
+    let clip = Clip {
         fps: bvh.fps() as f32,
         rotations,
         root_positions,
-    })
+    };
+    Ok((clip, off_floor))
+}
+
+/// The lowest source joint's height over the take when it is further from the floor (y = 0) than
+/// half a leg's length (half of `source_leg`, the two legs at rest): the figure never stands on
+/// it. A root whose position channels are read under the wrong convention floats a leg's length
+/// above it or sinks as far below.
+fn off_floor(lowest: f32, source_leg: f32) -> Option<f32> {
+    let half_leg = 0.5 * source_leg / 2.0;
+    (source_leg > 1e-6 && lowest.is_finite() && lowest.abs() > half_leg).then_some(lowest)
 }
 
 /// Refuses a retargeted take that cannot be right: one that never comes near the floor (the
 /// position channels read under the wrong convention), a value that is not finite, a frame time
 /// that is not a positive number. `lowest` is the lowest source joint over the take, `source_leg`
-/// the source's two legs' length at rest.
+/// the source's two legs' length at rest; under [`Floor::Anywhere`] the floor is not checked.
 fn check_retargeted(
     bvh: &Bvh,
     bvh_path: &Path,
@@ -675,13 +711,12 @@ fn check_retargeted(
     skeleton: &Skeleton,
     (rotations, root_positions): (&[Vec<Quat>], &[Vec3]),
     (lowest, source_leg): (f32, f32),
+    floor: Floor,
 ) -> Result<(), Error> {
     let joints = skeleton.joints();
-    // The figure must touch the floor (y = 0) somewhere in the take: a root whose position
-    // channels are read under the wrong convention floats a leg's length above it or sinks as far
-    // below.
+    // The figure must touch the floor (y = 0) somewhere in the take.
     let half_leg = 0.5 * source_leg / 2.0;
-    if source_leg > 1e-6 && lowest.is_finite() && lowest.abs() > half_leg {
+    if floor == Floor::Required && off_floor(lowest, source_leg).is_some() {
         return Err(Error::Motion {
             path: bvh_path.to_path_buf(),
             problem: format!(

@@ -470,3 +470,45 @@ fn a_game_rig_whose_feet_hang_from_its_root_is_mapped_and_placed() {
     let proxies = rig_proxy::fit_proxies(&back);
     assert!(proxies.joints.iter().all(|p| p.radius_m.is_finite()));
 }
+
+#[test]
+fn a_control_rigs_joints_named_like_the_bodys_give_way_to_those_that_move_the_skin() {
+    // Slim with Unreal names and, as Blender rigs exported with their controls have, IK feet
+    // named as feet ("Foot_IK_Left") nearer the root than the body's own feet and moving no
+    // vertex: the guess takes the feet that move the skin, by name.
+    let slim = character("slim");
+    let names = convention("unreal");
+    let mut joints: Vec<makehuman::Joint> = slim
+        .skeleton
+        .joints()
+        .iter()
+        .map(|j| makehuman::Joint {
+            name: names[j.name.as_str()].clone(),
+            ..j.clone()
+        })
+        .collect();
+    let hips = slim.skeleton.find("hips").unwrap();
+    for (side, foot) in [("Left", "foot_l"), ("Right", "foot_r")] {
+        let at = slim.skeleton.joints()[slim.skeleton.find(foot).unwrap()].rest_position;
+        joints.push(makehuman::Joint {
+            name: format!("Ctrl_Foot_IK_{side}"),
+            parent: Some(hips),
+            rest_position: at,
+        });
+        joints.push(makehuman::Joint {
+            name: format!("Foot_IK_{side}"),
+            parent: Some(joints.len() - 1),
+            rest_position: at + Vec3::new(0.0, 0.0, 0.05),
+        });
+    }
+    let rig = makehuman::Character {
+        name: "with-controls".into(),
+        skeleton: makehuman::Skeleton::new(joints).unwrap(),
+        mesh: slim.mesh.clone(),
+    };
+    let found = guess(&RigTree::of_character(&rig)).unwrap();
+    assert_eq!(found.found_by, "names");
+    for canonical in ["foot_l", "foot_r", "shin_l", "thigh_r", "hips"] {
+        assert_eq!(found.joints[canonical], names[canonical], "{canonical}");
+    }
+}

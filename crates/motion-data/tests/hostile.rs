@@ -363,3 +363,56 @@ fn a_gltf_clip_without_a_skin_is_refused_naming_the_file_once() {
     assert!(message.contains("no skin"), "{message}");
     assert_eq!(message.matches("noskin.glb").count(), 1, "{message}");
 }
+
+#[test]
+fn a_take_that_never_stands_on_a_floor_is_refused_saying_how_far_and_half_a_leg() {
+    // A real take with its hips at the origin (root OFFSET and height channel zeroed): its feet a
+    // leg's length below the floor. A dataset refuses it; the error gives the lowest joint and
+    // half of one leg, the limit it is compared with; under Floor::Anywhere it is retargeted and
+    // the same height is returned for the caller to place.
+    let take = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/mocap/cmu/005_02.bvh.gz");
+    let mut bvh = Bvh::read(&take).unwrap();
+    bvh.joints[0].offset = glam::DVec3::ZERO;
+    let y = bvh.joints[0]
+        .channels
+        .iter()
+        .position(|c| *c == motion_data::Channel::Yposition)
+        .unwrap();
+    let height = bvh.frames[0][y];
+    for frame in &mut bvh.frames {
+        frame[y] -= height;
+    }
+    let slim = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/characters/slim.glb");
+    let skeleton = rig_proxy::load_character(&slim, &Default::default())
+        .unwrap()
+        .0
+        .skeleton;
+    let map = motion_data::JointMap::cmu();
+    let roll = motion_data::Roll::Canonical;
+    let message = motion_data::retarget_as(&bvh, &take, &map, &skeleton, roll)
+        .unwrap_err()
+        .to_string();
+    let number_after = |key: &str| -> f32 {
+        let rest = &message[message.find(key).unwrap_or_else(|| panic!("{message}")) + key.len()..];
+        let end = rest.find(|c: char| c != '-' && c != '.' && !c.is_ascii_digit());
+        rest[..end.unwrap_or(rest.len())].parse().unwrap()
+    };
+    let lowest = number_after("the lowest joint over the take is ");
+    let half_leg = number_after("half a leg's length (");
+    assert!(message.contains("005_02"), "{message}");
+    assert!(lowest < -0.6, "{message}");
+    // Half of one adult leg (thigh and shin, 0.8 to 1 m), not of two.
+    assert!((0.35..0.55).contains(&half_leg), "{message}");
+    let (clip, off) = motion_data::retarget_floor(
+        &bvh,
+        &take,
+        &map,
+        &skeleton,
+        roll,
+        motion_data::Floor::Anywhere,
+    )
+    .unwrap();
+    assert_eq!(clip.n_frames(), bvh.frames.len());
+    let off = off.expect("off the floor");
+    assert!((off - lowest).abs() < 0.01, "{off} against {lowest}");
+}

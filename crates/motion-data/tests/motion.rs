@@ -191,6 +191,20 @@ fn malformed_bvh_files_name_the_file_and_line() {
             .len(),
         2
     );
+    // A whole frame past the announced count (as assimp's test files have) is left; a line that
+    // is no frame is refused, naming it.
+    let one_more = format!("{good}0 92 0 0 0 0 1 2 3\n");
+    let read = Bvh::parse(&one_more, Path::new("one-more.bvh")).unwrap();
+    assert_eq!(
+        read.frames,
+        Bvh::parse(&good, Path::new("good.bvh")).unwrap().frames
+    );
+    check(
+        "trailing.bvh",
+        &format!("{good}0 92 0 0 0 0 1 2 3\n0 93 0\n"),
+        22,
+        "more data after the 2 frames the header announces, and not a frame of 9 values",
+    );
     check(
         "truncated.bvh",
         &format!("{TINY}0 90 0 0 0 0 1 2 3\n"),
@@ -548,6 +562,7 @@ fn accessor_floats(json: &serde_json::Value, bin: &[u8], index: usize) -> Vec<f3
         "SCALAR" => 1,
         "VEC3" => 3,
         "VEC4" => 4,
+        "MAT4" => 16,
         other => panic!("{other}"),
     };
     let n = accessor["count"].as_u64().unwrap() as usize * width;
@@ -567,12 +582,11 @@ fn push_accessor(
     while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
-    let width = if kind == "VEC4" {
-        4
-    } else if kind == "VEC3" {
-        3
-    } else {
-        1
+    let width = match kind {
+        "MAT4" => 16,
+        "VEC4" => 4,
+        "VEC3" => 3,
+        _ => 1,
     };
     let offset = bin.len();
     bin.extend(values.iter().flat_map(|v| v.to_le_bytes()));
@@ -703,6 +717,134 @@ fn a_gltf_clips_cubic_spline_and_step_samplers_are_read_as_gltf_defines_them() {
     let message = read_back(&equal, &equal_bin).unwrap_err().to_string();
     assert!(
         message.contains("edited.glb") && message.contains("span no time"),
+        "{message}"
+    );
+}
+
+#[test]
+fn a_rig_under_a_turned_scaled_armature_reads_in_the_space_of_its_bind_matrices() {
+    // As Blender exports a Mixamo rig: an `Armature` node turned 90 degrees about x and scaled
+    // 0.01 above both the hips and the skinned mesh, the hips' own transform undoing it, the bind
+    // matrices in the scene's space (the glTF specification ignores the mesh node's transform).
+    // The clip is the one written, not one seen from the armature's turned, scaled space.
+    let (mut json, mut bin, clip) = exported_clip();
+    let armature = Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
+    let hips = json["nodes"][0]["children"][0].as_u64().unwrap() as usize;
+    let mesh = json["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .position(|n| n.get("skin").is_some())
+        .unwrap();
+    json["nodes"][0]["name"] = serde_json::json!("Armature");
+    json["nodes"][0]["rotation"] = serde_json::json!(armature.to_array());
+    json["nodes"][0]["scale"] = serde_json::json!([0.01, 0.01, 0.01]);
+    json["nodes"][0]["children"] = serde_json::json!([hips, mesh]);
+    json["scenes"][0]["nodes"] = serde_json::json!([0]);
+    let undo = |t: Vec3| armature.inverse() * t * 100.0;
+    let rest = &json["nodes"][hips]["translation"];
+    let rest = Vec3::new(
+        rest[0].as_f64().unwrap() as f32,
+        rest[1].as_f64().unwrap() as f32,
+        rest[2].as_f64().unwrap() as f32,
+    );
+    json["nodes"][hips]["translation"] = serde_json::json!(undo(rest).to_array());
+    json["nodes"][hips]["rotation"] = serde_json::json!(armature.inverse().to_array());
+    json["nodes"][hips]["scale"] = serde_json::json!([100.0, 100.0, 100.0]);
+    let channels = json["animations"][0]["channels"]
+        .as_array()
+        .unwrap()
+        .clone();
+    for channel in channels.iter().filter(|c| c["target"]["node"] == hips) {
+        let sampler = channel["sampler"].as_u64().unwrap() as usize;
+        let output = json["animations"][0]["samplers"][sampler]["output"]
+            .as_u64()
+            .unwrap() as usize;
+        let values = accessor_floats(&json, &bin, output);
+        let (undone, kind): (Vec<f32>, &str) = if channel["target"]["path"] == "rotation" {
+            let turned = values.chunks_exact(4).flat_map(|q| {
+                (armature.inverse() * Quat::from_slice(q))
+                    .normalize()
+                    .to_array()
+            });
+            (turned.collect(), "VEC4")
+        } else {
+            let moved = values
+                .chunks_exact(3)
+                .flat_map(|t| undo(Vec3::from_slice(t)).to_array());
+            (moved.collect(), "VEC3")
+        };
+        let index = push_accessor(&mut json, &mut bin, &undone, kind);
+        json["animations"][0]["samplers"][sampler]["output"] = serde_json::json!(index);
+    }
+    let back = read_back(&json, &bin).unwrap();
+    assert_eq!(back.n_frames(), 40);
+    for f in 0..40 {
+        for j in 0..clip.rotations[f].len() {
+            let d = angle_deg(clip.rotations[f][j], back.rotations[f][j]);
+            assert!(d < 1e-2, "frame {f} joint {j}: {d} degrees");
+        }
+        let apart = (clip.root_positions[f] - back.root_positions[f]).length();
+        assert!(apart < 1e-4, "root at frame {f}: {apart} m");
+    }
+}
+
+#[test]
+fn a_clip_whose_skin_has_two_trees_moves_by_its_body() {
+    // A second tree in the skin (an IK target beside the body, as game rigs have): the loader
+    // joins the trees under the node above them, and the clip's root, that node, carries the
+    // body's motion (the hips' travel is the take's, not lost to a root that stands still).
+    let (mut json, mut bin, clip) = exported_clip();
+    let target = json["nodes"].as_array().unwrap().len();
+    json["nodes"]
+        .as_array_mut()
+        .unwrap()
+        .push(serde_json::json!({"name": "ik_target", "translation": [0.3, 0.0, 0.0]}));
+    json["nodes"][0]["children"]
+        .as_array_mut()
+        .unwrap()
+        .push(serde_json::json!(target));
+    json["skins"][0]["joints"]
+        .as_array_mut()
+        .unwrap()
+        .push(serde_json::json!(target));
+    json["skins"][0].as_object_mut().unwrap().remove("skeleton");
+    let ibm = json["skins"][0]["inverseBindMatrices"].as_u64().unwrap() as usize;
+    let mut binds = accessor_floats(&json, &bin, ibm);
+    binds.extend(glam::Mat4::from_translation(Vec3::new(-0.3, 0.0, 0.0)).to_cols_array());
+    let index = push_accessor(&mut json, &mut bin, &binds, "MAT4");
+    json["skins"][0]["inverseBindMatrices"] = serde_json::json!(index);
+    let bytes = contract::glb_container(&serde_json::to_vec(&json).unwrap(), &bin);
+    let (rig, back) = read_gltf_animation_bytes(Path::new("two-trees.glb"), &bytes, None).unwrap();
+    let heavy = character("heavy");
+    assert_eq!(rig.skeleton.len(), heavy.skeleton.len() + 2);
+    let hips = rig.skeleton.find("hips").unwrap();
+    assert_eq!(rig.skeleton.joints()[hips].parent, Some(0));
+    let mut travel = 0.0f32;
+    for f in 0..40 {
+        let (_, ours) =
+            forward_kinematics(&heavy.skeleton, &clip.rotations[f], clip.root_positions[f]);
+        let (_, theirs) =
+            forward_kinematics(&rig.skeleton, &back.rotations[f], back.root_positions[f]);
+        for (j, joint) in heavy.skeleton.joints().iter().enumerate() {
+            let k = rig.skeleton.find(&joint.name).unwrap();
+            let apart = ours[j].distance(theirs[k]);
+            assert!(apart < 1e-4, "frame {f} {}: {apart} m", joint.name);
+        }
+        let rest = heavy.skeleton.joints()[0].rest_position;
+        travel = travel.max(clip.root_positions[f].distance(rest));
+    }
+    // A root that stood still would leave the hips at rest, this far from the take's.
+    assert!(travel > 0.02, "the take's hips from their rest: {travel} m");
+}
+
+#[test]
+fn a_character_without_motion_given_as_a_clip_is_refused_saying_so() {
+    let (mut json, bin, _) = exported_clip();
+    json.as_object_mut().unwrap().remove("animations");
+    let message = read_back(&json, &bin).unwrap_err().to_string();
+    assert!(
+        message.contains("edited.glb") && message.contains("has no animation, so it is no clip"),
         "{message}"
     );
 }

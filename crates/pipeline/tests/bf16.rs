@@ -14,16 +14,15 @@ fn bf16_predictions_of_the_shipped_model_stay_within_a_hundredth_of_a_radian_of_
     let model =
         model::Model::load(&root().join("models/one-radius"), &candle_core::Device::Cpu).unwrap();
     let body =
-        experiments::predict::load_body(&root().join("fixtures/characters/heavy.glb"), None, None)
+        pipeline::predict::load_body(&root().join("fixtures/characters/heavy.glb"), None, None)
             .unwrap();
     // 64 real windows (a batch large enough for the products to leave the batch-1 kernel), from
     // two embedded CMU takes retargeted to heavy.
     let mut windows = Vec::new();
     for take in ["006_14", "005_02"] {
         let path = root().join(format!("fixtures/mocap/cmu/{take}.bvh.gz"));
-        let clip =
-            experiments::predict::load_clip(&path, None, &body, motion_data::DataProtocol::V1)
-                .unwrap();
+        let clip = pipeline::predict::load_clip(&path, None, &body, motion_data::DataProtocol::V1)
+            .unwrap();
         let angles = motion_data::to_euler_unwrapped(&clip);
         for start in (0..clip.n_frames() - WINDOW).step_by(2).take(32) {
             let root: Vec<f32> = clip.root_positions[start..start + WINDOW]

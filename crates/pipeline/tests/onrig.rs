@@ -62,7 +62,7 @@ fn globals_at(document: &gltf::Gltf, frame: usize) -> Vec<Mat4> {
 /// Whether every canonical joint from `c` up to the root is one of the rig's own (none placed for
 /// a joint it lacks).
 fn chain_is_the_rigs(
-    source: &experiments::onrig::RigSource,
+    source: &pipeline::onrig::RigSource,
     skeleton: &makehuman::Skeleton,
     c: usize,
 ) -> bool {
@@ -78,8 +78,8 @@ fn chain_is_the_rigs(
 
 fn check(character: &str) {
     let path = root().join(character);
-    let body = experiments::predict::load_body(&path, None, None).unwrap();
-    let clip = experiments::predict::load_clip(
+    let body = pipeline::predict::load_body(&path, None, None).unwrap();
+    let clip = pipeline::predict::load_clip(
         &root().join("fixtures/mocap/cmu/002_01.bvh.gz"),
         None,
         &body,
@@ -93,7 +93,7 @@ fn check(character: &str) {
     };
     let skeleton = &body.character.skeleton;
     let bytes =
-        experiments::onrig::glb_on_user_rig(&body.source, skeleton, &window, "prediction").unwrap();
+        pipeline::onrig::glb_on_user_rig(&body.source, skeleton, &window, "prediction").unwrap();
     let original = gltf::Gltf::from_slice(&std::fs::read(&path).unwrap()).unwrap();
     let written = gltf::Gltf::from_slice(&bytes).unwrap();
     // The file as it came, one animation more, first.
@@ -192,7 +192,7 @@ fn check(character: &str) {
     let written_path = dir.path().join("on-rig.glb");
     std::fs::write(&written_path, &bytes).unwrap();
     let again =
-        experiments::predict::load_clip(&written_path, None, &body, motion_data::DataProtocol::V2)
+        pipeline::predict::load_clip(&written_path, None, &body, motion_data::DataProtocol::V2)
             .unwrap();
     assert_eq!(again.n_frames(), window.n_frames());
     let mut worst = 0.0f32;
@@ -237,18 +237,17 @@ fn a_character_on_the_canonical_skeleton_gets_the_motion_on_its_own_skeleton() {
 #[test]
 fn a_transition_keeps_both_ends_and_places_the_second_clip_where_the_first_leaves_off() {
     let body =
-        experiments::predict::load_body(&root().join("fixtures/characters/heavy.glb"), None, None)
+        pipeline::predict::load_body(&root().join("fixtures/characters/heavy.glb"), None, None)
             .unwrap();
     let load = |name: &str| {
         let path = root().join("fixtures/mocap/cmu").join(name);
-        let clip =
-            experiments::predict::load_clip(&path, None, &body, motion_data::DataProtocol::V2)
-                .unwrap();
+        let clip = pipeline::predict::load_clip(&path, None, &body, motion_data::DataProtocol::V2)
+            .unwrap();
         (path, clip)
     };
     let (a_path, a) = load("002_01.bvh.gz");
     let (b_path, b) = load("005_02.bvh.gz");
-    let window = experiments::predict::transition(&a, &b, &a_path, &b_path).unwrap();
+    let window = pipeline::predict::transition(&a, &b, &a_path, &b_path).unwrap();
     assert_eq!(window.n_frames(), 40);
     let n = a.n_frames();
     for f in 0..10 {
@@ -273,7 +272,7 @@ fn a_transition_keeps_both_ends_and_places_the_second_clip_where_the_first_leave
         rotations: a.rotations[..5].to_vec(),
         root_positions: a.root_positions[..5].to_vec(),
     };
-    let err = experiments::predict::transition(&short, &b, Path::new("short.bvh"), &b_path)
+    let err = pipeline::predict::transition(&short, &b, Path::new("short.bvh"), &b_path)
         .unwrap_err()
         .to_string();
     assert!(
@@ -305,7 +304,7 @@ fn lowest_contact(skeleton: &makehuman::Skeleton, clip: &motion_data::Clip) -> (
 #[test]
 fn a_cartoon_walks_on_its_own_floor_not_above_it() {
     let path = root().join("fixtures/public/Quaternius_HumanoidRig.glb");
-    let body = experiments::predict::load_body(&path, None, None).unwrap();
+    let body = pipeline::predict::load_body(&path, None, None).unwrap();
     let take = root().join("fixtures/mocap/cmu/002_01.bvh.gz");
     let skeleton = &body.character.skeleton;
     // Retargeted alone, the root scaled by the ratio of leg lengths, this body's short legs under
@@ -323,7 +322,7 @@ fn a_cartoon_walks_on_its_own_floor_not_above_it() {
     assert!(lowest - rest > 0.1, "{lowest} against {rest}");
     // As predict reads it, the feet come down to where the rest pose has them.
     let clip =
-        experiments::predict::load_clip(&take, None, &body, motion_data::DataProtocol::V2).unwrap();
+        pipeline::predict::load_clip(&take, None, &body, motion_data::DataProtocol::V2).unwrap();
     let (lowest, rest) = lowest_contact(skeleton, &clip);
     assert!((lowest - rest).abs() < 2e-3, "{lowest} against {rest}");
 }

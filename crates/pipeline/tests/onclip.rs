@@ -5,10 +5,10 @@
 
 use std::path::{Path, PathBuf};
 
-use experiments::onclip::{bounding_frames, bvh_on_clip_skeleton};
-use experiments::predict::{load_body, load_clip_source};
 use glam::Quat;
 use motion_data::{Clip, DataProtocol};
+use pipeline::onclip::{bounding_frames, bvh_on_clip_skeleton};
+use pipeline::predict::{load_body, load_clip_source};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -187,4 +187,52 @@ fn a_bandai_namco_take_comes_back_onto_its_own_skeleton() {
         .min()
         .unwrap();
     check(&take, 20);
+}
+
+#[test]
+fn a_take_recorded_with_its_hips_at_the_origin_is_placed_on_the_floor() {
+    // As pose estimators write takes: the hips at the origin, the feet a leg's length below the
+    // floor under either convention of the position channels. With a guessed mapping the take
+    // is placed on the character's floor and said so; the motion is the take's.
+    let take = root().join("fixtures/mocap/cmu/005_02.bvh.gz");
+    let body = load_body(&root().join("fixtures/characters/heavy.glb"), None, None).unwrap();
+    let (reference, _, _) = load_clip_source(&take, None, &body, DataProtocol::V2, None).unwrap();
+    let mut bvh = motion_data::Bvh::read(&take).unwrap();
+    for joint in &mut bvh.joints {
+        joint.name = format!("take:{}", joint.name);
+    }
+    let y = bvh.joints[0]
+        .channels
+        .iter()
+        .position(|c| *c == motion_data::Channel::Yposition)
+        .unwrap();
+    let hips = bvh.frames[0][y];
+    for frame in &mut bvh.frames {
+        frame[y] -= hips;
+    }
+    bvh.joints[0].offset = glam::DVec3::ZERO;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("origin.bvh");
+    bvh.write(&path).unwrap();
+    let (clip, guessed, _) = load_clip_source(&path, None, &body, DataProtocol::V2, None).unwrap();
+    let line = guessed.expect("a guessed mapping").1;
+    assert!(line.contains("never stands on a floor"), "{line}");
+    assert_eq!(clip.n_frames(), reference.n_frames());
+    let rise = clip.root_positions[0].y - reference.root_positions[0].y;
+    for f in 0..clip.n_frames() {
+        for (a, b) in clip.rotations[f].iter().zip(&reference.rotations[f]) {
+            assert!(
+                angle_deg(*a, *b) < 0.05,
+                "frame {f}: {} deg",
+                angle_deg(*a, *b)
+            );
+        }
+        let apart = clip.root_positions[f] - reference.root_positions[f];
+        assert!(
+            apart.x.abs() < 1e-3 && apart.z.abs() < 1e-3 && (apart.y - rise).abs() < 1e-3,
+            "frame {f}: root {apart}"
+        );
+    }
+    // The take on the character's floor, as the original is: the same height.
+    assert!(rise.abs() < 0.02, "placed {rise} m from the original");
 }

@@ -409,30 +409,18 @@ pub fn load_clip_source(
             }
         }
     };
-    let retargeted =
-        motion_data::retarget_as(&bvh, path, &map, &body.character.skeleton, protocol.roll());
-    let (clip, map) = match retargeted {
-        // A guessed mapping does not know the position channels' convention: try the other.
-        Err(motion_data::Error::Motion { ref problem, .. })
-            if guessed.is_some() && problem.contains("implausible under position_channels") =>
-        {
-            let other = JointMap {
-                position_channels: motion_data::PositionChannels::Absolute,
-                ..map
-            };
-            let clip = motion_data::retarget_as(
-                &bvh,
-                path,
-                &other,
-                &body.character.skeleton,
-                protocol.roll(),
-            )?;
-            if let Some((m, _)) = guessed.as_mut() {
-                m.position_channels = motion_data::PositionChannels::Absolute;
-            }
-            (clip, other)
+    let skeleton = &body.character.skeleton;
+    let (clip, map) = match guessed.as_mut() {
+        Some((guess, line)) => {
+            let (clip, chosen, note) = guessed_convention(&bvh, path, map, skeleton, protocol)?;
+            guess.position_channels = chosen.position_channels;
+            line.push_str(&note);
+            (clip, chosen)
         }
-        other => (other?, map),
+        None => (
+            motion_data::retarget_as(&bvh, path, &map, skeleton, protocol.roll())?,
+            map,
+        ),
     };
     // On the character's own floor (a body proportioned otherwise than the source's floats or
     // sinks by the difference); what goes back onto the clip's skeleton fits its own offset.
@@ -447,6 +435,50 @@ pub fn load_clip_source(
         animations,
     };
     Ok((window_rate, guessed, source))
+}
+
+/// A guessed mapping does not know the position channels' convention: the take retargeted under
+/// the guess's, else under the other ("absolute"), each once. A take that under neither comes
+/// near the floor (one recorded with its hips at the origin, as pose estimators write) is taken
+/// under the convention that leaves it nearest, for the caller to place on the character's floor;
+/// the note says so. Under neither at all, the last convention's error.
+fn guessed_convention(
+    bvh: &Bvh,
+    path: &Path,
+    map: JointMap,
+    skeleton: &makehuman::Skeleton,
+    protocol: motion_data::DataProtocol,
+) -> Result<(Clip, JointMap, String)> {
+    let other = JointMap {
+        position_channels: motion_data::PositionChannels::Absolute,
+        ..map.clone()
+    };
+    let mut nearest: Option<(Clip, JointMap, f32)> = None;
+    let mut refused = None;
+    for map in [map, other] {
+        let floor = motion_data::Floor::Anywhere;
+        match motion_data::retarget_floor(bvh, path, &map, skeleton, protocol.roll(), floor) {
+            Ok((clip, None)) => return Ok((clip, map, String::new())),
+            Ok((clip, Some(off))) => {
+                if nearest.as_ref().is_none_or(|(_, _, b)| off.abs() < b.abs()) {
+                    nearest = Some((clip, map, off));
+                }
+            }
+            Err(e) => refused = Some(e),
+        }
+    }
+    let Some((clip, map, off)) = nearest else {
+        return Err(refused
+            .map(anyhow::Error::from)
+            .unwrap_or_else(|| anyhow::anyhow!("no convention to try")));
+    };
+    let note = format!(
+        "; the take never stands on a floor (its lowest joint {:.2} m {} it): placed on the \
+         character's",
+        off.abs(),
+        if off < 0.0 { "below" } else { "above" }
+    );
+    Ok((clip, map, note))
 }
 
 /// The window of a transition from the end of `a` to the start of `b`: `a`'s last 10 frames,
@@ -557,7 +589,7 @@ pub struct InBetween {
     /// Where the body lies outside the training characters' range.
     pub warnings: Vec<String>,
     /// How far the body (with the radii given) lies from the training bodies, per bone.
-    pub family: crate::FamilyDistance,
+    pub family: experiments::FamilyDistance,
 }
 
 /// Checks that a model was trained on the body's (canonical) joints.
@@ -622,7 +654,7 @@ pub fn in_between(
              vertices hold values beyond range; nothing predicted"
         );
     }
-    let family = crate::FamilyDistance::of(
+    let family = experiments::FamilyDistance::of(
         &model.config.normalisation,
         &body.character.skeleton.names(),
         &sample,
@@ -658,7 +690,7 @@ pub fn in_between(
         rest_offsets_m: &rest_offsets_m,
     };
     let stats = eval::PositionStats::of_windows(&eval_skeleton, std::slice::from_ref(&window));
-    let meter = crate::BodyMeter(body.hulls());
+    let meter = experiments::BodyMeter(body.hulls());
     let predicted_motion = eval::Motion {
         euler: prediction.euler.clone(),
         root: prediction.root.clone(),
