@@ -10,7 +10,7 @@ use tokens::{TokenConfig, TokenDesign};
 
 use crate::data::{load_dataset_for_speed, samples};
 use crate::run::{best_epoch, finished_run, train_run, Progress, RunSpec};
-use crate::{Protocol, TrainOptions};
+use crate::{Protocol, Schedule, TrainOptions};
 
 /// What to run.
 #[derive(Clone, Debug)]
@@ -19,10 +19,8 @@ pub struct Plan {
     pub dataset: PathBuf,
     /// Folder of the dataset's character `.glb` files (for the self-penetration metric).
     pub characters: PathBuf,
-    /// Which windows and loop.
-    pub protocol: Protocol,
-    /// Epochs per run (epoch protocols).
-    pub epochs: usize,
+    /// Which windows and loop, with the options only that protocol takes.
+    pub schedule: Schedule,
     /// Seeds per configuration.
     pub seeds: usize,
     /// Designs whose seed count differs from `seeds`.
@@ -122,7 +120,7 @@ fn summarise(name: String, metrics: &[Metrics]) -> SummaryRow {
 /// swap report and the loss curves) to the plan's output folder.
 pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
     let args = plan;
-    let dataset = load_dataset_for_speed(&args.dataset, args.options.speed)?;
+    let dataset = load_dataset_for_speed(&args.dataset, args.schedule.speed())?;
     let meter = match crate::meter::HullMeter::for_dataset(&dataset, &args.characters) {
         Ok(meter) => Some(meter),
         Err(err) => {
@@ -138,7 +136,8 @@ pub fn run(plan: &Plan, progress: &dyn Progress) -> Result<Report> {
         .file_name()
         .map(|n| n.to_string_lossy().to_string())
         .unwrap_or_else(|| dataset.manifest.variant.clone());
-    if args.seeds == 0 || args.epochs == 0 || args.seeds_of.iter().any(|&(_, n)| n == 0) {
+    let no_epochs = args.schedule.epochs().is_some_and(|e| e.epochs == 0);
+    if args.seeds == 0 || no_epochs || args.seeds_of.iter().any(|&(_, n)| n == 0) {
         bail!("--seeds and --epochs must be at least 1");
     }
     let designs = if args.designs.is_empty() {
@@ -317,7 +316,7 @@ impl Bench<'_> {
             groups,
             progress,
         } = *self;
-        let (design, radius, epochs) = (tokens.design, tokens.radius, args.epochs);
+        let (design, radius) = (tokens.design, tokens.radius);
         let mut metrics = Vec::new();
         let mut curves = Vec::new();
         let mut runtime = Vec::new();
@@ -330,8 +329,8 @@ impl Bench<'_> {
                 splits,
                 tokens,
                 seed,
-                epochs,
                 options: args.options.clone(),
+                schedule: args.schedule.clone(),
                 // bf16 runs live beside the fp32 ones, so `--reuse` never mixes them.
                 out: runs.join(format!(
                     "{}-seed{seed}{}",
@@ -343,10 +342,9 @@ impl Bench<'_> {
                 )),
                 resume: false,
                 label: format!("{} s{seed}", tokens.name()),
-                protocol: args.protocol,
             };
             tally.n_runs += 1;
-            let result = match finished_run(&spec, epochs).filter(|_| args.reuse) {
+            let result = match finished_run(&spec).filter(|_| args.reuse) {
                 Some(result) => {
                     progress.note(&format!("reusing {}", spec.out.display()));
                     tally.n_reused += 1;
@@ -355,7 +353,7 @@ impl Bench<'_> {
                 }
                 None => {
                     // An interrupted scale run continues from its last checkpoint.
-                    let resumable = args.protocol == Protocol::Scale
+                    let resumable = args.schedule.scale().is_some()
                         && args.reuse
                         && spec.out.join("last").join(training::TRAINER_FILE).exists();
                     train_run(
@@ -437,7 +435,7 @@ impl Bench<'_> {
 fn suffix_of(args: &Plan) -> String {
     format!(
         "{}{}",
-        match args.protocol {
+        match args.schedule.protocol() {
             Protocol::Full => "-full",
             Protocol::Scale => "-scale",
             Protocol::Paper => "",
@@ -519,7 +517,7 @@ fn baseline_rows(
 fn notes(args: &Plan, tally: &Tally, started: Instant) -> Vec<String> {
     vec![
         "Loss: the paper's depth-weighted L1 on Euler angles (radians) over the 20 masked frames of the test windows; mean ± standard deviation over seeds. Runtime: batch-1 inference per 40-frame sequence on this machine. Position: mean distance of global joint positions; Root: of the root (hips) position alone. Self-penetration: per masked frame, the deepest overlap of limb and body hulls (motion-data's convex hulls of each character, beyond the rest-pose contact), averaged in mm.".into(),
-        if args.protocol == Protocol::Scale {
+        if args.schedule.scale().is_some() {
             format!(
                 "Best validation step / steps trained: {}.",
                 tally.trained_epochs.join(", ")
@@ -586,12 +584,12 @@ fn stem_of(args: &Plan, suffix: &str) -> String {
 fn plan_splits(args: &Plan, dataset: &motion_data::Dataset) -> Result<crate::Splits> {
     let mut splits = crate::data::make_splits_leaving_out(
         dataset,
-        args.protocol,
+        args.schedule.protocol(),
         args.holdout_character.as_deref(),
         args.leave_out_source.as_deref(),
     )?;
-    if args.protocol == Protocol::Scale {
-        splits.val = crate::data::thin_out(&splits.val, args.options.val_windows);
+    if let Schedule::Scale(scale) = &args.schedule {
+        splits.val = crate::data::thin_out(&splits.val, scale.val_windows);
     }
     if let Some(source) = &args.test_source {
         if !dataset.manifest.takes.iter().any(|t| &t.source == source) {
@@ -625,7 +623,7 @@ fn plan_splits(args: &Plan, dataset: &motion_data::Dataset) -> Result<crate::Spl
 
 /// The table's protocol line: windows, budget, recipe and departures of the plan.
 fn protocol_text(args: &Plan, splits: &crate::Splits, designs: &[TokenDesign]) -> String {
-    let (epochs, n_seeds) = (args.epochs, args.seeds);
+    let n_seeds = args.seeds;
     let seeds_text = if args.seeds_of.is_empty() {
         format!("{n_seeds} seed(s)")
     } else {
@@ -637,7 +635,7 @@ fn protocol_text(args: &Plan, splits: &crate::Splits, designs: &[TokenDesign]) -
     };
     format!(
         "protocol {:?}{}{}{}{}, {} train / {} validation / {} test windows, {}, {}, d_model {}, {} layers",
-        args.protocol,
+        args.schedule.protocol(),
         args.holdout_character
             .as_ref()
             .map(|c| format!(" (held-out character {c})"))
@@ -662,74 +660,78 @@ fn protocol_text(args: &Plan, splits: &crate::Splits, designs: &[TokenDesign]) -
         splits.train.len(),
         splits.val.len(),
         splits.test.len(),
-        if args.protocol == Protocol::Scale {
-            format!(
-                "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, base {}{}{}{}{}{}{}, the best validation checkpoint evaluated",
-                args.options.steps,
-                args.options.batch_size,
-                args.options.warmup,
-                args.options.learning_rate,
-                args.options.final_lr_ratio,
-                args.options.eval_every,
-                if args.options.mirror { "on" } else { "off" },
-                args.options.dropout,
-                match args.options.base {
-                    crate::BaseChoice::None => "none",
-                    crate::BaseChoice::Linear => "linear",
-                    crate::BaseChoice::Cubic => "cubic",
-                },
-                if args.options.position_loss > 0.0 {
-                    format!(
-                        ", position loss {} x mean joint distance (m)",
-                        args.options.position_loss
-                    )
-                } else {
-                    String::new()
-                },
-                if args.options.radius_input.is_absolute() {
-                    String::new()
-                } else {
-                    ", radius inputs: radius over bone length".to_string()
-                },
-                if args.options.framing.is_world() {
-                    ""
-                } else {
-                    ", windows in their heading frame"
-                },
-                if args.options.speed.is_recorded() {
-                    String::new()
-                } else {
-                    format!(
-                        ", each window read at {} to {} times its recorded speed",
-                        args.options.speed.slowest, args.options.speed.fastest
-                    )
-                },
-                match args.options.sampling {
-                    crate::Sampling::Windows => "",
-                    crate::Sampling::Sources => ", batches drawn evenly over the sources",
-                },
-                if args.options.std_floor_deg > 0.0 {
-                    format!(
-                        ", angle statistics' standard deviations at least {} deg",
-                        args.options.std_floor_deg
-                    )
-                } else {
-                    String::new()
-                }
-            )
-        } else if args.options.patience > 0 {
-            format!(
-                "up to {epochs} epochs (stopping {} epochs after the best validation loss)",
-                args.options.patience
-            )
-        } else {
-            format!("{epochs} epochs")
-        },
+        budget_text(args),
         seeds_text,
         args.options.d_model,
         args.options.layers,
     )
     .to_lowercase()
+}
+
+/// The protocol line's budget and recipe.
+fn budget_text(args: &Plan) -> String {
+    let o = &args.options;
+    match &args.schedule {
+        Schedule::Scale(scale) => format!(
+            "{} steps of batch {} (warm-up {}, cosine decay of the learning rate {} to {}x), validation every {} steps, mirror {}, dropout {}, base {}{}{}{}{}{}{}, the best validation checkpoint evaluated",
+            scale.steps,
+            o.batch_size,
+            scale.warmup,
+            o.learning_rate,
+            scale.final_lr_ratio,
+            scale.eval_every,
+            if o.mirror { "on" } else { "off" },
+            o.dropout,
+            match o.base {
+                crate::BaseChoice::None => "none",
+                crate::BaseChoice::Linear => "linear",
+                crate::BaseChoice::Cubic => "cubic",
+            },
+            if scale.position_loss > 0.0 {
+                format!(
+                    ", position loss {} x mean joint distance (m)",
+                    scale.position_loss
+                )
+            } else {
+                String::new()
+            },
+            if o.radius_input.is_absolute() {
+                String::new()
+            } else {
+                ", radius inputs: radius over bone length".to_string()
+            },
+            if o.framing.is_world() {
+                ""
+            } else {
+                ", windows in their heading frame"
+            },
+            if scale.speed.is_recorded() {
+                String::new()
+            } else {
+                format!(
+                    ", each window read at {} to {} times its recorded speed",
+                    scale.speed.slowest, scale.speed.fastest
+                )
+            },
+            match scale.sampling {
+                crate::Sampling::Windows => "",
+                crate::Sampling::Sources => ", batches drawn evenly over the sources",
+            },
+            if o.std_floor_deg > 0.0 {
+                format!(
+                    ", angle statistics' standard deviations at least {} deg",
+                    o.std_floor_deg
+                )
+            } else {
+                String::new()
+            }
+        ),
+        Schedule::Paper(e) | Schedule::Full(e) if e.patience > 0 => format!(
+            "up to {} epochs (stopping {} epochs after the best validation loss)",
+            e.epochs, e.patience
+        ),
+        Schedule::Paper(e) | Schedule::Full(e) => format!("{} epochs", e.epochs),
+    }
 }
 
 /// The characters of the radius-swap report unless a plan names others: heavy's test windows

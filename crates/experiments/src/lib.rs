@@ -28,7 +28,10 @@ pub use data::{
 };
 pub use family::{BoneDistance, FamilyDistance};
 pub use meter::{BodyMeter, HullMeter};
-pub use options::{BaseChoice, Protocol, Sampling, SpeedRange, TrainOptions, PAPER_EPOCHS};
+pub use options::{
+    BaseChoice, EpochOptions, Protocol, Sampling, ScaleOptions, Schedule, SpeedRange, TrainOptions,
+    PAPER_EPOCHS,
+};
 pub use recipe::RECIPE_FILE;
 pub use run::{
     best_epoch, finished_run, loss_series, read_timings, stopped_early, train_run, IntervalTiming,

@@ -43,7 +43,8 @@ impl BaseChoice {
     }
 }
 
-/// Architecture and training options of one run.
+/// Architecture and training options of one run, whatever its protocol (the options only one
+/// protocol takes are its [`Schedule`]'s).
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrainOptions {
     /// Model width.
@@ -56,38 +57,16 @@ pub struct TrainOptions {
     pub d_ff: usize,
     /// Windows per step.
     pub batch_size: usize,
-    /// Epoch protocols: stop once this many epochs pass without a better validation loss (0:
-    /// train every epoch). The best-validation checkpoint is the one evaluated either way.
-    pub patience: usize,
     /// Adam learning rate (the peak of the scale protocol's schedule).
     pub learning_rate: f64,
     /// What the encoder corrects.
     pub base: BaseChoice,
     /// Also train on the left-right mirror image of every training window.
     pub mirror: bool,
-    /// Epoch protocols: also train on every training window (and mirror image) played backwards.
-    pub reverse: bool,
     /// Dropout probability (attention weights, residual branches, feed-forward).
     pub dropout: f32,
-    /// Scale protocol: the step budget (Adam steps in all, counting resumed ones).
-    pub steps: usize,
-    /// Scale protocol: linear warm-up steps.
-    pub warmup: usize,
-    /// Scale protocol: validate (and checkpoint) every N steps.
-    pub eval_every: usize,
-    /// Scale protocol: the learning rate at the end of the cosine decay, as a share of the peak.
-    pub final_lr_ratio: f64,
-    /// Scale protocol: stop after this step as if interrupted (the run continues when resumed).
-    pub stop_at: Option<usize>,
-    /// Scale protocol: at most this many validation windows (evenly spaced over the held-out
-    /// training takes).
-    pub val_windows: usize,
     /// Precision of the matrix products (bf16 on AMX where the CPU has it; fp32 otherwise).
     pub precision: kernels::Precision,
-    /// Scale protocol: weight of the position term of the loss (the mean distance in metres
-    /// between predicted and true global joint positions over the masked frames, by forward
-    /// kinematics through each window's rest offsets); 0, the paper's loss alone.
-    pub position_loss: f32,
     /// What the radius inputs measure: the paper's radius, or the radius over the bone's length
     /// (a departure; it reaches the checkpoint's normalisation, so predict uses it too).
     pub radius_input: tokens::RadiusInput,
@@ -98,15 +77,134 @@ pub struct TrainOptions {
     /// its last observed frame ([`tokens::Framing`]; a departure; it reaches the checkpoint's
     /// normalisation, so predict uses it too).
     pub framing: tokens::Framing,
-    /// Scale protocol: each training window read from its take at a speed drawn log-uniformly
-    /// between these two multiples of the recorded one ([`SpeedRange`]; a departure).
-    pub speed: SpeedRange,
-    /// Scale protocol: how each batch draws its windows ([`Sampling`]).
-    pub sampling: Sampling,
     /// The least standard deviation of an angle channel in the normalisation, degrees
     /// ([`tokens::Normalisation::with_angle_floor`]; a departure); 0, the statistics as
     /// measured. It reaches the checkpoint's statistics, so predict uses it too.
     pub std_floor_deg: f32,
+}
+
+/// The epoch protocols' own options ([`Protocol::Paper`], [`Protocol::Full`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpochOptions {
+    /// Total epochs.
+    pub epochs: usize,
+    /// Stop once this many epochs pass without a better validation loss (0: train every
+    /// epoch). The best-validation checkpoint is the one evaluated either way.
+    pub patience: usize,
+    /// Also train on every training window (and mirror image) played backwards.
+    pub reverse: bool,
+}
+
+impl Default for EpochOptions {
+    /// The paper's 150 epochs, patience 20, no reversed windows.
+    fn default() -> Self {
+        EpochOptions {
+            epochs: PAPER_EPOCHS,
+            patience: 20,
+            reverse: false,
+        }
+    }
+}
+
+/// The scale protocol's own options ([`Protocol::Scale`]): its budget and schedule, and the
+/// departures only its loop can draw.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScaleOptions {
+    /// The step budget (Adam steps in all, counting resumed ones).
+    pub steps: usize,
+    /// Linear warm-up steps.
+    pub warmup: usize,
+    /// Validate (and checkpoint) every N steps.
+    pub eval_every: usize,
+    /// The learning rate at the end of the cosine decay, as a share of the peak.
+    pub final_lr_ratio: f64,
+    /// Stop after this step as if interrupted (the run continues when resumed).
+    pub stop_at: Option<usize>,
+    /// At most this many validation windows (evenly spaced over the held-out training takes).
+    pub val_windows: usize,
+    /// Weight of the position term of the loss (the mean distance in metres between predicted
+    /// and true global joint positions over the masked frames, by forward kinematics through
+    /// each window's rest offsets); 0, the paper's loss alone.
+    pub position_loss: f32,
+    /// Each training window read from its take at a speed drawn log-uniformly between these
+    /// two multiples of the recorded one ([`SpeedRange`]; a departure).
+    pub speed: SpeedRange,
+    /// How each batch draws its windows ([`Sampling`]).
+    pub sampling: Sampling,
+}
+
+impl Default for ScaleOptions {
+    /// 12,000 steps, 500 of warm-up, validation every 500 on at most 1,024 windows, the
+    /// learning rate decayed to 5% of its peak; the paper's loss, windows as recorded, drawn
+    /// alike.
+    fn default() -> Self {
+        ScaleOptions {
+            steps: 12_000,
+            warmup: 500,
+            eval_every: 500,
+            final_lr_ratio: 0.05,
+            stop_at: None,
+            val_windows: 1024,
+            position_loss: 0.0,
+            speed: SpeedRange::RECORDED,
+            sampling: Sampling::Windows,
+        }
+    }
+}
+
+/// How long and on what a run trains: one of the protocols, with the options that only it
+/// takes (so that a scale-only departure cannot be asked of an epoch protocol, nor reversed
+/// windows of the scale protocol).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Schedule {
+    /// [`Protocol::Paper`], by epochs.
+    Paper(EpochOptions),
+    /// [`Protocol::Full`], by epochs.
+    Full(EpochOptions),
+    /// [`Protocol::Scale`], by a step budget.
+    Scale(ScaleOptions),
+}
+
+impl Schedule {
+    /// The protocol.
+    pub fn protocol(&self) -> Protocol {
+        match self {
+            Schedule::Paper(_) => Protocol::Paper,
+            Schedule::Full(_) => Protocol::Full,
+            Schedule::Scale(_) => Protocol::Scale,
+        }
+    }
+
+    /// The scale protocol's options, if it is that protocol.
+    pub fn scale(&self) -> Option<&ScaleOptions> {
+        match self {
+            Schedule::Scale(scale) => Some(scale),
+            _ => None,
+        }
+    }
+
+    /// An epoch protocol's options, if it is one.
+    pub fn epochs(&self) -> Option<&EpochOptions> {
+        match self {
+            Schedule::Paper(epochs) | Schedule::Full(epochs) => Some(epochs),
+            Schedule::Scale(_) => None,
+        }
+    }
+
+    /// The playback speeds of the training windows (as recorded but under the scale protocol).
+    pub fn speed(&self) -> SpeedRange {
+        self.scale().map_or(SpeedRange::RECORDED, |s| s.speed)
+    }
+
+    /// The position term's weight (0 but under the scale protocol).
+    pub fn position_loss(&self) -> f32 {
+        self.scale().map_or(0.0, |s| s.position_loss)
+    }
+
+    /// Whether reversed windows are trained on (never under the scale protocol).
+    pub fn reverse(&self) -> bool {
+        self.epochs().is_some_and(|e| e.reverse)
+    }
 }
 
 /// Scale protocol: the range of playback speeds a training window is read at, as multiples of
@@ -210,8 +308,7 @@ impl Sampling {
 }
 
 impl Default for TrainOptions {
-    /// The paper's model ([`model::Config::paper`]) and training recipe, with the scale
-    /// protocol's budget.
+    /// The paper's model ([`model::Config::paper`]) and training recipe.
     fn default() -> Self {
         let paper = model::Config::paper(
             TokenConfig {
@@ -226,25 +323,14 @@ impl Default for TrainOptions {
             heads: paper.n_heads,
             d_ff: paper.d_ff,
             batch_size: 32,
-            patience: 20,
             learning_rate: 1e-3,
             base: BaseChoice::Cubic,
             mirror: true,
-            reverse: false,
             dropout: paper.dropout,
-            steps: 12_000,
-            warmup: 500,
-            eval_every: 500,
-            final_lr_ratio: 0.05,
-            stop_at: None,
-            val_windows: 1024,
             precision: kernels::Precision::Fp32,
-            position_loss: 0.0,
             radius_input: tokens::RadiusInput::Absolute,
             relative_input: false,
             framing: tokens::Framing::World,
-            speed: SpeedRange::RECORDED,
-            sampling: Sampling::Windows,
             std_floor_deg: 0.0,
         }
     }

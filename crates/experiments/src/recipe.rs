@@ -12,7 +12,7 @@ use std::path::Path;
 use anyhow::{anyhow, Context, Result};
 
 use crate::run::RunSpec;
-use crate::{BaseChoice, Protocol};
+use crate::{BaseChoice, Protocol, Schedule};
 
 /// The recipe's file name in a run folder.
 pub const RECIPE_FILE: &str = "recipe.json";
@@ -47,7 +47,7 @@ pub(crate) fn recipe_of(spec: &RunSpec) -> Recipe {
     );
     put(
         "protocol",
-        match spec.protocol {
+        match spec.schedule.protocol() {
             Protocol::Paper => "paper",
             Protocol::Full => "full",
             Protocol::Scale => "scale",
@@ -67,21 +67,21 @@ pub(crate) fn recipe_of(spec: &RunSpec) -> Recipe {
     put("learning-rate", o.learning_rate.to_string());
     put("base", base_name(o.base).into());
     put("mirror", on_off(o.mirror));
-    put("reverse", on_off(o.reverse));
+    put("reverse", on_off(spec.schedule.reverse()));
     put("dropout", o.dropout.to_string());
     put("precision", o.precision.name().into());
-    put("position-loss", o.position_loss.to_string());
+    put("position-loss", spec.schedule.position_loss().to_string());
     put("radius-input", o.radius_input.name().into());
     put("relative-input", on_off(o.relative_input));
     put("framing", o.framing.name().into());
     put("std-floor", o.std_floor_deg.to_string());
-    if spec.protocol == Protocol::Scale {
-        put("steps", o.steps.to_string());
-        put("warmup", o.warmup.to_string());
-        put("eval-every", o.eval_every.to_string());
-        put("final-lr-ratio", o.final_lr_ratio.to_string());
-        put("speed", o.speed.name());
-        put("sampling", o.sampling.name().into());
+    if let Schedule::Scale(scale) = &spec.schedule {
+        put("steps", scale.steps.to_string());
+        put("warmup", scale.warmup.to_string());
+        put("eval-every", scale.eval_every.to_string());
+        put("final-lr-ratio", scale.final_lr_ratio.to_string());
+        put("speed", scale.speed.name());
+        put("sampling", scale.sampling.name().into());
     }
     recipe
 }

@@ -12,7 +12,7 @@ use tokens::{Normalisation, Sample, TokenConfig};
 use training::{EpochLog, TrainConfig, Trainer};
 
 use crate::data::{samples, thin_out, Splits};
-use crate::{Protocol, TrainOptions};
+use crate::{Schedule, TrainOptions};
 
 /// What a long computation reports as it goes (the command line draws a progress bar; a library
 /// user may ignore it: [`Silent`]).
@@ -42,18 +42,16 @@ pub struct RunSpec<'a> {
     pub tokens: TokenConfig,
     /// Seed.
     pub seed: u64,
-    /// Total epochs.
-    pub epochs: usize,
     /// Architecture and training options.
     pub options: TrainOptions,
+    /// The protocol: epochs or a step budget, with its own options.
+    pub schedule: Schedule,
     /// Output folder (log.csv, best/, last/, curves.png).
     pub out: PathBuf,
     /// Continue from `out/last`.
     pub resume: bool,
     /// Label of the progress reports.
     pub label: String,
-    /// Epochs or a step budget.
-    pub protocol: Protocol,
 }
 
 /// What a run leaves behind.
@@ -80,7 +78,7 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
     }
     check_options(spec)?;
     let dataset = spec.dataset;
-    let scale = spec.protocol == Protocol::Scale;
+    let scale = spec.schedule.scale().is_some();
     // The scale protocol draws its batches from the splits directly; its statistics come from
     // up to 20,000 training windows (and their mirror images), so only the epoch protocols
     // list every training window.
@@ -106,36 +104,27 @@ pub fn train_run(spec: &RunSpec, progress: &dyn Progress) -> Result<RunResult> {
     } else {
         fresh_trainer(spec, &train, &device)?
     };
-    if scale {
-        drop(train);
-        return train_scale(spec, trainer, &val, &device, progress);
+    match &spec.schedule {
+        Schedule::Scale(scale) => {
+            drop(train);
+            train_scale(spec, scale, trainer, &val, &device, progress)
+        }
+        Schedule::Paper(epochs) | Schedule::Full(epochs) => {
+            train_epochs(spec, epochs, trainer, &train, &val, &device, progress)
+        }
     }
-    train_epochs(spec, trainer, &train, &val, &device, progress)
 }
 
-/// Options that one protocol or dataset layout cannot honour, refused before anything is read.
+/// Options that the dataset's layout cannot honour, refused before anything is read (those
+/// that only one protocol takes are carried by its [`Schedule`]).
 fn check_options(spec: &RunSpec) -> Result<()> {
-    let scale = spec.protocol == Protocol::Scale;
-    let o = &spec.options;
-    if scale && o.reverse {
-        bail!("reverse augmentation (--reverse) is not available with the scale protocol");
-    }
-    if !scale && !o.speed.is_recorded() {
-        bail!("speed augmentation (--speed) needs the scale protocol (--protocol scale)");
-    }
-    if !scale && o.sampling != crate::Sampling::Windows {
-        bail!("--sampling sources needs the scale protocol (--protocol scale)");
-    }
-    if !o.speed.is_recorded()
+    if !spec.schedule.speed().is_recorded()
         && spec.dataset.manifest.layout != motion_data::Layout::Sequences
         && spec.dataset.sequences.is_none()
     {
         bail!(
             "speed augmentation (--speed) reads frames outside each window, which a dataset in the windows layout does not keep: build it with layout = \"sequences\""
         );
-    }
-    if o.position_loss != 0.0 && !scale {
-        bail!("the position loss (--position-loss) is a departure of the scale protocol only");
     }
     Ok(())
 }
@@ -149,7 +138,7 @@ type Augmented = (usize, (Vec<f32>, Vec<f32>));
 /// the fly, so there only `stats_windows`' images are made, for the input statistics.
 fn augmentation(spec: &RunSpec, stats_windows: &[usize]) -> Result<Vec<Augmented>> {
     let dataset = spec.dataset;
-    let scale = spec.protocol == Protocol::Scale;
+    let scale = spec.schedule.scale().is_some();
     let mut augmented: Vec<Augmented> = Vec::new();
     if spec.options.mirror {
         let map = motion_data::mirror_map(&dataset.manifest.joints)
@@ -166,7 +155,7 @@ fn augmentation(spec: &RunSpec, stats_windows: &[usize]) -> Result<Vec<Augmented
             ));
         }
     }
-    if spec.options.reverse {
+    if spec.schedule.reverse() {
         let reversed: Vec<Augmented> = spec
             .splits
             .train
@@ -242,7 +231,7 @@ fn fresh_trainer(spec: &RunSpec, train: &[Sample], device: &Device) -> Result<Tr
         data_protocol: (!dataset.manifest.protocol.is_v1())
             .then(|| dataset.manifest.protocol.number()),
     };
-    let position_loss = spec.options.position_loss;
+    let position_loss = spec.schedule.position_loss();
     let train_config = TrainConfig {
         seed: spec.seed,
         batch_size: spec.options.batch_size,
@@ -291,6 +280,7 @@ fn training_morphology_range(spec: &RunSpec) -> Option<model::MorphologyRange> {
 /// checkpoints, the log and the loss curves.
 fn train_epochs(
     spec: &RunSpec,
+    epochs: &crate::EpochOptions,
     mut trainer: Trainer,
     train: &[Sample],
     val: &[Sample],
@@ -303,12 +293,12 @@ fn train_epochs(
     let steps_per_epoch = train.len().div_ceil(spec.options.batch_size.max(1));
     progress.start(
         &spec.label,
-        ((spec.epochs.saturating_sub(start_epoch)) * steps_per_epoch) as u64,
+        ((epochs.epochs.saturating_sub(start_epoch)) * steps_per_epoch) as u64,
     );
     let started = Instant::now();
     let mut best_val = best_val_loss(&trainer.state().history);
-    for epoch in start_epoch..spec.epochs {
-        if stopped_early(&trainer.state().history, spec.options.patience) {
+    for epoch in start_epoch..epochs.epochs {
+        if stopped_early(&trainer.state().history, epochs.patience) {
             break;
         }
         let epoch_start = Instant::now();
@@ -334,8 +324,8 @@ fn train_epochs(
             best_val = val_loss;
             trainer.save(&best_dir)?;
         }
-        let last = epoch + 1 == spec.epochs
-            || stopped_early(&trainer.state().history, spec.options.patience);
+        let last =
+            epoch + 1 == epochs.epochs || stopped_early(&trainer.state().history, epochs.patience);
         if last || (epoch + 1) % 10 == 0 {
             trainer.save(&last_dir)?;
         }
@@ -360,25 +350,25 @@ fn train_epochs(
     })
 }
 
-/// The scale protocol's loop (see [`Protocol::Scale`]); the log's `epoch` column is the step.
+/// The scale protocol's loop (see [`crate::Protocol::Scale`]); the log's `epoch` column is the step.
 fn train_scale(
     spec: &RunSpec,
+    scale: &crate::ScaleOptions,
     mut trainer: Trainer,
     val: &[Sample],
     device: &Device,
     progress: &dyn Progress,
 ) -> Result<RunResult> {
     let dataset = spec.dataset;
-    let arch = &spec.options;
-    let total = arch.steps;
-    let eval_every = arch.eval_every.max(1);
+    let total = scale.steps;
+    let eval_every = scale.eval_every.max(1);
     let schedule = training::Schedule {
-        peak: arch.learning_rate,
-        warmup: arch.warmup,
+        peak: spec.options.learning_rate,
+        warmup: scale.warmup,
         total,
-        final_ratio: arch.final_lr_ratio,
+        final_ratio: scale.final_lr_ratio,
     };
-    let map = if arch.mirror {
+    let map = if spec.options.mirror {
         Some(motion_data::mirror_map(&dataset.manifest.joints)?)
     } else {
         None
@@ -402,7 +392,7 @@ fn train_scale(
     progress.start(&spec.label, total.saturating_sub(first_step) as u64);
     let train = &spec.splits.train;
     // Sampling by source: the training windows of each source.
-    let by_source: Vec<Vec<usize>> = match arch.sampling {
+    let by_source: Vec<Vec<usize>> = match scale.sampling {
         crate::Sampling::Windows => Vec::new(),
         crate::Sampling::Sources => windows_by_source(dataset, train),
     };
@@ -413,11 +403,11 @@ fn train_scale(
     let mut timings: Vec<IntervalTiming> = read_timings(&timing_path);
     timings.retain(|t| t.step <= first_step);
     let mut interval = IntervalTiming::starting(first_step);
-    let end = arch.stop_at.map_or(total, |s| s.clamp(first_step, total));
+    let end = scale.stop_at.map_or(total, |s| s.clamp(first_step, total));
     for step in first_step..end {
         let batch_start = Instant::now();
         trainer.set_learning_rate(schedule.at(step));
-        let picks = draw_picks(spec, step, train, &by_source, map.is_some());
+        let picks = draw_picks(spec, scale.speed, step, train, &by_source, map.is_some());
         let changed = changed_windows(dataset, &picks, map.as_deref());
         let mut changed_iter = changed.iter();
         let batch_samples: Vec<Sample> = picks
@@ -544,18 +534,18 @@ fn windows_by_source(dataset: &motion_data::Dataset, train: &[usize]) -> Vec<Vec
 /// run without it draws the batches it always did.
 fn draw_picks(
     spec: &RunSpec,
+    speeds: crate::SpeedRange,
     step: usize,
     train: &[usize],
     by_source: &[Vec<usize>],
     mirror: bool,
 ) -> Vec<(usize, bool, f32)> {
-    let arch = &spec.options;
     let mut rng = kernels::Rng::new(
         spec.seed
             .wrapping_mul(0x9E37_79B9_7F4A_7C15)
             .wrapping_add(step as u64 + 1),
     );
-    (0..arch.batch_size.max(1))
+    (0..spec.options.batch_size.max(1))
         .map(|_| {
             let w = if by_source.is_empty() {
                 train[rng.below(train.len())]
@@ -564,10 +554,10 @@ fn draw_picks(
                 group[rng.below(group.len())]
             };
             let flip = mirror && rng.next_f32() < 0.5;
-            let speed = if arch.speed.is_recorded() {
+            let speed = if speeds.is_recorded() {
                 1.0
             } else {
-                arch.speed.at(rng.next_f32())
+                speeds.at(rng.next_f32())
             };
             (w, flip, speed)
         })
@@ -830,14 +820,16 @@ fn write_log_as(path: &Path, history: &[EpochLog], first: &str) -> Result<()> {
     Ok(())
 }
 
-/// A run already trained to `epochs` epochs (or to its step budget, in the scale protocol) whose
+/// A run already trained to its epochs (or to its step budget, in the scale protocol) whose
 /// best model fits the spec's dataset and tokens: its best model and its history.
-pub fn finished_run(spec: &RunSpec, epochs: usize) -> Option<RunResult> {
+pub fn finished_run(spec: &RunSpec) -> Option<RunResult> {
     let text = std::fs::read_to_string(spec.out.join("last").join(training::TRAINER_FILE)).ok()?;
     let state: training::TrainerState = serde_json::from_str(&text).ok()?;
-    let finished = match spec.protocol {
-        Protocol::Scale => state.step >= spec.options.steps,
-        _ => state.epoch >= epochs || stopped_early(&state.history, spec.options.patience),
+    let finished = match &spec.schedule {
+        Schedule::Scale(scale) => state.step >= scale.steps,
+        Schedule::Paper(e) | Schedule::Full(e) => {
+            state.epoch >= e.epochs || stopped_early(&state.history, e.patience)
+        }
     };
     if !finished || !crate::recipe::differences(spec).ok()?.is_empty() {
         return None;

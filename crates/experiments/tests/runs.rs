@@ -7,8 +7,8 @@ use std::path::PathBuf;
 
 use experiments::ablation::{Plan, SWAP};
 use experiments::{
-    best_epoch, load_dataset, make_splits, stopped_early, train_run, BaseChoice, Protocol, RunSpec,
-    Silent, Splits, TrainOptions,
+    best_epoch, load_dataset, make_splits, stopped_early, train_run, BaseChoice, EpochOptions,
+    Protocol, RunSpec, ScaleOptions, Schedule, Silent, Splits, TrainOptions,
 };
 use tokens::{TokenConfig, TokenDesign};
 
@@ -19,28 +19,35 @@ fn tiny_arch() -> TrainOptions {
         heads: 2,
         d_ff: 32,
         batch_size: 8,
-        patience: 20,
         learning_rate: 1e-3,
         base: BaseChoice::Cubic,
         // The synthetic skeleton has no left-right pairs (the mirror is tested on real
         // data in motion-data's tests).
         mirror: false,
-        reverse: true,
         dropout: 0.1,
+        precision: kernels::Precision::Fp32,
+        radius_input: tokens::RadiusInput::Absolute,
+        relative_input: false,
+        framing: tokens::Framing::World,
+        std_floor_deg: 0.0,
+    }
+}
+
+fn tiny_scale() -> ScaleOptions {
+    ScaleOptions {
         steps: 30,
         warmup: 5,
         eval_every: 10,
         final_lr_ratio: 0.05,
-        stop_at: None,
-        val_windows: 1024,
-        precision: kernels::Precision::Fp32,
-        position_loss: 0.0,
-        radius_input: tokens::RadiusInput::Absolute,
-        relative_input: false,
-        framing: tokens::Framing::World,
-        speed: experiments::SpeedRange::RECORDED,
-        sampling: experiments::Sampling::Windows,
-        std_floor_deg: 0.0,
+        ..ScaleOptions::default()
+    }
+}
+
+fn tiny_epochs(epochs: usize) -> EpochOptions {
+    EpochOptions {
+        epochs,
+        patience: 20,
+        reverse: true,
     }
 }
 
@@ -89,7 +96,6 @@ fn the_trainer_overfits_32_real_windows() {
             radius: true,
         },
         seed: 0,
-        epochs: 1,
         options: TrainOptions {
             d_model: 64,
             layers: 2,
@@ -97,18 +103,19 @@ fn the_trainer_overfits_32_real_windows() {
             d_ff: 128,
             batch_size: 32,
             mirror: false,
-            reverse: false,
             dropout: 0.0,
+            ..tiny_arch()
+        },
+        schedule: Schedule::Scale(ScaleOptions {
             steps: 800,
             warmup: 20,
             eval_every: 800,
             final_lr_ratio: 0.05,
-            ..tiny_arch()
-        },
+            ..tiny_scale()
+        }),
         out: dir.path().to_path_buf(),
         resume: false,
         label: "overfit".into(),
-        protocol: Protocol::Scale,
     };
     let result = train_run(&spec, &Silent).unwrap();
     let base = result.history[0].val_loss;
@@ -138,25 +145,20 @@ fn scale_run_resumes(position_loss: f32) {
         design: TokenDesign::TimeBone,
         radius: true,
     };
-    let arch = TrainOptions {
-        reverse: false,
-        position_loss,
-        ..tiny_arch()
-    };
     let spec = |out: &str, stop_at: Option<usize>, resume: bool| RunSpec {
         dataset: &dataset,
         splits: &splits,
         tokens,
         seed: 3,
-        epochs: 1,
-        options: TrainOptions {
+        options: tiny_arch(),
+        schedule: Schedule::Scale(ScaleOptions {
             stop_at,
-            ..arch.clone()
-        },
+            position_loss,
+            ..tiny_scale()
+        }),
         out: dir.path().join(out),
         resume,
         label: "scale".into(),
-        protocol: Protocol::Scale,
     };
     let whole = train_run(&spec("whole", None, false), &Silent).unwrap();
     let first = train_run(&spec("split", Some(17), false), &Silent).unwrap();
@@ -224,27 +226,29 @@ fn the_radius_input_is_kept_and_checked_on_reuse_and_resume() {
     let dir = tempfile::tempdir().unwrap();
     let spec = |radius_input, resume| {
         let options = TrainOptions {
-            reverse: false,
-            steps: 10,
             radius_input,
             ..tiny_arch()
+        };
+        let scale = ScaleOptions {
+            steps: 10,
+            ..tiny_scale()
         };
         common::one_token_scale(
             &dataset,
             &splits,
             1,
             options,
+            scale,
             dir.path().join("run"),
             resume,
-            "ratio",
         )
     };
     let ratio = tokens::RadiusInput::OverLength;
     let result = train_run(&spec(ratio, false), &Silent).unwrap();
     assert_eq!(result.best.config.normalisation.radius_input, ratio);
-    assert!(experiments::finished_run(&spec(ratio, false), 1).is_some());
+    assert!(experiments::finished_run(&spec(ratio, false)).is_some());
     let absolute = tokens::RadiusInput::Absolute;
-    assert!(experiments::finished_run(&spec(absolute, false), 1).is_none());
+    assert!(experiments::finished_run(&spec(absolute, false)).is_none());
     let Err(err) = train_run(&spec(absolute, true), &Silent) else {
         panic!("an over-length run resumed as an absolute one");
     };
@@ -254,8 +258,8 @@ fn the_radius_input_is_kept_and_checked_on_reuse_and_resume() {
     );
     // A folder from before recipes is checked on what its checkpoint records.
     std::fs::remove_file(spec(ratio, false).out.join(experiments::RECIPE_FILE)).unwrap();
-    assert!(experiments::finished_run(&spec(ratio, false), 1).is_some());
-    assert!(experiments::finished_run(&spec(absolute, false), 1).is_none());
+    assert!(experiments::finished_run(&spec(ratio, false)).is_some());
+    assert!(experiments::finished_run(&spec(absolute, false)).is_none());
     let Err(err) = train_run(&spec(absolute, true), &Silent) else {
         panic!("an over-length run without a recipe resumed as an absolute one");
     };
@@ -274,34 +278,36 @@ fn the_framing_is_kept_and_checked_on_reuse_and_resume() {
     let dir = tempfile::tempdir().unwrap();
     let spec = |framing, resume| {
         let options = TrainOptions {
-            reverse: false,
-            steps: 10,
             framing,
             ..tiny_arch()
+        };
+        let scale = ScaleOptions {
+            steps: 10,
+            ..tiny_scale()
         };
         common::one_token_scale(
             &dataset,
             &splits,
             1,
             options,
+            scale,
             dir.path().join("run"),
             resume,
-            "heading",
         )
     };
     let heading = tokens::Framing::Heading;
     let result = train_run(&spec(heading, false), &Silent).unwrap();
     assert_eq!(result.best.config.normalisation.framing, heading);
-    assert!(experiments::finished_run(&spec(heading, false), 1).is_some());
+    assert!(experiments::finished_run(&spec(heading, false)).is_some());
     let world = tokens::Framing::World;
-    assert!(experiments::finished_run(&spec(world, false), 1).is_none());
+    assert!(experiments::finished_run(&spec(world, false)).is_none());
     let Err(err) = train_run(&spec(world, true), &Silent) else {
         panic!("a heading-frame run resumed in the world frame");
     };
     assert!(format!("{err:#}").contains("framing heading"), "{err:#}");
     // A folder from before recipes is checked on what its checkpoint records.
     std::fs::remove_file(spec(heading, false).out.join(experiments::RECIPE_FILE)).unwrap();
-    assert!(experiments::finished_run(&spec(world, false), 1).is_none());
+    assert!(experiments::finished_run(&spec(world, false)).is_none());
 }
 
 #[test]
@@ -312,8 +318,7 @@ fn a_tiny_ablation_writes_its_tables() {
     let plan = Plan {
         dataset: data.clone(),
         characters: PathBuf::from("fixtures/characters"),
-        protocol: Protocol::Full,
-        epochs: 2,
+        schedule: Schedule::Full(tiny_epochs(2)),
         seeds: 2,
         // Time-Bone-token with one seed: per-design seed counts.
         seeds_of: vec![(TokenDesign::TimeBone, 1)],
@@ -488,12 +493,11 @@ fn holdout_and_resume_and_mismatch() {
             radius,
         },
         seed: 0,
-        epochs,
         options: tiny_arch(),
+        schedule: Schedule::Full(tiny_epochs(epochs)),
         out: out.clone(),
         resume,
         label: "bone".into(),
-        protocol: Protocol::Full,
     };
     train_run(&bone(true, 1, false), &Silent).unwrap();
     let resumed = train_run(&bone(true, 2, true), &Silent).unwrap();
@@ -518,8 +522,7 @@ fn an_ablation_of_radius_models_on_one_character() {
     let plan = |character: &str| Plan {
         dataset: data.clone(),
         characters: PathBuf::from("fixtures/characters"),
-        protocol: Protocol::Full,
-        epochs: 1,
+        schedule: Schedule::Full(tiny_epochs(1)),
         seeds: 1,
         seeds_of: Vec::new(),
         designs: vec![TokenDesign::One],
@@ -590,40 +593,48 @@ fn a_folder_trained_otherwise_is_neither_reused_nor_resumed() {
     let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
-    let spec = |options: TrainOptions, resume: bool| {
-        common::one_token_scale(&dataset, &splits, 2, options, out.clone(), resume, "recipe")
+    let spec = |(options, scale): (TrainOptions, ScaleOptions), resume: bool| {
+        common::one_token_scale(&dataset, &splits, 2, options, scale, out.clone(), resume)
     };
-    let asked = TrainOptions {
-        reverse: false,
-        steps: 10,
-        ..tiny_arch()
-    };
+    let asked = (
+        tiny_arch(),
+        ScaleOptions {
+            steps: 10,
+            ..tiny_scale()
+        },
+    );
     train_run(&spec(asked.clone(), false), &Silent).unwrap();
     let recipe = std::fs::read_to_string(out.join(experiments::RECIPE_FILE)).unwrap();
     assert!(
         recipe.contains("\"dropout\": \"0.1\"") && recipe.contains("\"steps\": \"10\""),
         "{recipe}"
     );
-    assert!(experiments::finished_run(&spec(asked.clone(), false), 1).is_some());
+    assert!(experiments::finished_run(&spec(asked.clone(), false)).is_some());
     // Another dropout, another budget: not reused, and refused on resume with what differs.
     for (other, expected) in [
         (
-            TrainOptions {
-                dropout: 0.0,
-                ..asked.clone()
-            },
+            (
+                TrainOptions {
+                    dropout: 0.0,
+                    ..asked.0.clone()
+                },
+                asked.1.clone(),
+            ),
             "dropout 0.1 (asked for 0)",
         ),
         (
-            TrainOptions {
-                steps: 20,
-                warmup: 2,
-                ..asked.clone()
-            },
+            (
+                asked.0.clone(),
+                ScaleOptions {
+                    steps: 20,
+                    warmup: 2,
+                    ..asked.1.clone()
+                },
+            ),
             "steps 10 (asked for 20), warmup 5 (asked for 2)",
         ),
     ] {
-        assert!(experiments::finished_run(&spec(other.clone(), false), 1).is_none());
+        assert!(experiments::finished_run(&spec(other.clone(), false)).is_none());
         let Err(err) = train_run(&spec(other, true), &Silent) else {
             panic!("a folder trained otherwise was resumed");
         };
@@ -632,12 +643,15 @@ fn a_folder_trained_otherwise_is_neither_reused_nor_resumed() {
     }
     // Written before recipes: the checkpoint still tells the dropout, not the budget.
     std::fs::remove_file(out.join(experiments::RECIPE_FILE)).unwrap();
-    assert!(experiments::finished_run(&spec(asked.clone(), false), 1).is_some());
-    let no_dropout = TrainOptions {
-        dropout: 0.0,
-        ..asked.clone()
-    };
-    assert!(experiments::finished_run(&spec(no_dropout.clone(), false), 1).is_none());
+    assert!(experiments::finished_run(&spec(asked.clone(), false)).is_some());
+    let no_dropout = (
+        TrainOptions {
+            dropout: 0.0,
+            ..asked.0.clone()
+        },
+        asked.1.clone(),
+    );
+    assert!(experiments::finished_run(&spec(no_dropout.clone(), false)).is_none());
     let Err(err) = train_run(&spec(no_dropout, true), &Silent) else {
         panic!("a folder without a recipe was resumed with another dropout");
     };
@@ -657,16 +671,24 @@ fn a_folder_trained_otherwise_is_neither_reused_nor_resumed() {
     );
     // A fresh run into the folder, stopped before its first step: the finished `last/` of the
     // run before it is gone at once, so it cannot pass for the new one's.
-    let fresh = TrainOptions {
-        dropout: 0.0,
-        stop_at: Some(0),
-        ..asked.clone()
-    };
+    let fresh = (
+        TrainOptions {
+            dropout: 0.0,
+            ..asked.0.clone()
+        },
+        ScaleOptions {
+            stop_at: Some(0),
+            ..asked.1.clone()
+        },
+    );
     train_run(&spec(fresh.clone(), false), &Silent).unwrap();
-    let done = TrainOptions {
-        stop_at: None,
-        ..fresh
-    };
-    assert!(experiments::finished_run(&spec(done, false), 1).is_none());
-    assert!(experiments::finished_run(&spec(asked, false), 1).is_none());
+    let done = (
+        fresh.0,
+        ScaleOptions {
+            stop_at: None,
+            ..fresh.1
+        },
+    );
+    assert!(experiments::finished_run(&spec(done, false)).is_none());
+    assert!(experiments::finished_run(&spec(asked, false)).is_none());
 }

@@ -1,12 +1,13 @@
 //! Reading windows at another playback speed (`--speed`) and drawing batches evenly over the
 //! sources (`--sampling sources`): what a window read at a rate holds, and that both options
-//! reach the run's recipe, resume exactly and are refused where they cannot work.
+//! reach the run's recipe, resume exactly and are refused where they cannot work (that only
+//! the scale protocol takes them is its type's: `inbetween`'s argument tests).
 
 mod common;
 
 use experiments::{
-    make_splits, train_run, BaseChoice, Protocol, RunSpec, Sampling, Silent, SpeedRange,
-    TrainOptions,
+    make_splits, train_run, BaseChoice, Protocol, RunSpec, Sampling, ScaleOptions, Silent,
+    SpeedRange, TrainOptions,
 };
 use motion_data::{Dataset, Layout, WINDOW};
 
@@ -116,8 +117,8 @@ fn speed_ranges_parse_and_refuse_what_no_window_can_be_read_at() {
     }
 }
 
-fn options(speed: SpeedRange, sampling: Sampling) -> TrainOptions {
-    TrainOptions {
+fn options(speed: SpeedRange, sampling: Sampling) -> (TrainOptions, ScaleOptions) {
+    let options = TrainOptions {
         d_model: 16,
         layers: 1,
         heads: 2,
@@ -126,13 +127,17 @@ fn options(speed: SpeedRange, sampling: Sampling) -> TrainOptions {
         base: BaseChoice::Cubic,
         mirror: false,
         dropout: 0.0,
+        ..TrainOptions::default()
+    };
+    let scale = ScaleOptions {
         steps: 20,
         warmup: 5,
         eval_every: 10,
         speed,
         sampling,
-        ..TrainOptions::default()
-    }
+        ..ScaleOptions::default()
+    };
+    (options, scale)
 }
 
 #[test]
@@ -141,15 +146,15 @@ fn speed_and_sampling_reach_the_recipe_resume_exactly_and_are_refused_where_they
     let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let fast = SpeedRange::parse("0.5:2").unwrap();
-    let spec = |out: &str, options: TrainOptions, resume: bool| {
+    let spec = |out: &str, (options, scale): (TrainOptions, ScaleOptions), resume: bool| {
         common::one_token_scale(
             &dataset,
             &splits,
             2,
             options,
+            scale,
             dir.path().join(out),
             resume,
-            "speed",
         )
     };
     let both = options(fast, Sampling::Sources);
@@ -160,10 +165,13 @@ fn speed_and_sampling_reach_the_recipe_resume_exactly_and_are_refused_where_they
     assert!(recipe.contains("\"sampling\": \"sources\""), "{recipe}");
     // Interrupted and resumed, the run ends where the uninterrupted one did: the speeds and
     // sources are drawn from the step's own generator.
-    let stopped = TrainOptions {
-        stop_at: Some(13),
-        ..both.clone()
-    };
+    let stopped = (
+        both.0.clone(),
+        ScaleOptions {
+            stop_at: Some(13),
+            ..both.1.clone()
+        },
+    );
     train_run(&spec("split", stopped, false), &Silent).unwrap();
     let resumed = train_run(&spec("split", both.clone(), true), &Silent).unwrap();
     let last = |r: &experiments::RunResult| r.history.last().unwrap().val_loss;
@@ -183,8 +191,8 @@ fn speed_and_sampling_reach_the_recipe_resume_exactly_and_are_refused_where_they
     // Neither reused nor resumed under other options; a folder whose recipe predates the
     // options trained as their defaults do.
     let plain = options(SpeedRange::RECORDED, Sampling::Windows);
-    assert!(experiments::finished_run(&spec("whole", both.clone(), false), 1).is_some());
-    assert!(experiments::finished_run(&spec("whole", plain.clone(), false), 1).is_none());
+    assert!(experiments::finished_run(&spec("whole", both.clone(), false)).is_some());
+    assert!(experiments::finished_run(&spec("whole", plain.clone(), false)).is_none());
     let Err(err) = train_run(&spec("whole", plain.clone(), true), &Silent) else {
         panic!("a run read at other speeds resumed as recorded");
     };
@@ -203,9 +211,9 @@ fn speed_and_sampling_reach_the_recipe_resume_exactly_and_are_refused_where_they
         .join("\n");
     assert_ne!(older, recipe);
     std::fs::write(&recipe_path, older).unwrap();
-    assert!(experiments::finished_run(&spec("older", plain, false), 1).is_some());
-    assert!(experiments::finished_run(&spec("older", both, false), 1).is_none());
-    // A dataset of windows keeps no frame outside them; the epoch protocols draw no batches.
+    assert!(experiments::finished_run(&spec("older", plain, false)).is_some());
+    assert!(experiments::finished_run(&spec("older", both, false)).is_none());
+    // A dataset of windows keeps no frame outside them.
     let windows = eval::synthetic_dataset(8, 3);
     let windows_splits = make_splits(&windows, Protocol::Scale, None).unwrap();
     let Err(err) = train_run(
@@ -219,20 +227,6 @@ fn speed_and_sampling_reach_the_recipe_resume_exactly_and_are_refused_where_they
         panic!("speeds read from a windows-layout dataset");
     };
     assert!(format!("{err:#}").contains("sequences"), "{err:#}");
-    let Err(err) = train_run(
-        &RunSpec {
-            protocol: Protocol::Full,
-            ..spec(
-                "full",
-                options(SpeedRange::RECORDED, Sampling::Sources),
-                false,
-            )
-        },
-        &Silent,
-    ) else {
-        panic!("source sampling under the epoch loop");
-    };
-    assert!(format!("{err:#}").contains("scale protocol"), "{err:#}");
 }
 
 /// `--std-floor` reaches the checkpoint's statistics (so predict uses it), and a run trained
@@ -243,19 +237,20 @@ fn the_std_floor_reaches_the_checkpoint_and_is_checked_on_reuse_and_resume() {
     let splits = make_splits(&dataset, Protocol::Scale, None).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let spec = |floor: f32, resume: bool| {
+        let (options, scale) = options(SpeedRange::RECORDED, Sampling::Windows);
         let options = TrainOptions {
-            steps: 10,
             std_floor_deg: floor,
-            ..options(SpeedRange::RECORDED, Sampling::Windows)
+            ..options
         };
+        let scale = ScaleOptions { steps: 10, ..scale };
         common::one_token_scale(
             &dataset,
             &splits,
             1,
             options,
+            scale,
             dir.path().join("run"),
             resume,
-            "floor",
         )
     };
     let floor_deg = 20.0f32;
@@ -265,8 +260,8 @@ fn the_std_floor_reaches_the_checkpoint_and_is_checked_on_reuse_and_resume() {
     assert!(stds[..angles].iter().all(|&s| s >= floor_deg.to_radians()));
     // The synthetic motion has channels that move less than 20 degrees: the floor changed them.
     assert!(stds[..angles].iter().any(|&s| s == floor_deg.to_radians()));
-    assert!(experiments::finished_run(&spec(floor_deg, false), 1).is_some());
-    assert!(experiments::finished_run(&spec(0.0, false), 1).is_none());
+    assert!(experiments::finished_run(&spec(floor_deg, false)).is_some());
+    assert!(experiments::finished_run(&spec(0.0, false)).is_none());
     let Err(err) = train_run(&spec(0.0, true), &Silent) else {
         panic!("a run with a floor resumed without it");
     };

@@ -105,6 +105,12 @@ fn parse_design_seeds(text: &str) -> Result<(TokenDesign, usize), String> {
 
 /// Runs `inbetween ablation`.
 pub fn run(args: Args) -> Result<()> {
+    let epochs = args.epochs.unwrap_or(if args.quick {
+        3
+    } else {
+        experiments::PAPER_EPOCHS
+    });
+    let schedule = args.arch.schedule(args.protocol, epochs)?;
     let variant = args
         .dataset
         .file_name()
@@ -123,12 +129,7 @@ pub fn run(args: Args) -> Result<()> {
     let plan = experiments::ablation::Plan {
         dataset: args.dataset.clone(),
         characters: args.characters.clone(),
-        protocol: args.protocol,
-        epochs: args.epochs.unwrap_or(if args.quick {
-            3
-        } else {
-            experiments::PAPER_EPOCHS
-        }),
+        schedule,
         seeds: args.seeds.unwrap_or(if args.quick { 1 } else { 3 }),
         seeds_of: args.design_seeds.clone(),
         designs: args.designs.clone(),

@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Result};
 use experiments::{
-    load_dataset_for_speed, thin_out, BaseChoice, Progress, Protocol, RunSpec, Sampling,
-    SpeedRange, Splits, TrainOptions,
+    load_dataset_for_speed, thin_out, BaseChoice, EpochOptions, Progress, Protocol, RunSpec,
+    Sampling, ScaleOptions, Schedule, SpeedRange, Splits, TrainOptions,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 use tokens::{TokenConfig, TokenDesign};
@@ -73,7 +73,7 @@ pub struct ArchArgs {
     pub batch_size: usize,
     /// Stop once this many epochs pass without a better validation loss (0: train every epoch).
     /// The best-validation checkpoint is the one evaluated either way.
-    #[arg(long, default_value_t = TrainOptions::default().patience)]
+    #[arg(long, default_value_t = EpochOptions::default().patience)]
     pub patience: usize,
     /// Adam learning rate.
     #[arg(long, default_value_t = TrainOptions::default().learning_rate, value_parser = parse_learning_rate)]
@@ -87,22 +87,22 @@ pub struct ArchArgs {
     #[arg(long, default_value = on_off(TrainOptions::default().mirror), value_parser = parse_on_off, action = clap::ArgAction::Set)]
     pub mirror: bool,
     /// Also train on every training window (and mirror image) played backwards (on or off).
-    #[arg(long, default_value = on_off(TrainOptions::default().reverse), value_parser = parse_on_off, action = clap::ArgAction::Set)]
+    #[arg(long, default_value = on_off(EpochOptions::default().reverse), value_parser = parse_on_off, action = clap::ArgAction::Set)]
     pub reverse: bool,
     /// Dropout probability (attention weights, residual branches, feed-forward).
     #[arg(long, default_value_t = TrainOptions::default().dropout, value_parser = parse_dropout)]
     pub dropout: f32,
     /// Scale protocol: the step budget (Adam steps in all, counting resumed ones).
-    #[arg(long, default_value_t = TrainOptions::default().steps)]
+    #[arg(long, default_value_t = ScaleOptions::default().steps)]
     pub steps: usize,
     /// Scale protocol: linear warm-up steps.
-    #[arg(long, default_value_t = TrainOptions::default().warmup)]
+    #[arg(long, default_value_t = ScaleOptions::default().warmup)]
     pub warmup: usize,
     /// Scale protocol: validate (and checkpoint) every N steps.
-    #[arg(long, default_value_t = TrainOptions::default().eval_every)]
+    #[arg(long, default_value_t = ScaleOptions::default().eval_every)]
     pub eval_every: usize,
     /// Scale protocol: the learning rate at the end of the cosine decay, as a share of the peak.
-    #[arg(long, default_value_t = TrainOptions::default().final_lr_ratio, value_parser = parse_ratio)]
+    #[arg(long, default_value_t = ScaleOptions::default().final_lr_ratio, value_parser = parse_ratio)]
     pub final_lr_ratio: f64,
     /// Scale protocol: stop after this step as if interrupted (the run continues with --resume;
     /// a way to split one budget over several sittings).
@@ -110,7 +110,7 @@ pub struct ArchArgs {
     pub stop_at: Option<usize>,
     /// Scale protocol: at most this many validation windows (evenly spaced over the held-out
     /// training takes).
-    #[arg(long, default_value_t = TrainOptions::default().val_windows)]
+    #[arg(long, default_value_t = ScaleOptions::default().val_windows)]
     pub val_windows: usize,
     /// Precision of the matrix products: fp32 (the reference), or bf16 with fp32 accumulation on
     /// the CPU's matrix units (AMX; fp32 where the CPU has none). Weights and Adam stay fp32.
@@ -119,7 +119,7 @@ pub struct ArchArgs {
     /// Scale protocol, a departure from the paper: add W times the mean distance (metres)
     /// between predicted and true global joint positions over the masked frames (forward
     /// kinematics through each window's rest offsets) to the loss; 0 (default): the paper's loss.
-    #[arg(long, default_value_t = TrainOptions::default().position_loss, value_parser = parse_weight)]
+    #[arg(long, default_value_t = ScaleOptions::default().position_loss, value_parser = parse_weight)]
     pub position_loss: f32,
     /// A departure from the paper: what the radius inputs measure. absolute (default): the
     /// proxy radius in metres (the paper's); over-length: the radius over the bone's length, a
@@ -143,12 +143,12 @@ pub struct ArchArgs {
     /// (`0.7:1.6`; one number for a single speed), each channel interpolated between the take's
     /// frames, so that the model sees quicker and slower motion than the takes hold. 1:1
     /// (default): as recorded. Needs a dataset in the sequences layout.
-    #[arg(long, default_value_t = TrainOptions::default().speed, value_parser = SpeedRange::parse, value_name = "SLOWEST:FASTEST")]
+    #[arg(long, default_value_t = ScaleOptions::default().speed, value_parser = SpeedRange::parse, value_name = "SLOWEST:FASTEST")]
     pub speed: SpeedRange,
     /// Scale protocol: how each batch draws its windows. windows (default): every training
     /// window equally likely, so a source weighs by its windows; sources (a departure): a source
     /// first, each equally likely, then one of its windows.
-    #[arg(long, value_enum, default_value_t = TrainOptions::default().sampling)]
+    #[arg(long, value_enum, default_value_t = ScaleOptions::default().sampling)]
     pub sampling: Sampling,
     /// A departure from the paper: the least standard deviation, in degrees, of an angle
     /// channel in the input statistics, so that a channel that barely moves in the training
@@ -307,27 +307,55 @@ impl ArchArgs {
             heads: self.heads,
             d_ff: self.d_ff,
             batch_size: self.batch_size,
-            patience: self.patience,
             learning_rate: self.learning_rate,
             base: self.base,
             mirror: self.mirror,
-            reverse: self.reverse,
             dropout: self.dropout,
-            steps: self.steps,
-            warmup: self.warmup,
-            eval_every: self.eval_every,
-            final_lr_ratio: self.final_lr_ratio,
-            stop_at: self.stop_at,
-            val_windows: self.val_windows,
             precision: self.precision.precision(),
-            position_loss: self.position_loss,
             radius_input: self.radius_input.input(),
             relative_input: self.relative_input,
             framing: self.framing.framing(),
-            speed: self.speed,
-            sampling: self.sampling,
             std_floor_deg: self.std_floor,
         }
+    }
+
+    /// The protocol with the options only it takes (`epochs` for the epoch protocols), or why
+    /// the options given do not fit it: a scale-only departure asked of an epoch protocol, or
+    /// reversed windows of the scale protocol.
+    pub fn schedule(&self, protocol: Protocol, epochs: usize) -> Result<Schedule> {
+        let scale = protocol == Protocol::Scale;
+        if scale && self.reverse {
+            bail!("reverse augmentation (--reverse) is not available with the scale protocol");
+        }
+        if !scale && !self.speed.is_recorded() {
+            bail!("speed augmentation (--speed) needs the scale protocol (--protocol scale)");
+        }
+        if !scale && self.sampling != Sampling::Windows {
+            bail!("--sampling sources needs the scale protocol (--protocol scale)");
+        }
+        if !scale && self.position_loss != 0.0 {
+            bail!("the position loss (--position-loss) is a departure of the scale protocol only");
+        }
+        let by_epochs = EpochOptions {
+            epochs,
+            patience: self.patience,
+            reverse: self.reverse,
+        };
+        Ok(match protocol {
+            Protocol::Paper => Schedule::Paper(by_epochs),
+            Protocol::Full => Schedule::Full(by_epochs),
+            Protocol::Scale => Schedule::Scale(ScaleOptions {
+                steps: self.steps,
+                warmup: self.warmup,
+                eval_every: self.eval_every,
+                final_lr_ratio: self.final_lr_ratio,
+                stop_at: self.stop_at,
+                val_windows: self.val_windows,
+                position_loss: self.position_loss,
+                speed: self.speed,
+                sampling: self.sampling,
+            }),
+        })
     }
 }
 
@@ -414,20 +442,20 @@ pub fn run(args: Args) -> Result<()> {
             config.parent().unwrap_or(&args.out).display()
         );
     }
-    let dataset = load_dataset_for_speed(&args.dataset, args.arch.speed)?;
+    let schedule = args.arch.schedule(args.protocol, args.epochs)?;
+    let dataset = load_dataset_for_speed(&args.dataset, schedule.speed())?;
     let splits = experiments::make_splits_leaving_out(
         &dataset,
         args.protocol,
         args.holdout_character.as_deref(),
         args.leave_out_source.as_deref(),
     )?;
-    let splits = if args.protocol == Protocol::Scale {
-        Splits {
-            val: thin_out(&splits.val, args.arch.val_windows),
+    let splits = match &schedule {
+        Schedule::Scale(scale) => Splits {
+            val: thin_out(&splits.val, scale.val_windows),
             ..splits
-        }
-    } else {
-        splits
+        },
+        _ => splits,
     };
     let tokens = TokenConfig {
         design: args.design,
@@ -444,12 +472,11 @@ pub fn run(args: Args) -> Result<()> {
         splits: &splits,
         tokens,
         seed: args.seed,
-        epochs: args.epochs,
         options: args.arch.options(),
+        schedule,
         out: args.out.clone(),
         resume: args.resume,
         label: format!("{} seed {}", tokens.name(), args.seed),
-        protocol: args.protocol,
     };
     let result = experiments::train_run(&spec, &Bars::default())?;
     let last = result.history.last();
@@ -472,4 +499,68 @@ pub fn run(args: Args) -> Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Line {
+        #[command(flatten)]
+        arch: ArchArgs,
+    }
+
+    fn schedule(protocol: Protocol, flags: &[&str]) -> Result<Schedule> {
+        let line = Line::try_parse_from(std::iter::once("train").chain(flags.iter().copied()))
+            .expect("the flags parse");
+        line.arch.schedule(protocol, 7)
+    }
+
+    /// The options only one protocol takes reach that protocol's type; asked of another they
+    /// are refused naming the flag and the protocol it needs.
+    #[test]
+    fn protocol_only_options_are_refused_elsewhere_and_carried_by_their_protocol() {
+        for (flags, needs) in [
+            (&["--speed", "0.8:2"][..], "--speed"),
+            (&["--sampling", "sources"][..], "--sampling"),
+            (&["--position-loss", "1"][..], "--position-loss"),
+        ] {
+            for protocol in [Protocol::Paper, Protocol::Full] {
+                let err = schedule(protocol, flags).unwrap_err().to_string();
+                assert!(
+                    err.contains(needs) && err.contains("scale protocol"),
+                    "{err}"
+                );
+            }
+            assert!(schedule(Protocol::Scale, flags).is_ok());
+        }
+        let err = schedule(Protocol::Scale, &["--reverse", "on"])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("--reverse"), "{err}");
+        let Schedule::Full(epochs) = schedule(Protocol::Full, &["--reverse", "on"]).unwrap() else {
+            panic!("the full protocol's schedule is another");
+        };
+        assert_eq!((epochs.epochs, epochs.reverse), (7, true));
+        let Schedule::Scale(scale) = schedule(
+            Protocol::Scale,
+            &[
+                "--steps",
+                "40",
+                "--speed",
+                "0.8:2",
+                "--position-loss",
+                "0.5",
+            ],
+        )
+        .unwrap() else {
+            panic!("the scale protocol's schedule is another");
+        };
+        assert_eq!(scale.steps, 40);
+        assert_eq!(scale.speed, SpeedRange::new(0.8, 2.0).unwrap());
+        assert_eq!(scale.position_loss, 0.5);
+        assert_eq!(scale.warmup, ScaleOptions::default().warmup);
+    }
 }

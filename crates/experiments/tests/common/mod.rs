@@ -2,18 +2,18 @@
 
 use std::path::PathBuf;
 
-use experiments::{Protocol, RunSpec, Splits, TrainOptions};
+use experiments::{RunSpec, ScaleOptions, Schedule, Splits, TrainOptions};
 use tokens::{TokenConfig, TokenDesign};
 
-/// A scale-protocol run of One-token with radius, one epoch's worth of bookkeeping.
+/// A scale-protocol run of One-token with radius.
 pub fn one_token_scale<'a>(
     dataset: &'a motion_data::Dataset,
     splits: &'a Splits,
     seed: u64,
     options: TrainOptions,
+    scale: ScaleOptions,
     out: PathBuf,
     resume: bool,
-    label: &str,
 ) -> RunSpec<'a> {
     RunSpec {
         dataset,
@@ -23,11 +23,10 @@ pub fn one_token_scale<'a>(
             radius: true,
         },
         seed,
-        epochs: 1,
         options,
+        schedule: Schedule::Scale(scale),
         out,
         resume,
-        label: label.into(),
-        protocol: Protocol::Scale,
+        label: "one-token scale".into(),
     }
 }
