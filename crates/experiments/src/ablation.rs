@@ -468,7 +468,7 @@ fn baseline_rows(
     let n = dataset.n_joints();
     type Interpolation = Box<dyn Fn(&Motion, usize) -> Motion>;
     let (angle_share, root_share, cubic_label) = match args.options.base.base() {
-        model::Base::Cubic {
+        model::Base::Hermite {
             angle_share,
             root_share,
         } => (

@@ -50,9 +50,12 @@ pub enum Base {
     /// Nothing: the masked frames are predicted from scratch.
     None,
     /// A cubic Hermite curve between frames 9 and 30 whose end velocities are those of the
-    /// observed motion (frames 8 to 9 and 30 to 31). `angle_share` blends the joint angles
-    /// between the straight line (0) and the cubic (1); the root follows the cubic.
-    Cubic {
+    /// observed motion (frames 8 to 9 and 30 to 31), blended with the straight line between
+    /// them: `angle_share` for the joint angles, `root_share` for the root (0: the line, 1:
+    /// the cubic). The straight lines ([`Base::linear`]) and our default
+    /// ([`Base::cubic_default`]) are two of its settings. Written `cubic` in checkpoints.
+    #[serde(rename = "cubic")]
+    Hermite {
         /// Weight of the cubic for the Euler angles (0: linear, 1: cubic).
         angle_share: f32,
         /// Weight of the cubic for the root translation.
@@ -63,7 +66,7 @@ pub enum Base {
 impl Base {
     /// Straight lines between frames 9 and 30 (the base of checkpoints written before `base`).
     pub fn linear() -> Base {
-        Base::Cubic {
+        Base::Hermite {
             angle_share: 0.0,
             root_share: 0.0,
         }
@@ -74,7 +77,7 @@ impl Base {
     /// interpolation (depth-weighted L1 of the angles 0.0276 linear, 0.0288 cubic, 0.0254 half;
     /// root error 3.71 cm linear, 2.42 cm cubic; docs/DECISIONS.md).
     pub fn cubic_default() -> Base {
-        Base::Cubic {
+        Base::Hermite {
             angle_share: 0.5,
             root_share: 1.0,
         }
@@ -82,7 +85,7 @@ impl Base {
 
     /// Per masked frame and value, the weights of frames 8, 9, 30 and 31: `[4][40 * D]`.
     pub(crate) fn weights(self, n_values: usize) -> Option<[Vec<f32>; 4]> {
-        let Base::Cubic {
+        let Base::Hermite {
             angle_share,
             root_share,
         } = self

@@ -87,7 +87,7 @@ fn a_zero_head_starts_exactly_at_its_base_curve() {
         (Base::linear(), 0.0, 0.0),
         (Base::cubic_default(), 0.5, 1.0),
         (
-            Base::Cubic {
+            Base::Hermite {
                 angle_share: 1.0,
                 root_share: 1.0,
             },

@@ -708,7 +708,7 @@ pub fn in_between(
     let baseline_metrics = measure(&baseline_motion)?;
     let base_metrics = match model.config.model.base {
         model::Base::None => None,
-        model::Base::Cubic {
+        model::Base::Hermite {
             angle_share,
             root_share,
         } => Some(measure(&eval::cubic_baseline(
