@@ -1,5 +1,5 @@
 //! `cargo xtask asymmetry`: how far a dataset's motion leans to one side, which mirror
-//! augmentation removes (`experiments::asymmetry`).
+//! augmentation removes (`reports::asymmetry`).
 
 use std::path::PathBuf;
 
@@ -19,9 +19,9 @@ pub struct Args {
 
 /// Runs `cargo xtask asymmetry`.
 pub fn run(args: Args) -> Result<()> {
-    let dataset = experiments::gap::read_dataset(&args.dataset)?;
+    let dataset = reports::gap::read_dataset(&args.dataset)?;
     let command = format!("cargo xtask asymmetry --dataset {}", args.dataset.display());
-    let (md, section) = experiments::asymmetry::report(&dataset, &command)
+    let (md, section) = reports::asymmetry::report(&dataset, &command)
         .with_context(|| format!("measuring {}", args.dataset.display()))?;
     println!("{md}");
     if inbetween::results::update_section(&args.results, &section, &md)? {

@@ -1,5 +1,5 @@
 //! `cargo xtask channels`: the stored angles per source, and how far each source's frames sit
-//! from a checkpoint's normalisation (`experiments::channels`).
+//! from a checkpoint's normalisation (`reports::channels`).
 
 use std::path::PathBuf;
 
@@ -28,7 +28,7 @@ pub struct Args {
 
 /// Runs `cargo xtask channels`.
 pub fn run(args: Args) -> Result<()> {
-    let dataset = experiments::gap::read_dataset(&args.dataset)?;
+    let dataset = reports::gap::read_dataset(&args.dataset)?;
     let normalisation = match &args.checkpoint {
         Some(path) => {
             let dir = pipeline::predict::checkpoint_dir(path);
@@ -48,7 +48,7 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(m) = &args.takes_matching {
         command.push_str(&format!(" --takes-matching {m}"));
     }
-    let rows = experiments::channels::measure_matching(
+    let rows = reports::channels::measure_matching(
         &dataset,
         normalisation.as_ref(),
         args.takes_matching.as_deref(),
@@ -60,7 +60,7 @@ pub fn run(args: Args) -> Result<()> {
         .iter()
         .map(|j| j.name.clone())
         .collect();
-    let md = experiments::channels::markdown(&rows, &names, &command);
+    let md = reports::channels::markdown(&rows, &names, &command);
     println!("{md}");
     let section = format!("channels-{}", args.section);
     if inbetween::results::update_section(&args.results, &section, &md)? {

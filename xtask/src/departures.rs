@@ -1,6 +1,6 @@
 //! `cargo xtask departures`: the single-flag experiments of a spec beside their reference run,
 //! as a generated section of `docs/RESULTS.md` and one figure of their validation curves
-//! (`experiments::departures`; nothing is trained).
+//! (`reports::departures`; nothing is trained).
 
 use std::path::PathBuf;
 
@@ -20,8 +20,8 @@ pub struct Args {
 
 /// Runs `cargo xtask departures`.
 pub fn run(args: Args) -> Result<()> {
-    let spec = experiments::departures::Spec::read(&args.spec, std::path::Path::new("."))?;
-    let report = experiments::departures::collect(&spec)?;
+    let spec = reports::departures::Spec::read(&args.spec, std::path::Path::new("."))?;
+    let report = reports::departures::collect(&spec)?;
     let markdown = report.markdown(&format!(
         "cargo xtask departures --spec {}",
         args.spec.display()

@@ -1,5 +1,5 @@
 //! `cargo xtask correction-gap`: how much of the body-specific adaptation inside the gap of a
-//! window can be read off the observed frames around it (`experiments::gap`).
+//! window can be read off the observed frames around it (`reports::gap`).
 
 use std::path::PathBuf;
 
@@ -26,17 +26,17 @@ pub struct Args {
 
 /// Runs `cargo xtask correction-gap`.
 pub fn run(args: Args) -> Result<()> {
-    let plain = experiments::gap::read_dataset(&args.plain)?;
-    let morph = experiments::gap::read_dataset(&args.morph)?;
+    let plain = reports::gap::read_dataset(&args.plain)?;
+    let morph = reports::gap::read_dataset(&args.morph)?;
     let command = format!(
         "cargo xtask correction-gap --plain {} --morph {}",
         args.plain.display(),
         args.morph.display()
     );
-    let (md, section) = experiments::gap::report(&plain, &morph, &command)?;
+    let (md, section) = reports::gap::report(&plain, &morph, &command)?;
     println!("{md}");
     if let Some(path) = &args.subset_out {
-        let (text, keep, total) = experiments::gap::body_dependent_subset(&plain, &morph);
+        let (text, keep, total) = reports::gap::body_dependent_subset(&plain, &morph);
         makehuman::write_atomically(path, text.as_bytes())?;
         println!("wrote {} ({keep} of {total} test windows)", path.display());
     }

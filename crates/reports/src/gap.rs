@@ -157,7 +157,7 @@ pub fn markdown(rows: &[GapRow], command: &str) -> String {
 pub fn read_dataset(dir: &std::path::Path) -> Result<motion_data::Dataset> {
     match motion_data::Dataset::read(dir) {
         Ok(d) if d.manifest.layout == motion_data::Layout::Sequences => Ok(d),
-        _ => crate::load_dataset(dir),
+        _ => experiments::load_dataset(dir),
     }
 }
 
@@ -210,7 +210,7 @@ pub fn body_dependent_subset(
     scored.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
     let keep = test.len().div_ceil(5);
     let kept: Vec<usize> = scored[..keep].iter().map(|&(_, w)| w).collect();
-    let text = crate::WindowList::of(
+    let text = experiments::WindowList::of(
         morph,
         &kept,
         "body-dependent test subset: take character start (the fifth of the test windows with the largest in-gap adaptation unexplained by frames 9 and 30)",

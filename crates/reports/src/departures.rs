@@ -113,7 +113,7 @@ pub struct RowReport {
 impl RowReport {
     fn best(&self) -> Option<&EpochLog> {
         // Step 0 is the model before training, not a point the run reached.
-        crate::run::best_entry(self.history.get(1..).unwrap_or_default())
+        experiments::best_entry(self.history.get(1..).unwrap_or_default())
     }
 }
 
