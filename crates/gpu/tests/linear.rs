@@ -1,0 +1,97 @@
+//! The linear layer's shader against a product in f64, on the machine's adapter (lavapipe where
+//! there is no GPU). Without an adapter the tests say so and pass, unless
+//! `INBETWEEN_REQUIRE_GPU` is set (CI sets it after installing lavapipe): then they fail.
+#![cfg(feature = "wgpu")]
+
+use gpu::{Error, Gpu};
+
+fn device() -> Option<Gpu> {
+    match Gpu::new() {
+        Ok(gpu) => {
+            eprintln!("adapter: {}", gpu.adapter());
+            Some(gpu)
+        }
+        Err(e) if std::env::var_os("INBETWEEN_REQUIRE_GPU").is_none() => {
+            eprintln!("not run: {e}");
+            None
+        }
+        Err(e) => panic!("INBETWEEN_REQUIRE_GPU is set and {e}"),
+    }
+}
+
+/// Values in [-1, 1) from a seeded SplitMix64.
+fn values(seed: u64, count: usize) -> Vec<f32> {
+    let mut state = seed;
+    (0..count)
+        .map(|_| {
+            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = state;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^= z >> 31;
+            (z >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+        })
+        .collect()
+}
+
+#[test]
+fn the_linear_shader_computes_the_product_within_f32_rounding() {
+    let Some(gpu) = device() else { return };
+    // The encoder's widths (256 to 1,024, a batch of 40 frames) and sizes that are no multiple
+    // of the shader's 16-wide tiles.
+    for (m, k, n, bias) in [
+        (40, 256, 768, true),
+        (37, 250, 83, true),
+        (1, 1024, 256, false),
+        (65, 17, 1, true),
+        (3, 5, 7, false),
+    ] {
+        let x = values(1 + m as u64, m * k);
+        let w = values(2 + n as u64, n * k);
+        let b = values(3, n);
+        let y = gpu.linear(&x, m, k, &w, n, bias.then_some(&b[..])).unwrap();
+        assert_eq!(y.len(), m * n);
+        let mut worst = 0.0f64;
+        for r in 0..m {
+            for c in 0..n {
+                let mut exact = if bias { f64::from(b[c]) } else { 0.0 };
+                let mut scale = exact.abs();
+                for i in 0..k {
+                    let p = f64::from(x[r * k + i]) * f64::from(w[c * k + i]);
+                    exact += p;
+                    scale += p.abs();
+                }
+                let off = (f64::from(y[r * n + c]) - exact).abs() / scale.max(1e-30);
+                worst = worst.max(off);
+            }
+        }
+        // f32 accumulation over k terms: a few ulps of the terms' magnitude each.
+        assert!(
+            worst < 1e-5,
+            "{m} x {k} x {n}: off by {worst:e} of the terms' magnitude"
+        );
+    }
+}
+
+#[test]
+fn products_that_do_not_fit_are_refused_and_empty_ones_are_empty() {
+    let Some(gpu) = device() else { return };
+    let x = values(1, 6);
+    let w = values(2, 6);
+    for (m, k, n, b, says) in [
+        (2, 4, 2, None, "x holds 6 values"),
+        (2, 3, 3, None, "w holds 6 values"),
+        (2, 3, 2, Some(&[1.0f32][..]), "the bias holds 1 values"),
+    ] {
+        match gpu.linear(&x, m, k, &w, n, b) {
+            Err(Error::Shape(text)) => assert!(text.contains(says), "{text}"),
+            other => panic!("{m} x {k} x {n}: {other:?}"),
+        }
+    }
+    assert!(gpu.linear(&[], 0, 3, &w[..3], 1, None).unwrap().is_empty());
+    // No inner dimension: every row is the bias.
+    assert_eq!(
+        gpu.linear(&[], 2, 0, &[], 2, Some(&[1.0, 2.0])).unwrap(),
+        [1.0, 2.0, 1.0, 2.0]
+    );
+}
