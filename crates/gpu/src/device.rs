@@ -108,21 +108,12 @@ impl Gpu {
                 self.info.name
             )));
         }
-        pollster::block_on(self.run_linear(x, m, k, w, n, b, groups_x, groups_y))
+        let operands = Operands { x, m, k, w, n, b };
+        pollster::block_on(self.run_linear(&operands, [groups_x as u32, groups_y as u32]))
     }
 
-    #[allow(clippy::too_many_arguments)]
-    async fn run_linear(
-        &self,
-        x: &[f32],
-        m: usize,
-        k: usize,
-        w: &[f32],
-        n: usize,
-        b: Option<&[f32]>,
-        groups_x: usize,
-        groups_y: usize,
-    ) -> Result<Vec<f32>, Error> {
+    async fn run_linear(&self, o: &Operands<'_>, groups: [u32; 2]) -> Result<Vec<f32>, Error> {
+        let Operands { x, m, k, w, n, b } = *o;
         let device = &self.device;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let storage = |label: &str, data: &[f32]| {
@@ -176,7 +167,7 @@ impl Gpu {
             });
             pass.set_pipeline(&self.linear);
             pass.set_bind_group(0, &bind_group, &[]);
-            pass.dispatch_workgroups(groups_x as u32, groups_y as u32, 1);
+            pass.dispatch_workgroups(groups[0], groups[1], 1);
         }
         encoder.copy_buffer_to_buffer(&y_buf, 0, &read_buf, 0, bytes);
         self.queue.submit([encoder.finish()]);
@@ -203,6 +194,17 @@ impl Gpu {
         read_buf.unmap();
         Ok(y)
     }
+}
+
+/// A product's operands, checked by [`check_shapes`].
+#[derive(Clone, Copy)]
+struct Operands<'a> {
+    x: &'a [f32],
+    m: usize,
+    k: usize,
+    w: &'a [f32],
+    n: usize,
+    b: Option<&'a [f32]>,
 }
 
 fn entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
