@@ -3,10 +3,11 @@
 //! so that the workspace builds without a GPU stack.
 //!
 //! Built so far: the device ([`Gpu::new`], the first adapter wgpu offers, a software one such as
-//! Mesa's lavapipe included) and the product every layer of the encoder is made of,
-//! [`Gpu::linear`] (`x · wᵀ + b`, the candle `Linear` convention), as a WGSL compute shader
-//! tested against a product in f64 on the machine's adapter. The rest of the prediction pass
-//! (tokens, attention, norms, the head and the base curve) is still the CPU's.
+//! Mesa's lavapipe included), the product every layer of the encoder is made of,
+//! [`Gpu::linear`] (`x · wᵀ + b`, the candle `Linear` convention; [`Gpu::linear_relu`] with the
+//! feed-forward's ReLU) and the post-norm residual [`Gpu::add_layer_norm`], as WGSL compute
+//! shaders tested against the same arithmetic in f64 on the machine's adapter. The rest of the
+//! prediction pass (tokens, attention, the head and the base curve) is still the CPU's.
 //!
 //! **Invariant:** no training, no candle; the caller's slices in, a `Vec<f32>` out.
 

@@ -1,12 +1,13 @@
-// y[m, n] = sum_k x[m, k] * w[n, k] + b[n]: the encoder's linear layers (candle's `Linear`
-// layout, the weight row-major with one row per output). One invocation per output value;
+// y[m, n] = sum_k x[m, k] * w[n, k] + b[n], then the ReLU when flags asks for it: the encoder's
+// linear layers (candle's `Linear` layout, the weight row-major with one row per output). One invocation per output value;
 // each 16 x 16 workgroup stages 16-wide slices of x's rows and w's rows in shared memory.
 
 struct Dims {
     m: u32,
     k: u32,
     n: u32,
-    has_bias: u32,
+    // bit 0: add the bias; bit 1: the ReLU.
+    flags: u32,
 }
 
 @group(0) @binding(0) var<storage, read> x: array<f32>;
@@ -53,8 +54,11 @@ fn main(
         workgroupBarrier();
     }
     if (row < dims.m && col < dims.n) {
-        if (dims.has_bias != 0u) {
+        if ((dims.flags & 1u) != 0u) {
             sum = sum + b[col];
+        }
+        if ((dims.flags & 2u) != 0u) {
+            sum = max(sum, 0.0);
         }
         y[row * dims.n + col] = sum;
     }

@@ -1,4 +1,5 @@
-//! The linear layer's shader against a product in f64, on the machine's adapter (lavapipe where
+//! The encoder layer's shaders (the linear layer with and without its ReLU, the residual and
+//! layer norm) against the same arithmetic in f64, on the machine's adapter (lavapipe where
 //! there is no GPU). Without an adapter the tests say so and pass, unless
 //! `INBETWEEN_REQUIRE_GPU` is set (CI sets it after installing lavapipe): then they fail.
 #![cfg(feature = "wgpu")]
@@ -94,4 +95,70 @@ fn products_that_do_not_fit_are_refused_and_empty_ones_are_empty() {
         gpu.linear(&[], 2, 0, &[], 2, Some(&[1.0, 2.0])).unwrap(),
         [1.0, 2.0, 1.0, 2.0]
     );
+}
+
+#[test]
+fn the_relu_epilogue_clamps_what_the_product_gives() {
+    let Some(gpu) = device() else { return };
+    let (m, k, n) = (19, 64, 33);
+    let x = values(5, m * k);
+    let w = values(6, n * k);
+    let b = values(7, n);
+    let plain = gpu.linear(&x, m, k, &w, n, Some(&b)).unwrap();
+    let relu = gpu.linear_relu(&x, m, k, &w, n, Some(&b)).unwrap();
+    assert_eq!(relu, plain.iter().map(|v| v.max(0.0)).collect::<Vec<_>>());
+    assert!(plain.iter().any(|&v| v < 0.0) && plain.iter().any(|&v| v > 0.0));
+    assert_eq!(
+        gpu.linear_relu(&[], 2, 0, &[], 2, Some(&[-1.0, 2.0]))
+            .unwrap(),
+        [0.0, 2.0, 0.0, 2.0]
+    );
+}
+
+#[test]
+fn the_residual_layer_norm_matches_its_definition() {
+    let Some(gpu) = device() else { return };
+    // The encoder's width (256) and widths that are no multiple of the 64-wide workgroup.
+    for (rows, d) in [(40, 256), (7, 100), (3, 1), (2, 1031)] {
+        let x = values(11 + d as u64, rows * d);
+        // An offset and a spread unlike the unit ones, so that the mean and variance matter.
+        let r: Vec<f32> = values(12, rows * d).iter().map(|v| 3.0 * v + 0.5).collect();
+        let gamma = values(13, d);
+        let beta = values(14, d);
+        let eps = 1e-5f32;
+        let y = gpu
+            .add_layer_norm(&x, &r, rows, d, (&gamma, &beta), eps)
+            .unwrap();
+        let mut worst = 0.0f64;
+        for row in 0..rows {
+            let v: Vec<f64> = (0..d)
+                .map(|i| f64::from(x[row * d + i]) + f64::from(r[row * d + i]))
+                .collect();
+            let mean = v.iter().sum::<f64>() / d as f64;
+            let var = v.iter().map(|a| (a - mean).powi(2)).sum::<f64>() / d as f64;
+            for i in 0..d {
+                let exact = (v[i] - mean) / (var + f64::from(eps)).sqrt() * f64::from(gamma[i])
+                    + f64::from(beta[i]);
+                worst = worst.max((f64::from(y[row * d + i]) - exact).abs());
+            }
+        }
+        assert!(worst < 2e-5, "{rows} x {d}: off by {worst:e}");
+    }
+    let ones = [1.0f32; 4];
+    for (x, r, g, eps, says) in [
+        (&ones[..3], &ones[..], &ones[..2], 1e-5, "x holds 3 values"),
+        (
+            &ones[..],
+            &ones[..],
+            &ones[..1],
+            1e-5,
+            "the scale holds 1 values",
+        ),
+        (&ones[..], &ones[..], &ones[..2], 0.0, "eps must be above 0"),
+    ] {
+        match gpu.add_layer_norm(x, r, 2, 2, (g, &ones[..2]), eps) {
+            Err(Error::Shape(text)) => assert!(text.contains(says), "{text}"),
+            other => panic!("{says}: {other:?}"),
+        }
+    }
 }
