@@ -23,6 +23,7 @@ pub struct Gpu {
     info: wgpu::AdapterInfo,
     linear: wgpu::ComputePipeline,
     add_layer_norm: wgpu::ComputePipeline,
+    attention: wgpu::ComputePipeline,
 }
 
 /// A product's operands, checked by [`check_shapes`].
@@ -79,6 +80,7 @@ impl Gpu {
         };
         let linear = pipeline("linear.wgsl", include_str!("linear.wgsl"));
         let add_layer_norm = pipeline("add_layer_norm.wgsl", include_str!("add_layer_norm.wgsl"));
+        let attention = pipeline("attention.wgsl", include_str!("attention.wgsl"));
         if let Some(e) = scope.pop().await {
             return Err(Error::Device(format!("building the shaders: {e}")));
         }
@@ -88,6 +90,7 @@ impl Gpu {
             info,
             linear,
             add_layer_norm,
+            attention,
         })
     }
 
@@ -191,6 +194,50 @@ impl Gpu {
             &params,
             values,
             [rows, 1, 1],
+        ))
+    }
+
+    /// Multi-head self-attention of `[batch * tokens, 3 * d]` packed queries, keys and values
+    /// (per token: all query heads, then the key heads, then the value heads, as the CPU
+    /// kernel's `attention` takes them) into the `[batch * tokens, d]` context:
+    /// `softmax(q · kᵀ / √dh) · v` per sequence and head, `dh = d / heads` at most 128.
+    pub fn attention(
+        &self,
+        qkv: &[f32],
+        (batch, tokens): (usize, usize),
+        heads: usize,
+        d: usize,
+    ) -> Result<Vec<f32>, Error> {
+        if heads == 0 || !d.is_multiple_of(heads) || d / heads > 128 {
+            return Err(Error::Shape(format!(
+                "{heads} heads over a width of {d}: the width must be a multiple of the heads, \
+                 at most 128 a head"
+            )));
+        }
+        let rows = batch
+            .checked_mul(tokens)
+            .filter(|&r| r.checked_mul(3 * d).is_some_and(|v| v <= u32::MAX as usize))
+            .ok_or_else(|| Error::Shape(format!("{batch} x {tokens} tokens are too many")))?;
+        if qkv.len() != rows * 3 * d {
+            return Err(Error::Shape(format!(
+                "the packed queries, keys and values hold {} values, not the {rows} x {} that \
+                 {batch} sequences of {tokens} tokens need",
+                qkv.len(),
+                3 * d
+            )));
+        }
+        if rows == 0 {
+            return Ok(Vec::new());
+        }
+        let params = words(&[batch as u32, tokens as u32, heads as u32, d as u32]);
+        let groups = [(rows * heads).div_ceil(64), 1, 1];
+        pollster::block_on(self.dispatch(
+            &self.attention,
+            "attention",
+            &[qkv],
+            &params,
+            rows * d,
+            groups,
         ))
     }
 

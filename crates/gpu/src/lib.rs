@@ -5,9 +5,10 @@
 //! Built so far: the device ([`Gpu::new`], the first adapter wgpu offers, a software one such as
 //! Mesa's lavapipe included), the product every layer of the encoder is made of,
 //! [`Gpu::linear`] (`x · wᵀ + b`, the candle `Linear` convention; [`Gpu::linear_relu`] with the
-//! feed-forward's ReLU) and the post-norm residual [`Gpu::add_layer_norm`], as WGSL compute
-//! shaders tested against the same arithmetic in f64 on the machine's adapter. The rest of the
-//! prediction pass (tokens, attention, the head and the base curve) is still the CPU's.
+//! feed-forward's ReLU), the post-norm residual [`Gpu::add_layer_norm`] and multi-head
+//! self-attention [`Gpu::attention`]: an encoder layer's operations, as WGSL compute shaders
+//! tested against the same arithmetic in f64 on the machine's adapter. The prediction pass that
+//! chains them (tokens, the layers, the head and the base curve) is still the CPU's.
 //!
 //! **Invariant:** no training, no candle; the caller's slices in, a `Vec<f32>` out.
 

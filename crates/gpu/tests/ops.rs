@@ -162,3 +162,62 @@ fn the_residual_layer_norm_matches_its_definition() {
         }
     }
 }
+
+#[test]
+fn the_attention_matches_its_definition() {
+    let Some(gpu) = device() else { return };
+    // One-token's 41 tokens with the paper's 4 heads of 64, a Bone-token-like 23, and a small
+    // odd case.
+    for (batch, tokens, heads, d) in [(2, 41, 4, 256), (1, 23, 8, 256), (3, 5, 2, 6)] {
+        let dh = d / heads;
+        let qkv: Vec<f32> = values(21 + tokens as u64, batch * tokens * 3 * d)
+            .iter()
+            .map(|v| 2.0 * v)
+            .collect();
+        let context = gpu.attention(&qkv, (batch, tokens), heads, d).unwrap();
+        assert_eq!(context.len(), batch * tokens * d);
+        let at = |row: usize, part: usize, h: usize, i: usize| {
+            f64::from(qkv[row * 3 * d + part * d + h * dh + i])
+        };
+        let mut worst = 0.0f64;
+        for s in 0..batch {
+            for q in 0..tokens {
+                let row = s * tokens + q;
+                for h in 0..heads {
+                    let scores: Vec<f64> = (0..tokens)
+                        .map(|j| {
+                            (0..dh)
+                                .map(|i| at(row, 0, h, i) * at(s * tokens + j, 1, h, i))
+                                .sum::<f64>()
+                                / (dh as f64).sqrt()
+                        })
+                        .collect();
+                    let top = scores.iter().cloned().fold(f64::MIN, f64::max);
+                    let weights: Vec<f64> = scores.iter().map(|s| (s - top).exp()).collect();
+                    let total: f64 = weights.iter().sum();
+                    for i in 0..dh {
+                        let exact: f64 = (0..tokens)
+                            .map(|j| weights[j] * at(s * tokens + j, 2, h, i))
+                            .sum::<f64>()
+                            / total;
+                        let got = f64::from(context[row * d + h * dh + i]);
+                        worst = worst.max((got - exact).abs());
+                    }
+                }
+            }
+        }
+        assert!(
+            worst < 1e-5,
+            "{batch} x {tokens}, {heads} heads of {dh}: off by {worst:e}"
+        );
+    }
+    for (len, heads, says) in [
+        (3 * 6 * 5, 4, "multiple of the heads"),
+        (7, 2, "hold 7 values"),
+    ] {
+        match gpu.attention(&vec![0.0; len], (1, 5), heads, 6) {
+            Err(Error::Shape(text)) => assert!(text.contains(says), "{text}"),
+            other => panic!("{says}: {other:?}"),
+        }
+    }
+}
